@@ -1,0 +1,19 @@
+# Build stage: compile the release binary with the committed lock file.
+FROM rust:1.95-bookworm AS build
+WORKDIR /src
+COPY Cargo.toml Cargo.lock build.rs ./
+COPY src ./src
+COPY migrations ./migrations
+RUN cargo build --release --locked --bin cocoa
+
+# Runtime stage: the binary alone on a slim base; the database lives on a volume.
+FROM debian:bookworm-slim
+RUN useradd --system --create-home --home-dir /var/lib/cocoa cocoa
+COPY --from=build /src/target/release/cocoa /usr/local/bin/cocoa
+USER cocoa
+WORKDIR /var/lib/cocoa
+VOLUME ["/var/lib/cocoa"]
+ENV COCOA_ADDR=0.0.0.0:8080 COCOA_DB=/var/lib/cocoa/cocoa.db
+EXPOSE 8080
+ENTRYPOINT ["cocoa"]
+CMD ["serve"]

@@ -1,0 +1,5 @@
+//! Command-line front ends that are more than argument parsing: each reads its input, calls the
+//! library and formats the answer, so that `main.rs` stays a thin dispatcher and the logic is
+//! testable without a process.
+
+pub mod allocate;

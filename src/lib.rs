@@ -1,0 +1,23 @@
+//! cocoa learns, online, how to split a heterogeneous robot team across concurrent tasks whose
+//! rewards are unknown (the COCOA problem).
+//!
+//! Data flows one way:
+//!
+//! ```text
+//! request -> domain -> mission engine -> strategy (GP maps, acquisition) -> solver -> store -> response
+//! ```
+//!
+//! - [`domain`]: species, teams, tasks, allocations, trait aggregates; validation.
+//! - [`gp`]: Gaussian-process trait-reward maps.
+//! - [`solver`]: the coalition integer program (target traits -> allocation).
+//! - [`store`]: SQLite persistence.
+//! - [`http`], [`startup`]: the daemon.
+//! - [`cli`], [`bench`]: command-line tools and benchmarks.
+
+pub mod bench;
+pub mod domain;
+pub mod gp;
+pub mod http;
+pub mod solver;
+pub mod startup;
+pub mod store;

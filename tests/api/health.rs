@@ -1,0 +1,23 @@
+use crate::helpers::spawn_app;
+
+#[tokio::test]
+async fn healthz_answers_ok_on_a_fresh_database_file() {
+    let app = spawn_app().await;
+    let (status, body) = app.get("/healthz").await;
+    assert_eq!(status, 200, "{body}");
+    let json: serde_json::Value = serde_json::from_str(&body).unwrap();
+    assert_eq!(json["status"], "ok");
+    assert!(
+        app.db.exists(),
+        "the database file is created on first start"
+    );
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn unknown_paths_are_404() {
+    let app = spawn_app().await;
+    let (status, _) = app.get("/no-such-thing").await;
+    assert_eq!(status, 404);
+    app.stop().await;
+}

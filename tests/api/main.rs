@@ -1,0 +1,4 @@
+//! The daemon over real HTTP on a real SQLite file. One module per resource.
+
+mod health;
+mod helpers;
