@@ -8,16 +8,23 @@
 //! ```
 //!
 //! - [`domain`]: species, teams, tasks, allocations, trait aggregates; validation.
-//! - [`gp`]: Gaussian-process trait-reward maps.
+//! - [`gp`]: Gaussian-process regression; [`model`]: the per-task trait-reward maps built on it.
+//! - [`mission`]: the ask/tell engine of one mission; [`strategy`]: CMTAB and the baselines.
 //! - [`solver`]: the coalition integer program (target traits -> allocation).
+//! - [`sim`]: benchmark problems, the experiment runner, reports.
 //! - [`store`]: SQLite persistence.
 //! - [`http`], [`startup`]: the daemon.
 //! - [`cli`], [`bench`]: command-line tools and benchmarks.
 
 pub mod bench;
+pub mod cli;
 pub mod domain;
 pub mod gp;
 pub mod http;
+pub mod mission;
+pub mod model;
+pub mod sim;
 pub mod solver;
 pub mod startup;
 pub mod store;
+pub mod strategy;

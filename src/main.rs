@@ -35,6 +35,39 @@ enum Command {
     },
     /// Solve one coalition request (JSON on stdin) and print the allocation (JSON on stdout).
     Allocate,
+    /// Run strategies on benchmark problems; write per-trial CSV, a summary and SVG plots.
+    Simulate {
+        /// Problem file (JSON; format in the README).
+        #[arg(long, default_value = "data/paper-problems.json")]
+        problems: PathBuf,
+        /// Problems to run, by name (default: the file's reported teams, else all).
+        #[arg(long, value_delimiter = ',')]
+        teams: Option<Vec<String>>,
+        /// Strategies to run, by name.
+        #[arg(long, value_delimiter = ',', default_value = "cmtab,ia,us,fd,random")]
+        strategies: Vec<String>,
+        /// JSON file of strategy variants: [{"label": "..", "name": "cmtab", "options": {..}}].
+        #[arg(long)]
+        strategy_file: Option<PathBuf>,
+        /// Independent rounds per problem and strategy.
+        #[arg(long, default_value_t = 5)]
+        rounds: usize,
+        /// Trials per run.
+        #[arg(long, default_value_t = 400)]
+        iterations: usize,
+        /// Seed of the whole experiment.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Runs in parallel (default: the number of cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Output folder.
+        #[arg(long, default_value = "results/simulate")]
+        out: PathBuf,
+        /// Hide the progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
     /// Run a benchmark and print its figures.
     Bench {
         #[arg(value_enum)]
@@ -97,14 +130,48 @@ fn main() -> ExitCode {
                 eprintln!("error: cannot read stdin: {err}");
                 return ExitCode::from(2);
             }
-            match allocate(&input) {
+            match cocoa::cli::allocate::run(&input) {
                 Ok(response) => {
-                    println!("{response}");
+                    println!("{}", serde_json::to_string(&response).expect("response serialises"));
                     ExitCode::SUCCESS
                 }
                 Err(err) => {
                     eprintln!("error: {}", err.to_string().replace('\n', " "));
                     ExitCode::from(2)
+                }
+            }
+        }
+        Command::Simulate {
+            problems,
+            teams,
+            strategies,
+            strategy_file,
+            rounds,
+            iterations,
+            seed,
+            jobs,
+            out,
+            quiet,
+        } => {
+            let options = cocoa::cli::simulate::SimulateOptions {
+                problems,
+                teams,
+                strategies,
+                strategy_file,
+                rounds,
+                iterations,
+                seed,
+                jobs: jobs.unwrap_or_else(|| {
+                    std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+                }),
+                out,
+                progress: !quiet,
+            };
+            match cocoa::cli::simulate::run(&options) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(err) => {
+                    eprintln!("error: {err:#}");
+                    ExitCode::FAILURE
                 }
             }
         }
@@ -145,7 +212,3 @@ fn serve(settings: cocoa::startup::Settings) -> anyhow::Result<()> {
     })
 }
 
-// Wired to `cocoa::cli::allocate` once the solver lands.
-fn allocate(_input: &str) -> Result<String, String> {
-    Err("the solver is not built yet".into())
-}

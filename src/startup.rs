@@ -27,9 +27,9 @@ pub struct Application {
 impl Application {
     pub async fn build(settings: &Settings) -> anyhow::Result<Self> {
         let store = Store::open(&settings.db).await?;
-        let listener = TcpListener::bind(settings.addr).await.map_err(|e| {
-            anyhow::anyhow!("cannot listen on {}: {e}", settings.addr)
-        })?;
+        let listener = TcpListener::bind(settings.addr)
+            .await
+            .map_err(|e| anyhow::anyhow!("cannot listen on {}: {e}", settings.addr))?;
         Ok(Application { listener, store })
     }
 

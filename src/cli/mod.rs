@@ -3,3 +3,4 @@
 //! testable without a process.
 
 pub mod allocate;
+pub mod simulate;

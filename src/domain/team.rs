@@ -259,7 +259,10 @@ mod tests {
     fn totals_and_normalisation_follow_t_equals_n_q() {
         let team = Team::new(
             &["speed", "payload"],
-            &[spec("drone", 2, &[3.0, 10.0]), spec("rover", 1, &[1.0, 20.0])],
+            &[
+                spec("drone", 2, &[3.0, 10.0]),
+                spec("rover", 1, &[1.0, 20.0]),
+            ],
         )
         .unwrap();
         assert_eq!(team.totals(), &[7.0, 40.0]);
@@ -274,14 +277,21 @@ mod tests {
     fn traits_no_robot_has_are_dropped_not_divided_by_zero() {
         let team = Team::new(
             &["speed", "water", "payload"],
-            &[spec("a", 2, &[1.0, 0.0, 2.0]), spec("b", 0, &[1.0, 5.0, 1.0])],
+            &[
+                spec("a", 2, &[1.0, 0.0, 2.0]),
+                spec("b", 0, &[1.0, 5.0, 1.0]),
+            ],
         )
         .unwrap();
         assert_eq!(team.totals(), &[2.0, 0.0, 4.0]);
         assert_eq!(team.active_traits(), &[0, 2]);
         assert_eq!(team.normalise(&[1.0, 0.0, 1.0]).as_slice(), &[0.5, 0.25]);
         assert_eq!(team.active_q().shape(), (2, 2));
-        assert!(team.normalise(&[1.0, 3.0, 1.0]).iter().all(|v| v.is_finite()));
+        assert!(
+            team.normalise(&[1.0, 3.0, 1.0])
+                .iter()
+                .all(|v| v.is_finite())
+        );
     }
 
     #[test]
@@ -295,14 +305,26 @@ mod tests {
                 vec![spec("a", 1, &[1.0]), spec("a", 1, &[1.0])],
                 "species[1].name",
             ),
-            (vec!["x"], vec![spec("a", 1, &[-1.0])], "species[0].traits[0]"),
-            (vec!["x"], vec![spec("a", 1, &[f64::NAN])], "species[0].traits[0]"),
+            (
+                vec!["x"],
+                vec![spec("a", 1, &[-1.0])],
+                "species[0].traits[0]",
+            ),
+            (
+                vec!["x"],
+                vec![spec("a", 1, &[f64::NAN])],
+                "species[0].traits[0]",
+            ),
             (
                 vec!["x"],
                 vec![spec("a", 1, &[1.0]), spec("b", 1, &[f64::INFINITY])],
                 "species[1].traits[0]",
             ),
-            (vec!["x"], vec![spec("a", 1, &[1.0, 2.0])], "species[0].traits"),
+            (
+                vec!["x"],
+                vec![spec("a", 1, &[1.0, 2.0])],
+                "species[0].traits",
+            ),
             (vec!["x"], vec![spec("a", 0, &[1.0])], "species"),
             (vec!["x"], vec![spec(" ", 1, &[1.0])], "species[0].name"),
             (vec!["x"], vec![spec("a", 2, &[0.0])], "species"),

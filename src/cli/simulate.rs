@@ -1,0 +1,92 @@
+//! `cocoa simulate`: runs strategies on benchmark problems and writes the reports.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+
+use crate::sim::report::{summarise, table, write_all};
+use crate::sim::{RunConfig, load_problems, run_experiment};
+use crate::strategy::StrategySpec;
+
+/// Everything `cocoa simulate` takes.
+#[derive(Debug, Clone)]
+pub struct SimulateOptions {
+    pub problems: PathBuf,
+    pub teams: Option<Vec<String>>,
+    pub strategies: Vec<String>,
+    /// JSON file with strategy variants: `[{"label": "..", "name": "cmtab", "options": {..}}]`;
+    /// they run after the named ones.
+    pub strategy_file: Option<PathBuf>,
+    pub rounds: usize,
+    pub iterations: usize,
+    pub seed: u64,
+    pub jobs: usize,
+    pub out: PathBuf,
+    pub progress: bool,
+}
+
+pub fn run(options: &SimulateOptions) -> anyhow::Result<()> {
+    if options.rounds == 0 || options.iterations == 0 {
+        bail!("--rounds and --iterations must be at least 1");
+    }
+    let mut strategies = options
+        .strategies
+        .iter()
+        .filter(|name| !name.trim().is_empty())
+        .map(|name| {
+            let spec = StrategySpec::by_name(name).with_context(|| {
+                format!("--strategies: unknown strategy {name:?} (known: {})", StrategySpec::NAMES.join(", "))
+            })?;
+            Ok((name.clone(), spec))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    if let Some(path) = &options.strategy_file {
+        strategies.extend(read_strategy_file(path)?);
+    }
+    if strategies.is_empty() {
+        bail!("no strategy to run: name some with --strategies or --strategy-file");
+    }
+    let problems = load_problems(&options.problems, options.teams.as_deref())?;
+    let config = RunConfig {
+        strategies,
+        rounds: options.rounds,
+        iterations: options.iterations,
+        seed: options.seed,
+        jobs: options.jobs,
+        progress: options.progress,
+    };
+    let start = Instant::now();
+    let results = run_experiment(&problems, &config)?;
+    let wall = start.elapsed().as_secs_f64();
+    let summary = summarise(&results, options.iterations, options.rounds, options.seed, wall);
+    write_all(&options.out, &results, &summary)?;
+    print!("{}", table(&summary));
+    println!(
+        "{} runs in {wall:.1} s; reports in {}",
+        results.len(),
+        options.out.display()
+    );
+    Ok(())
+}
+
+/// Reads `[{"label": "..", "name": "cmtab", "options": {..}}, ..]`.
+pub fn read_strategy_file(path: &std::path::Path) -> anyhow::Result<Vec<(String, StrategySpec)>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let entries: Vec<serde_json::Value> =
+        serde_json::from_str(&text).with_context(|| format!("{}: expected a JSON array", path.display()))?;
+    entries
+        .into_iter()
+        .enumerate()
+        .map(|(i, mut entry)| {
+            let label = entry
+                .as_object_mut()
+                .and_then(|o| o.remove("label"))
+                .and_then(|l| l.as_str().map(str::to_string))
+                .with_context(|| format!("{}[{i}]: needs a string \"label\"", path.display()))?;
+            let spec: StrategySpec = serde_json::from_value(entry)
+                .with_context(|| format!("{}[{i}] ({label})", path.display()))?;
+            Ok((label, spec))
+        })
+        .collect()
+}

@@ -1,0 +1,405 @@
+//! Row-by-row (Cholesky–Banachiewicz) factorisation `A = L L^T` with O(n^2) row append.
+//!
+//! Owns [`PackedCholesky`], the lower factor stored packed row-major (row `i` holds
+//! `L_i0..L_ii` contiguously), and the triangular solves on it. Row `i` is computed only from
+//! row `i` of `A` and rows `< i` of `L`:
+//! `L_ij = (A_ij - sum_{k<j} L_ik L_jk) / L_jj`, `L_ii = sqrt(A_ii - sum_{k<i} L_ik^2)`,
+//! so appending an observation (one new row by forward substitution) runs exactly the same
+//! floating-point operations as refactoring from scratch and is bit-identical to it. That
+//! invariant is the reason this file exists instead of calling `nalgebra::Cholesky`: it must
+//! never change the summation order between the append and the full path, and it must never
+//! fail silently (a non-positive pivot is reported so the caller can retry with jitter).
+//! Solves: `solve_lower_many` runs the same operations on each right-hand side whatever the
+//! batch width (small prediction batches equal one-point predictions bit for bit);
+//! `solve_lower_rows_blocked` does large batches with GEMM updates (SIMD via `nalgebra`),
+//! equal to rounding; `solve_lower`/`solve_upper` serve the weights `K^-1 z`.
+
+use nalgebra::DMatrix;
+
+/// Training indices per block of [`PackedCholesky::solve_lower_rows_blocked`].
+pub(crate) const TRSM_BLOCK: usize = 32;
+
+/// Jitter levels tried after a failed factorisation, in order: powers of ten from `1e-10`,
+/// stopping at `cap` (and `cap` itself if it is not a power of ten); only levels strictly
+/// above `after` are returned.
+pub(crate) fn jitter_levels(after: f64, cap: f64) -> Vec<f64> {
+    const LEVELS: [f64; 11] = [
+        1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1, 1.0,
+    ];
+    let mut out: Vec<f64> = LEVELS
+        .iter()
+        .copied()
+        .filter(|&j| j > after && j <= cap)
+        .collect();
+    if cap > after && out.last().is_none_or(|&last| last < cap) {
+        out.push(cap);
+    }
+    out
+}
+
+/// Deterministic dot product (eight independent partial sums, then a fixed reduction).
+#[inline]
+pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f64; 8];
+    let chunks = n / 8;
+    for c in 0..chunks {
+        let pa = &a[c * 8..c * 8 + 8];
+        let pb = &b[c * 8..c * 8 + 8];
+        for k in 0..8 {
+            acc[k] += pa[k] * pb[k];
+        }
+    }
+    let mut tail = 0.0;
+    for k in chunks * 8..n {
+        tail += a[k] * b[k];
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
+}
+
+/// Offset of row `i` in packed row-major lower storage.
+#[inline]
+pub(crate) const fn row_start(i: usize) -> usize {
+    i * (i + 1) / 2
+}
+
+/// Turn row `i` of `A` (in `row`, length `i + 1`) into row `i` of `L`, given the packed rows
+/// `0..i` of `L` in `prev`. Returns `false` on a non-positive or non-finite pivot.
+#[inline]
+fn factor_row(prev: &[f64], i: usize, row: &mut [f64]) -> bool {
+    for j in 0..i {
+        let lj = &prev[row_start(j)..row_start(j) + j + 1];
+        let s = row[j] - dot(&row[..j], &lj[..j]);
+        row[j] = s / lj[j];
+    }
+    let d = row[i] - dot(&row[..i], &row[..i]);
+    if !(d > 0.0 && d.is_finite()) {
+        return false;
+    }
+    row[i] = d.sqrt();
+    true
+}
+
+/// Factorise, in place, a packed row-major lower triangle of an `n x n` symmetric matrix.
+/// On failure returns the row whose pivot was not positive (the contents are then garbage).
+pub(crate) fn factor_in_place(data: &mut [f64], n: usize) -> Result<(), usize> {
+    debug_assert_eq!(data.len(), row_start(n));
+    for i in 0..n {
+        let (prev, rest) = data.split_at_mut(row_start(i));
+        if !factor_row(prev, i, &mut rest[..i + 1]) {
+            return Err(i);
+        }
+    }
+    Ok(())
+}
+
+/// Lower Cholesky factor in packed row-major storage.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub(crate) struct PackedCholesky {
+    n: usize,
+    data: Vec<f64>,
+}
+
+impl PackedCholesky {
+    /// Factor of the `0 x 0` matrix.
+    #[cfg(test)]
+    pub(crate) fn empty() -> Self {
+        Self::default()
+    }
+
+    /// Factorise a packed lower triangle; `Err(row)` names the failing pivot.
+    pub(crate) fn factor(mut packed: Vec<f64>, n: usize) -> Result<Self, usize> {
+        factor_in_place(&mut packed, n)?;
+        Ok(Self { n, data: packed })
+    }
+
+    /// Refactorise reusing this factor's storage: `fill` writes the packed lower triangle of
+    /// the `n x n` matrix, which is then factorised in place. On failure the factor is left
+    /// empty and the failing row is returned.
+    pub(crate) fn refactor_with(
+        &mut self,
+        n: usize,
+        fill: impl FnOnce(&mut [f64]),
+    ) -> Result<(), usize> {
+        self.n = 0;
+        self.data.clear();
+        self.data.resize(row_start(n), 0.0);
+        fill(&mut self.data);
+        match factor_in_place(&mut self.data, n) {
+            Ok(()) => {
+                self.n = n;
+                Ok(())
+            }
+            Err(row) => {
+                self.data.clear();
+                Err(row)
+            }
+        }
+    }
+
+    /// Order of the factor.
+    pub(crate) fn n(&self) -> usize {
+        self.n
+    }
+
+    /// Row `i` of `L`: `L_i0, ..., L_ii`.
+    #[inline]
+    pub(crate) fn row(&self, i: usize) -> &[f64] {
+        &self.data[row_start(i)..row_start(i) + i + 1]
+    }
+
+    /// Append one row. `a_row` holds the new row of `A` (`n + 1` entries, diagonal last). On
+    /// success the factor grows by one; on failure (`false`) it is unchanged.
+    pub(crate) fn push_row(&mut self, a_row: &[f64]) -> bool {
+        debug_assert_eq!(a_row.len(), self.n + 1);
+        let start = self.data.len();
+        self.data.extend_from_slice(a_row);
+        let (prev, row) = self.data.split_at_mut(start);
+        if factor_row(prev, self.n, row) {
+            self.n += 1;
+            true
+        } else {
+            self.data.truncate(start);
+            false
+        }
+    }
+
+    /// `sum_i ln L_ii = ln det(A) / 2`.
+    pub(crate) fn half_log_det(&self) -> f64 {
+        (0..self.n).map(|i| self.data[row_start(i) + i].ln()).sum()
+    }
+
+    /// Solve `L V = B` in place for `width` right-hand sides; `b` is `n x width` row-major.
+    /// Every column goes through the same operations whatever `width` is, so one right-hand
+    /// side solved alone gives the same bits as in a batch.
+    pub(crate) fn solve_lower_many(&self, b: &mut [f64], width: usize) {
+        debug_assert_eq!(b.len(), self.n * width);
+        if width == 0 {
+            return;
+        }
+        for i in 0..self.n {
+            let li = self.row(i);
+            let (done, rest) = b.split_at_mut(i * width);
+            let target = &mut rest[..width];
+            for (k, &lik) in li[..i].iter().enumerate() {
+                let src = &done[k * width..(k + 1) * width];
+                for (t, &s) in target.iter_mut().zip(src) {
+                    *t -= lik * s;
+                }
+            }
+            let d = li[i];
+            for t in target.iter_mut() {
+                *t /= d;
+            }
+        }
+    }
+
+    /// Solve `L v_p = b_p` in place for the `m` rows `b_p` of `w` (`m x n`, one right-hand side
+    /// per row). Blocked by [`TRSM_BLOCK`] training indices: the update of a block by the
+    /// solved ones is one GEMM (`nalgebra`, which dispatches to SIMD kernels at run time),
+    /// the diagonal block is forward substitution vectorised across right-hand sides. Same
+    /// result as [`Self::solve_lower_many`] up to rounding (not bitwise: the GEMM sums in its
+    /// own order), deterministic for a given shape.
+    pub(crate) fn solve_lower_rows_blocked(&self, w: &mut DMatrix<f64>) {
+        let n = self.n;
+        let m = w.nrows();
+        debug_assert_eq!(w.ncols(), n);
+        let mut i0 = 0;
+        while i0 < n {
+            let i1 = (i0 + TRSM_BLOCK).min(n);
+            if i0 > 0 {
+                // lt[(k, r)] = L_{i0 + r, k} for k < i0.
+                let lt = DMatrix::from_fn(i0, i1 - i0, |k, r| self.row(i0 + r)[k]);
+                let (solved, mut block) = w.columns_range_pair_mut(0..i0, i0..i1);
+                block.gemm(-1.0, &solved, &lt, 1.0);
+            }
+            let data = w.as_mut_slice();
+            for i in i0..i1 {
+                let li = self.row(i);
+                let (done, rest) = data.split_at_mut(i * m);
+                let target = &mut rest[..m];
+                for (k, &lik) in li.iter().enumerate().take(i).skip(i0) {
+                    let src = &done[k * m..(k + 1) * m];
+                    for (t, &s) in target.iter_mut().zip(src) {
+                        *t -= lik * s;
+                    }
+                }
+                let d = li[i];
+                for t in target.iter_mut() {
+                    *t /= d;
+                }
+            }
+            i0 = i1;
+        }
+    }
+
+    /// Solve `L z = b` in place (row-wise dot products; used for the weights and the LML).
+    pub(crate) fn solve_lower(&self, b: &mut [f64]) {
+        debug_assert_eq!(b.len(), self.n);
+        for i in 0..self.n {
+            let li = self.row(i);
+            let s = b[i] - dot(&li[..i], &b[..i]);
+            b[i] = s / li[i];
+        }
+    }
+
+    /// Solve `L^T x = z` in place.
+    pub(crate) fn solve_upper(&self, z: &mut [f64]) {
+        debug_assert_eq!(z.len(), self.n);
+        for i in (0..self.n).rev() {
+            let li = self.row(i);
+            let xi = z[i] / li[i];
+            z[i] = xi;
+            for (zk, &lik) in z[..i].iter_mut().zip(&li[..i]) {
+                *zk -= lik * xi;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn random_spd(n: usize, seed: u64) -> DMatrix<f64> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let b = DMatrix::from_fn(n, n, |_, _| rng.random::<f64>() - 0.5);
+        &b * b.transpose() + DMatrix::identity(n, n) * 0.1
+    }
+
+    fn packed(a: &DMatrix<f64>) -> Vec<f64> {
+        let n = a.nrows();
+        let mut out = Vec::with_capacity(row_start(n));
+        for i in 0..n {
+            for j in 0..=i {
+                out.push(a[(i, j)]);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn matches_nalgebra_cholesky() {
+        for n in [1, 2, 7, 33] {
+            let a = random_spd(n, n as u64);
+            let ours = PackedCholesky::factor(packed(&a), n).unwrap();
+            let theirs = a.clone().cholesky().unwrap().l();
+            for i in 0..n {
+                for j in 0..=i {
+                    assert!((ours.row(i)[j] - theirs[(i, j)]).abs() < 1e-12);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn push_row_is_bit_identical_to_full_factorisation() {
+        let n = 40;
+        let a = random_spd(n, 11);
+        let full = PackedCholesky::factor(packed(&a), n).unwrap();
+        let mut inc = PackedCholesky::empty();
+        for i in 0..n {
+            let row: Vec<f64> = (0..=i).map(|j| a[(i, j)]).collect();
+            assert!(inc.push_row(&row));
+        }
+        assert_eq!(inc, full);
+    }
+
+    #[test]
+    fn failing_pivot_is_reported_and_push_leaves_factor_unchanged() {
+        // Rank-one matrix [[1, 1], [1, 1]]: second pivot is 0.
+        assert_eq!(PackedCholesky::factor(vec![1.0, 1.0, 1.0], 2), Err(1));
+        assert_eq!(PackedCholesky::factor(vec![-1.0], 1), Err(0));
+        assert_eq!(PackedCholesky::factor(vec![f64::NAN], 1), Err(0));
+        let mut f = PackedCholesky::factor(vec![4.0], 1).unwrap();
+        let before = f.clone();
+        assert!(!f.push_row(&[2.0, 1.0]));
+        assert_eq!(f, before);
+        assert!(f.push_row(&[2.0, 2.0]));
+        assert_eq!(f.row(1), &[1.0, 1.0]);
+    }
+
+    #[test]
+    fn solves_and_log_det() {
+        let n = 12;
+        let a = random_spd(n, 5);
+        let f = PackedCholesky::factor(packed(&a), n).unwrap();
+        let b: Vec<f64> = (0..n).map(|i| (i as f64).sin()).collect();
+        let mut x = b.clone();
+        f.solve_lower(&mut x);
+        f.solve_upper(&mut x);
+        let ax = &a * nalgebra::DVector::from_vec(x);
+        for i in 0..n {
+            assert!((ax[i] - b[i]).abs() < 1e-9);
+        }
+        assert!((2.0 * f.half_log_det() - a.determinant().ln()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn many_rhs_solve_equals_single_solves_bitwise() {
+        let n = 9;
+        let width = 5;
+        let f = PackedCholesky::factor(packed(&random_spd(n, 3)), n).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let b: Vec<f64> = (0..n * width).map(|_| rng.random::<f64>()).collect();
+        let mut many = b.clone();
+        f.solve_lower_many(&mut many, width);
+        for p in 0..width {
+            let mut single: Vec<f64> = (0..n).map(|i| b[i * width + p]).collect();
+            let mut plain = single.clone();
+            f.solve_lower_many(&mut single, 1);
+            f.solve_lower(&mut plain);
+            for i in 0..n {
+                assert_eq!(single[i], many[i * width + p]);
+                assert!((plain[i] - single[i]).abs() < 1e-12 * single[i].abs().max(1.0));
+            }
+        }
+    }
+
+    #[test]
+    fn blocked_rows_solve_matches_plain_solve() {
+        for n in [1, 31, 32, 33, 100] {
+            let f = PackedCholesky::factor(packed(&random_spd(n, n as u64 + 1)), n).unwrap();
+            let m = 40;
+            let mut rng = ChaCha8Rng::seed_from_u64(2);
+            let mut w = DMatrix::from_fn(m, n, |_, _| rng.random::<f64>());
+            let original = w.clone();
+            f.solve_lower_rows_blocked(&mut w);
+            for p in 0..m {
+                let mut single: Vec<f64> = original.row(p).iter().copied().collect();
+                f.solve_lower(&mut single);
+                for i in 0..n {
+                    let scale = single[i].abs().max(1.0);
+                    assert!(
+                        (w[(p, i)] - single[i]).abs() < 1e-10 * scale,
+                        "n={n} p={p} i={i}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn jitter_schedule() {
+        assert_eq!(
+            jitter_levels(0.0, 1e-6),
+            vec![1e-10, 1e-9, 1e-8, 1e-7, 1e-6]
+        );
+        assert_eq!(jitter_levels(1e-9, 1e-7), vec![1e-8, 1e-7]);
+        assert_eq!(jitter_levels(0.0, 3e-10), vec![1e-10, 3e-10]);
+        assert!(jitter_levels(1e-4, 1e-4).is_empty());
+        assert!(jitter_levels(0.0, 0.0).is_empty());
+    }
+
+    #[test]
+    fn dot_is_correct_for_all_tail_lengths() {
+        for n in 0..20 {
+            let a: Vec<f64> = (0..n).map(|i| i as f64).collect();
+            let expected: f64 = a.iter().map(|v| v * v).sum();
+            assert_eq!(dot(&a, &a), expected);
+        }
+    }
+}

@@ -1,0 +1,1394 @@
+//! The fitted Gaussian process: data, hyper-parameters, factor, posterior.
+//!
+//! Owns [`GaussianProcess`] and [`PriorMean`]. With residuals `r_i = y_i - m(x_i)` (`m` the
+//! prior mean), normalised as scikit-learn's `normalize_y=True` does (`z = (r - mean(r)) /
+//! std(r)`, population std, a std below `10 eps` replaced by 1), `K = L L^T` the training
+//! matrix (plus `alpha` and any jitter on the diagonal) and `w = K^-1 z`, the posterior at `x*`
+//! is `mean = m(x*) + std(r) * k*^T w + mean(r)` and
+//! `var = std(r)^2 * max(0, k** - |L^-1 k*|^2)` with `k** = c` (latent) or `c + s2` (with
+//! noise, as scikit-learn's `predict(return_std=True)`). Hyper-parameters are fitted by
+//! multi-start L-BFGS-B on the log marginal likelihood; `push` appends one observation in
+//! O(n^2) without refitting and is bit-identical to a rebuild from scratch with the same
+//! hyper-parameters; serialisation stores only data, hyper-parameters, jitter and prior, and
+//! deserialisation rebuilds the rest bit for bit. This file must never panic on caller input,
+//! never serialise derived state (the factor, weights, normalisation) and never let equal
+//! models take different arithmetic paths for the same query (the bit-identity guarantees
+//! depend on it: the path is chosen from the query's and the data's sizes only).
+
+use nalgebra::DMatrix;
+use rand::RngExt;
+use serde::{Deserialize, Serialize};
+
+use super::cholesky::{PackedCholesky, dot, jitter_levels, row_start};
+use super::kernel::Kernel;
+use super::likelihood::{LmlData, LmlWorkspace, log_marginal_likelihood};
+use super::optimize::{Minimum, minimize_in_box};
+use super::{GpConfig, GpError, Hyperparameters};
+
+/// `ln(2 pi)`.
+const LN_2PI: f64 = 1.837_877_066_409_345_5;
+
+/// Number of test points handled per cross-kernel block on the per-point-exact path.
+const PREDICT_BLOCK: usize = 64;
+
+/// Batches at least this large use the GEMM-blocked triangular solve ...
+const GEMM_MIN_POINTS: usize = 32;
+
+/// ... when the model has at least this many observations.
+const GEMM_MIN_TRAIN: usize = 64;
+
+/// Prior mean `m(x)` of the GP; the GP itself models the residuals `y - m(x)`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum PriorMean {
+    /// `m(x) = 0` (scikit-learn's behaviour).
+    Zero,
+    /// `m(x) = value`.
+    Constant(f64),
+    /// `m(x)` = posterior mean of another fitted GP (warm start from demonstrations).
+    Gp(Box<GaussianProcess>),
+}
+
+impl PriorMean {
+    fn validate(&self, dim: usize) -> Result<(), GpError> {
+        match self {
+            PriorMean::Zero => Ok(()),
+            PriorMean::Constant(v) if v.is_finite() => Ok(()),
+            PriorMean::Constant(_) => Err(GpError::NonFinite {
+                what: "constant prior mean",
+                index: 0,
+            }),
+            PriorMean::Gp(gp) if gp.dim == dim => Ok(()),
+            PriorMean::Gp(gp) => Err(GpError::DimensionMismatch {
+                what: "prior-mean GP input dimension",
+                expected: dim,
+                found: gp.dim,
+            }),
+        }
+    }
+
+    /// `m` at `count` row-major points of dimension `dim` (already validated).
+    fn values(&self, points: &[f64], count: usize) -> Vec<f64> {
+        match self {
+            PriorMean::Zero => vec![0.0; count],
+            PriorMean::Constant(v) => vec![*v; count],
+            PriorMean::Gp(gp) => gp.posterior(points, count, None).0,
+        }
+    }
+}
+
+/// How the factorisation chooses its diagonal jitter.
+#[derive(Debug, Clone, Copy)]
+enum Jitter {
+    /// Try none first, then growing levels up to the configured cap.
+    Search,
+    /// Use exactly this value (restoring a persisted model).
+    Exactly(f64),
+}
+
+/// Gaussian-process regressor with kernel `c * RBF(l) + White(s2)`, scikit-learn semantics.
+///
+/// Build with [`Self::fit`] (optimise hyper-parameters), [`Self::with_hyperparameters`] (fixed)
+/// or [`Self::restore`] (fixed, with a recorded jitter). Zero observations are allowed for the
+/// fixed-hyper-parameter constructors: the model then returns the prior.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(try_from = "Snapshot")]
+pub struct GaussianProcess {
+    config: GpConfig,
+    dim: usize,
+    /// `n x dim` inputs, row-major.
+    x: Vec<f64>,
+    /// Raw targets.
+    y: Vec<f64>,
+    prior: PriorMean,
+    hyper: Hyperparameters,
+    jitter: f64,
+    // Derived state (never serialised).
+    kernel: Kernel,
+    prior_at_x: Vec<f64>,
+    chol: PackedCholesky,
+    y_mean: f64,
+    y_std: f64,
+    /// `K^-1 z`.
+    weights: Vec<f64>,
+    lml: f64,
+}
+
+/// Serialised form: data, hyper-parameters, jitter and prior, nothing derived.
+#[derive(Serialize)]
+struct SnapshotRef<'a> {
+    config: &'a GpConfig,
+    dim: usize,
+    x: Vec<&'a [f64]>,
+    y: &'a [f64],
+    prior: &'a PriorMean,
+    hyperparameters: &'a Hyperparameters,
+    jitter: f64,
+}
+
+#[derive(Deserialize)]
+struct Snapshot {
+    config: GpConfig,
+    dim: usize,
+    x: Vec<Vec<f64>>,
+    y: Vec<f64>,
+    prior: PriorMean,
+    hyperparameters: Hyperparameters,
+    jitter: f64,
+}
+
+impl Serialize for GaussianProcess {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        SnapshotRef {
+            config: &self.config,
+            dim: self.dim,
+            x: (0..self.n_observations())
+                .map(|i| self.point_unchecked(i))
+                .collect(),
+            y: &self.y,
+            prior: &self.prior,
+            hyperparameters: &self.hyper,
+            jitter: self.jitter,
+        }
+        .serialize(serializer)
+    }
+}
+
+impl TryFrom<Snapshot> for GaussianProcess {
+    type Error = GpError;
+
+    fn try_from(s: Snapshot) -> Result<Self, GpError> {
+        let mut flat = Vec::with_capacity(s.x.len() * s.dim);
+        for (i, row) in s.x.iter().enumerate() {
+            if row.len() != s.dim {
+                return Err(GpError::DimensionMismatch {
+                    what: "serialised input row",
+                    expected: s.dim,
+                    found: row.len(),
+                });
+            }
+            check_finite(row, "serialised inputs", i * s.dim)?;
+            flat.extend_from_slice(row);
+        }
+        Self::build(
+            s.config,
+            s.dim,
+            flat,
+            s.y,
+            s.prior,
+            s.hyperparameters,
+            Jitter::Exactly(s.jitter),
+        )
+    }
+}
+
+fn check_finite(values: &[f64], what: &'static str, offset: usize) -> Result<(), GpError> {
+    match values.iter().position(|v| !v.is_finite()) {
+        Some(index) => Err(GpError::NonFinite {
+            what,
+            index: offset + index,
+        }),
+        None => Ok(()),
+    }
+}
+
+/// Row-major copy of a (rows = points) matrix, checked finite.
+fn flatten(points: &DMatrix<f64>, what: &'static str) -> Result<Vec<f64>, GpError> {
+    let (n, d) = points.shape();
+    let mut flat = Vec::with_capacity(n * d);
+    for i in 0..n {
+        for k in 0..d {
+            flat.push(points[(i, k)]);
+        }
+    }
+    check_finite(&flat, what, 0)?;
+    Ok(flat)
+}
+
+/// Append row `i` of the training matrix for input `point` against the first `i` inputs
+/// of `x`: `k(point, x_j)` for `j < i`, then the diagonal. The one and only place training
+/// rows are formed (full builds and `push` alike).
+fn gram_row(
+    kernel: &Kernel,
+    x: &[f64],
+    dim: usize,
+    i: usize,
+    point: &[f64],
+    diagonal: f64,
+    out: &mut Vec<f64>,
+) {
+    for j in 0..i {
+        out.push(kernel.signal(point, &x[j * dim..(j + 1) * dim]));
+    }
+    out.push(diagonal);
+}
+
+/// Factorise the training matrix of `x` with a fixed jitter.
+fn factor_with(
+    kernel: &Kernel,
+    x: &[f64],
+    dim: usize,
+    n: usize,
+    alpha: f64,
+    jitter: f64,
+) -> Option<PackedCholesky> {
+    let diagonal = kernel.diagonal(alpha, jitter);
+    let mut packed = Vec::with_capacity(row_start(n));
+    for i in 0..n {
+        gram_row(
+            kernel,
+            x,
+            dim,
+            i,
+            &x[i * dim..(i + 1) * dim],
+            diagonal,
+            &mut packed,
+        );
+    }
+    PackedCholesky::factor(packed, n).ok()
+}
+
+/// Try each jitter in turn; the first success wins.
+fn factor_first_success(
+    kernel: &Kernel,
+    x: &[f64],
+    dim: usize,
+    n: usize,
+    alpha: f64,
+    levels: impl IntoIterator<Item = f64>,
+) -> Result<(PackedCholesky, f64), GpError> {
+    let mut tried = 0.0f64;
+    for jitter in levels {
+        tried = tried.max(jitter);
+        if let Some(chol) = factor_with(kernel, x, dim, n, alpha, jitter) {
+            return Ok((chol, jitter));
+        }
+    }
+    Err(GpError::NotPositiveDefinite {
+        n,
+        max_jitter: tried,
+    })
+}
+
+/// `(mean, std)` used to normalise residuals (scikit-learn `normalize_y` semantics).
+fn normalisation(residuals: &[f64], normalize: bool) -> (f64, f64) {
+    if !normalize || residuals.is_empty() {
+        return (0.0, 1.0);
+    }
+    let n = residuals.len() as f64;
+    let mean = residuals.iter().sum::<f64>() / n;
+    let var = residuals
+        .iter()
+        .map(|r| (r - mean) * (r - mean))
+        .sum::<f64>()
+        / n;
+    let std = var.sqrt();
+    // scikit-learn's `_handle_zeros_in_scale`.
+    if std < 10.0 * f64::EPSILON {
+        (mean, 1.0)
+    } else {
+        (mean, std)
+    }
+}
+
+impl GaussianProcess {
+    /// Fit hyper-parameters by maximising the LML (multi-start L-BFGS-B), then build the model.
+    ///
+    /// The first start is `warm_start` (e.g. the previous fit) or the config's initial values,
+    /// clamped into the bounds; `config.restarts` further starts are drawn log-uniformly inside
+    /// the bounds from `rng`. The start with the highest final LML wins (ties: the earlier).
+    /// `x` has one row per observation; `y` one target per row. At least one observation is
+    /// required ([`GpError::EmptyData`] otherwise).
+    pub fn fit<R: rand::Rng + ?Sized>(
+        config: &GpConfig,
+        x: &DMatrix<f64>,
+        y: &[f64],
+        prior: PriorMean,
+        warm_start: Option<&Hyperparameters>,
+        rng: &mut R,
+    ) -> Result<Self, GpError> {
+        config.validate()?;
+        let dim = x.ncols();
+        let flat = flatten(x, "inputs")?;
+        Self::check_targets(x.nrows(), y)?;
+        if y.is_empty() {
+            return Err(GpError::EmptyData {
+                what: "hyper-parameter fit",
+            });
+        }
+        prior.validate(dim)?;
+        let first = match warm_start {
+            Some(h) => {
+                h.validate(config.kernel, dim)?;
+                h.clamped(config)
+            }
+            None => config.initial_hyperparameters(dim).clamped(config),
+        };
+
+        let n = y.len();
+        let prior_at_x = prior.values(&flat, n);
+        let residuals: Vec<f64> = y.iter().zip(&prior_at_x).map(|(v, m)| v - m).collect();
+        let (mean, std) = normalisation(&residuals, config.normalize_y);
+        let z: Vec<f64> = residuals.iter().map(|r| (r - mean) / std).collect();
+        let data = LmlData {
+            x: &flat,
+            y: &z,
+            dim,
+            kind: config.kernel,
+            alpha: config.alpha,
+        };
+
+        let (lower, upper) = config.theta_bounds(dim);
+        let mut starts = vec![first.to_theta()];
+        for _ in 0..config.restarts {
+            starts.push(
+                lower
+                    .iter()
+                    .zip(&upper)
+                    .map(|(&lo, &hi)| lo + rng.random::<f64>() * (hi - lo))
+                    .collect(),
+            );
+        }
+
+        let mut ws = LmlWorkspace::new();
+        let mut best: Option<Minimum> = None;
+        let mut last_error = None;
+        for start in &starts {
+            let objective = |theta: &[f64], grad: Option<&mut [f64]>| match grad {
+                Some(g) => {
+                    let lml = log_marginal_likelihood(&data, theta, &mut ws, Some(&mut *g));
+                    for gi in g.iter_mut() {
+                        *gi = -*gi;
+                    }
+                    -lml
+                }
+                None => -log_marginal_likelihood(&data, theta, &mut ws, None),
+            };
+
+            match minimize_in_box(objective, start, &lower, &upper, &config.optimizer) {
+                Ok(m) if m.value.is_finite() => {
+                    if best.as_ref().is_none_or(|b| m.value < b.value) {
+                        best = Some(m);
+                    }
+                }
+                Ok(_) => last_error = Some("non-finite log marginal likelihood".to_string()),
+                Err(e) => last_error = Some(e),
+            }
+        }
+        let Some(best) = best else {
+            return Err(GpError::Optimization(last_error.unwrap_or_default()));
+        };
+        let hyper = Hyperparameters::from_theta(&best.theta);
+        Self::build_with_prior_values(
+            config.clone(),
+            dim,
+            flat,
+            y.to_vec(),
+            prior,
+            prior_at_x,
+            hyper,
+            Jitter::Search,
+        )
+    }
+
+    /// Build with fixed hyper-parameters (no optimisation). Zero observations are allowed.
+    /// The jitter starts at zero and grows only if the factorisation fails.
+    pub fn with_hyperparameters(
+        config: &GpConfig,
+        x: &DMatrix<f64>,
+        y: &[f64],
+        prior: PriorMean,
+        hyper: Hyperparameters,
+    ) -> Result<Self, GpError> {
+        config.validate()?;
+        let flat = flatten(x, "inputs")?;
+        Self::check_targets(x.nrows(), y)?;
+        Self::build(
+            config.clone(),
+            x.ncols(),
+            flat,
+            y.to_vec(),
+            prior,
+            hyper,
+            Jitter::Search,
+        )
+    }
+
+    /// Rebuild a persisted model from its data, hyper-parameters and the recorded `jitter`
+    /// ([`Self::jitter`]); predictions equal the original's bit for bit.
+    pub fn restore(
+        config: &GpConfig,
+        x: &DMatrix<f64>,
+        y: &[f64],
+        prior: PriorMean,
+        hyper: Hyperparameters,
+        jitter: f64,
+    ) -> Result<Self, GpError> {
+        config.validate()?;
+        let flat = flatten(x, "inputs")?;
+        Self::check_targets(x.nrows(), y)?;
+        Self::build(
+            config.clone(),
+            x.ncols(),
+            flat,
+            y.to_vec(),
+            prior,
+            hyper,
+            Jitter::Exactly(jitter),
+        )
+    }
+
+    fn check_targets(rows: usize, y: &[f64]) -> Result<(), GpError> {
+        if rows != y.len() {
+            return Err(GpError::DimensionMismatch {
+                what: "targets (one per input row)",
+                expected: rows,
+                found: y.len(),
+            });
+        }
+        check_finite(y, "targets", 0)
+    }
+
+    fn build(
+        config: GpConfig,
+        dim: usize,
+        x: Vec<f64>,
+        y: Vec<f64>,
+        prior: PriorMean,
+        hyper: Hyperparameters,
+        jitter: Jitter,
+    ) -> Result<Self, GpError> {
+        config.validate()?;
+        prior.validate(dim)?;
+        if y.len() * dim != x.len() {
+            return Err(GpError::DimensionMismatch {
+                what: "inputs (rows x dimension)",
+                expected: y.len() * dim,
+                found: x.len(),
+            });
+        }
+        check_finite(&y, "targets", 0)?;
+        let prior_at_x = prior.values(&x, y.len());
+        Self::build_with_prior_values(config, dim, x, y, prior, prior_at_x, hyper, jitter)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn build_with_prior_values(
+        config: GpConfig,
+        dim: usize,
+        x: Vec<f64>,
+        y: Vec<f64>,
+        prior: PriorMean,
+        prior_at_x: Vec<f64>,
+        hyper: Hyperparameters,
+        jitter: Jitter,
+    ) -> Result<Self, GpError> {
+        hyper.validate(config.kernel, dim)?;
+        let n = y.len();
+        let kernel = Kernel::new(&hyper, dim);
+        let (chol, jitter) = match jitter {
+            Jitter::Exactly(j) => {
+                if !(j.is_finite() && j >= 0.0) {
+                    return Err(GpError::InvalidHyperparameters(format!(
+                        "jitter must be finite and >= 0, got {j}"
+                    )));
+                }
+                factor_first_success(&kernel, &x, dim, n, config.alpha, [j])?
+            }
+            Jitter::Search => {
+                let levels = std::iter::once(0.0).chain(jitter_levels(0.0, config.max_jitter));
+                factor_first_success(&kernel, &x, dim, n, config.alpha, levels)?
+            }
+        };
+        let mut gp = Self {
+            config,
+            dim,
+            x,
+            y,
+            prior,
+            hyper,
+            jitter,
+            kernel,
+            prior_at_x,
+            chol,
+            y_mean: 0.0,
+            y_std: 1.0,
+            weights: Vec::new(),
+            lml: 0.0,
+        };
+        gp.refresh_targets();
+        Ok(gp)
+    }
+
+    /// Recompute the normalisation, the weights `K^-1 z` and the LML from the current factor.
+    fn refresh_targets(&mut self) {
+        let residuals: Vec<f64> = self
+            .y
+            .iter()
+            .zip(&self.prior_at_x)
+            .map(|(v, m)| v - m)
+            .collect();
+        let (mean, std) = normalisation(&residuals, self.config.normalize_y);
+        let z: Vec<f64> = residuals.iter().map(|r| (r - mean) / std).collect();
+        let mut w = z.clone();
+        self.chol.solve_lower(&mut w);
+        self.chol.solve_upper(&mut w);
+        let n = z.len();
+        let quad = dot(&z, &w);
+        self.lml = -0.5 * quad - self.chol.half_log_det() - 0.5 * n as f64 * LN_2PI;
+        self.y_mean = mean;
+        self.y_std = std;
+        self.weights = w;
+    }
+
+    /// Append one observation without re-optimising hyper-parameters: one new factor row
+    /// (O(n^2)), then re-normalise the targets and recompute the weights (O(n^2)). The result
+    /// is bit-identical to [`Self::restore`] on all data with the same hyper-parameters and
+    /// jitter. If the new row is not positive definite, everything is refactored with the next
+    /// larger jitter levels; on error the model is left unchanged.
+    pub fn push(&mut self, point: &[f64], y: f64) -> Result<(), GpError> {
+        if point.len() != self.dim {
+            return Err(GpError::DimensionMismatch {
+                what: "pushed point",
+                expected: self.dim,
+                found: point.len(),
+            });
+        }
+        check_finite(point, "pushed point", 0)?;
+        check_finite(&[y], "pushed target", 0)?;
+        let prior_value = self.prior.values(point, 1)[0];
+        let n = self.n_observations();
+        let mut row = Vec::with_capacity(n + 1);
+        gram_row(
+            &self.kernel,
+            &self.x,
+            self.dim,
+            n,
+            point,
+            self.kernel.diagonal(self.config.alpha, self.jitter),
+            &mut row,
+        );
+        if !self.chol.push_row(&row) {
+            let mut x = self.x.clone();
+            x.extend_from_slice(point);
+            let levels = jitter_levels(self.jitter, self.config.max_jitter);
+            let (chol, jitter) =
+                factor_first_success(&self.kernel, &x, self.dim, n + 1, self.config.alpha, levels)?;
+            self.chol = chol;
+            self.jitter = jitter;
+            self.x = x;
+        } else {
+            self.x.extend_from_slice(point);
+        }
+        self.y.push(y);
+        self.prior_at_x.push(prior_value);
+        self.refresh_targets();
+        Ok(())
+    }
+
+    /// Posterior mean and std at each row of `points`, de-normalised to `y` units. The std is
+    /// of the latent function, or includes the white noise when `include_noise` (scikit-learn's
+    /// `predict(return_std=True)`). Uses one cross-kernel matrix and a triangular solve with
+    /// many right-hand sides (GEMM-blocked for large batches). Means are bit-identical to
+    /// [`Self::predict_one`]; stds too for batches of fewer than 32 points or models with
+    /// fewer than 64 observations, and equal to rounding otherwise. Equal models (e.g. pushed
+    /// vs. rebuilt vs. restored) give bit-identical results for the same query.
+    pub fn predict(
+        &self,
+        points: &DMatrix<f64>,
+        include_noise: bool,
+    ) -> Result<(Vec<f64>, Vec<f64>), GpError> {
+        if points.nrows() == 0 {
+            return Ok((Vec::new(), Vec::new()));
+        }
+        self.check_points(points)?;
+        let flat = flatten(points, "prediction points")?;
+        let (mean, std) = self.posterior(&flat, points.nrows(), Some(include_noise));
+        Ok((mean, std.unwrap_or_default()))
+    }
+
+    /// Posterior mean only (skips the triangular solve).
+    pub fn predict_mean(&self, points: &DMatrix<f64>) -> Result<Vec<f64>, GpError> {
+        if points.nrows() == 0 {
+            return Ok(Vec::new());
+        }
+        self.check_points(points)?;
+        let flat = flatten(points, "prediction points")?;
+        Ok(self.posterior(&flat, points.nrows(), None).0)
+    }
+
+    /// Posterior `(mean, std)` at one point (same bits as the batch path).
+    pub fn predict_one(&self, point: &[f64], include_noise: bool) -> Result<(f64, f64), GpError> {
+        if point.len() != self.dim {
+            return Err(GpError::DimensionMismatch {
+                what: "prediction point",
+                expected: self.dim,
+                found: point.len(),
+            });
+        }
+        check_finite(point, "prediction point", 0)?;
+        let (mean, std) = self.posterior(point, 1, Some(include_noise));
+        Ok((mean[0], std.map_or(0.0, |s| s[0])))
+    }
+
+    fn check_points(&self, points: &DMatrix<f64>) -> Result<(), GpError> {
+        if points.ncols() != self.dim {
+            return Err(GpError::DimensionMismatch {
+                what: "prediction point columns",
+                expected: self.dim,
+                found: points.ncols(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Core posterior on validated row-major points; `std` computed when `noise` is given.
+    /// Batches of at least [`GEMM_MIN_POINTS`] points (with at least [`GEMM_MIN_TRAIN`]
+    /// observations) use the GEMM-blocked solve; smaller ones the per-point-exact block path.
+    /// Both compute the mean identically.
+    fn posterior(
+        &self,
+        points: &[f64],
+        count: usize,
+        noise: Option<bool>,
+    ) -> (Vec<f64>, Option<Vec<f64>>) {
+        if count >= GEMM_MIN_POINTS && self.n_observations() >= GEMM_MIN_TRAIN {
+            self.posterior_gemm(points, count, noise)
+        } else {
+            self.posterior_blocks(points, count, noise)
+        }
+    }
+
+    /// Mean and std from the accumulated `k*^T w` and `|L^-1 k*|^2` of one point.
+    #[inline]
+    fn finish(&self, kw: f64, prior: f64, sq: Option<(f64, bool)>) -> (f64, f64) {
+        let mean = self.y_std * kw + self.y_mean + prior;
+        let std = sq.map_or(0.0, |(sq, include_noise)| {
+            let var = (self.kernel.prior_variance(include_noise) - sq).max(0.0);
+            (var * (self.y_std * self.y_std)).sqrt()
+        });
+        (mean, std)
+    }
+
+    fn posterior_blocks(
+        &self,
+        points: &[f64],
+        count: usize,
+        noise: Option<bool>,
+    ) -> (Vec<f64>, Option<Vec<f64>>) {
+        let dim = self.dim;
+        let n = self.n_observations();
+        let prior = self.prior.values(points, count);
+        let mut mean = Vec::with_capacity(count);
+        let mut std = noise.map(|_| Vec::with_capacity(count));
+        let block = PREDICT_BLOCK.min(count.max(1));
+        let mut kstar = vec![0.0; n * block];
+        let mut acc = vec![0.0; block];
+        let mut sq = vec![0.0; block];
+        let mut start = 0;
+        while start < count {
+            let b = block.min(count - start);
+            let ks = &mut kstar[..n * b];
+            for i in 0..n {
+                let xi = self.point_unchecked(i);
+                let row = &mut ks[i * b..(i + 1) * b];
+                for (p, slot) in row.iter_mut().enumerate() {
+                    let q = start + p;
+                    *slot = self.kernel.signal(xi, &points[q * dim..(q + 1) * dim]);
+                }
+            }
+            let acc = &mut acc[..b];
+            acc.fill(0.0);
+            for (i, &w) in self.weights.iter().enumerate() {
+                for (a, &k) in acc.iter_mut().zip(&ks[i * b..(i + 1) * b]) {
+                    *a += k * w;
+                }
+            }
+            let sq = &mut sq[..b];
+            if noise.is_some() {
+                self.chol.solve_lower_many(ks, b);
+                sq.fill(0.0);
+                for i in 0..n {
+                    for (a, &v) in sq.iter_mut().zip(&ks[i * b..(i + 1) * b]) {
+                        *a += v * v;
+                    }
+                }
+            }
+            for p in 0..b {
+                let (m, s) = self.finish(acc[p], prior[start + p], noise.map(|z| (sq[p], z)));
+                mean.push(m);
+                if let Some(std) = std.as_mut() {
+                    std.push(s);
+                }
+            }
+            start += b;
+        }
+        (mean, std)
+    }
+
+    fn posterior_gemm(
+        &self,
+        points: &[f64],
+        count: usize,
+        noise: Option<bool>,
+    ) -> (Vec<f64>, Option<Vec<f64>>) {
+        let dim = self.dim;
+        let n = self.n_observations();
+        let prior = self.prior.values(points, count);
+        // Column i holds k(x_i, point_p) for every point p.
+        let mut w = DMatrix::<f64>::zeros(count, n);
+        for (i, col) in w.as_mut_slice().chunks_exact_mut(count).enumerate() {
+            let xi = self.point_unchecked(i);
+            for (p, slot) in col.iter_mut().enumerate() {
+                *slot = self.kernel.signal(xi, &points[p * dim..(p + 1) * dim]);
+            }
+        }
+        let mut acc = vec![0.0; count];
+        for (col, &wi) in w.as_slice().chunks_exact(count).zip(&self.weights) {
+            for (a, &k) in acc.iter_mut().zip(col) {
+                *a += k * wi;
+            }
+        }
+        let mut sq = vec![0.0; count];
+        if noise.is_some() {
+            self.chol.solve_lower_rows_blocked(&mut w);
+            for col in w.as_slice().chunks_exact(count) {
+                for (s, &v) in sq.iter_mut().zip(col) {
+                    *s += v * v;
+                }
+            }
+        }
+        let mut mean = Vec::with_capacity(count);
+        let mut std = noise.map(|_| Vec::with_capacity(count));
+        for p in 0..count {
+            let (m, s) = self.finish(acc[p], prior[p], noise.map(|z| (sq[p], z)));
+            mean.push(m);
+            if let Some(std) = std.as_mut() {
+                std.push(s);
+            }
+        }
+        (mean, std)
+    }
+
+    #[inline]
+    fn point_unchecked(&self, i: usize) -> &[f64] {
+        &self.x[i * self.dim..(i + 1) * self.dim]
+    }
+
+    /// Log marginal likelihood of the current data under the current hyper-parameters, in
+    /// normalised-`y` units (scikit-learn's `log_marginal_likelihood_value_`); 0 with no data.
+    pub fn log_marginal_likelihood(&self) -> f64 {
+        self.lml
+    }
+
+    /// Gradient of the LML with respect to `theta = [ln c, ln l.., ln s2]` at the current
+    /// hyper-parameters (without jitter; all zeros if the plain matrix is not positive
+    /// definite). O(n^3); a diagnostic (near zero at an interior optimum), not used by `push`.
+    pub fn log_marginal_likelihood_gradient(&self) -> Vec<f64> {
+        let residuals: Vec<f64> = self
+            .y
+            .iter()
+            .zip(&self.prior_at_x)
+            .map(|(v, m)| v - m)
+            .collect();
+        let z: Vec<f64> = residuals
+            .iter()
+            .map(|r| (r - self.y_mean) / self.y_std)
+            .collect();
+        let data = LmlData {
+            x: &self.x,
+            y: &z,
+            dim: self.dim,
+            kind: self.config.kernel,
+            alpha: self.config.alpha,
+        };
+        let theta = self.hyper.to_theta();
+        let mut grad = vec![0.0; theta.len()];
+        let mut ws = LmlWorkspace::new();
+        log_marginal_likelihood(&data, &theta, &mut ws, Some(&mut grad));
+        grad
+    }
+
+    /// Current hyper-parameters.
+    pub fn hyperparameters(&self) -> &Hyperparameters {
+        &self.hyper
+    }
+
+    /// Configuration the model was built with.
+    pub fn config(&self) -> &GpConfig {
+        &self.config
+    }
+
+    /// Extra diagonal jitter the factorisation needed (0 in the normal case).
+    pub fn jitter(&self) -> f64 {
+        self.jitter
+    }
+
+    /// Number of observations.
+    pub fn n_observations(&self) -> usize {
+        self.y.len()
+    }
+
+    /// Input dimension `d`.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Input `i`, if it exists.
+    pub fn point(&self, i: usize) -> Option<&[f64]> {
+        (i < self.n_observations()).then(|| self.point_unchecked(i))
+    }
+
+    /// Copy of the inputs, one row per observation.
+    pub fn x_train(&self) -> DMatrix<f64> {
+        DMatrix::from_row_slice(self.n_observations(), self.dim, &self.x)
+    }
+
+    /// Raw targets.
+    pub fn y_train(&self) -> &[f64] {
+        &self.y
+    }
+
+    /// Prior mean.
+    pub fn prior_mean(&self) -> &PriorMean {
+        &self.prior
+    }
+
+    /// `(mean, std)` of the residuals used to normalise the targets (`(0, 1)` when off).
+    pub fn target_normalisation(&self) -> (f64, f64) {
+        (self.y_mean, self.y_std)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gp::KernelKind;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn synthetic(n: usize, dim: usize, seed: u64) -> (DMatrix<f64>, Vec<f64>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let x = DMatrix::from_fn(n, dim, |_, _| rng.random::<f64>());
+        let y = (0..n)
+            .map(|i| {
+                let r = x.row(i);
+                (4.0 * r[0]).sin() + r.iter().sum::<f64>() + 0.05 * (rng.random::<f64>() - 0.5)
+            })
+            .collect();
+        (x, y)
+    }
+
+    fn hyper(dim: usize) -> Hyperparameters {
+        Hyperparameters {
+            signal_variance: 1.3,
+            length_scales: (0..dim).map(|k| 0.3 + 0.2 * k as f64).collect(),
+            noise_variance: 1e-2,
+        }
+    }
+
+    fn grid(m: usize, dim: usize, seed: u64) -> DMatrix<f64> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        DMatrix::from_fn(m, dim, |_, _| rng.random::<f64>() * 1.2 - 0.1)
+    }
+
+    #[test]
+    fn closed_form_single_observation() {
+        let config = GpConfig {
+            normalize_y: false,
+            kernel: KernelKind::Isotropic,
+            ..GpConfig::default()
+        };
+        let h = Hyperparameters {
+            signal_variance: 2.0,
+            length_scales: vec![0.5],
+            noise_variance: 0.1,
+        };
+        let x = DMatrix::from_row_slice(1, 1, &[0.0]);
+        let gp =
+            GaussianProcess::with_hyperparameters(&config, &x, &[3.0], PriorMean::Zero, h).unwrap();
+        let kxx = 2.0 + 0.1 + 1e-10;
+        let ks = 2.0 * (-0.5f64 * (0.25 / 0.5f64).powi(2)).exp();
+        let (m, s) = gp.predict_one(&[0.25], false).unwrap();
+        assert!((m - ks * 3.0 / kxx).abs() < 1e-14);
+        assert!((s - (2.0 - ks * ks / kxx).sqrt()).abs() < 1e-14);
+        let (_, s_noise) = gp.predict_one(&[0.25], true).unwrap();
+        assert!((s_noise - (2.1 - ks * ks / kxx).sqrt()).abs() < 1e-14);
+        let lml = -0.5 * 9.0 / kxx - 0.5 * kxx.ln() - 0.5 * LN_2PI;
+        assert!((gp.log_marginal_likelihood() - lml).abs() < 1e-14);
+    }
+
+    #[test]
+    fn posterior_variance_between_zero_and_prior() {
+        let (x, y) = synthetic(40, 3, 1);
+        let config = GpConfig::default();
+        let gp = GaussianProcess::with_hyperparameters(&config, &x, &y, PriorMean::Zero, hyper(3))
+            .unwrap();
+        let (_, y_std) = gp.target_normalisation();
+        let mut pts = grid(50, 3, 2);
+        // Include the training inputs themselves.
+        pts = pts.insert_rows(0, 40, 0.0);
+        for i in 0..40 {
+            pts.set_row(i, &x.row(i));
+        }
+        for include_noise in [false, true] {
+            let (_, s) = gp.predict(&pts, include_noise).unwrap();
+            let prior_sd = (1.3f64 + if include_noise { 1e-2 } else { 0.0 }).sqrt() * y_std;
+            for &si in &s {
+                assert!(si >= 0.0 && si <= prior_sd + 1e-12, "{si} vs {prior_sd}");
+            }
+        }
+        let (_, latent) = gp.predict(&pts, false).unwrap();
+        let (_, noisy) = gp.predict(&pts, true).unwrap();
+        assert!(latent.iter().zip(&noisy).all(|(l, n)| l <= n));
+    }
+
+    #[test]
+    fn batch_prediction_equals_single_points_bitwise() {
+        let (x, y) = synthetic(30, 3, 3);
+        let gp = GaussianProcess::with_hyperparameters(
+            &GpConfig::default(),
+            &x,
+            &y,
+            PriorMean::Constant(0.5),
+            hyper(3),
+        )
+        .unwrap();
+        let pts = grid(150, 3, 4); // spans several blocks
+        let (m, s) = gp.predict(&pts, true).unwrap();
+        let means = gp.predict_mean(&pts).unwrap();
+        assert_eq!(m, means);
+        for i in 0..pts.nrows() {
+            let p: Vec<f64> = pts.row(i).iter().copied().collect();
+            assert_eq!(gp.predict_one(&p, true).unwrap(), (m[i], s[i]));
+        }
+    }
+
+    #[test]
+    fn large_batches_agree_with_single_points() {
+        let (x, y) = synthetic(150, 3, 13);
+        let gp = GaussianProcess::with_hyperparameters(
+            &GpConfig::default(),
+            &x,
+            &y,
+            PriorMean::Zero,
+            hyper(3),
+        )
+        .unwrap();
+        let pts = grid(200, 3, 14);
+        for include_noise in [false, true] {
+            let (m, s) = gp.predict(&pts, include_noise).unwrap();
+            for i in 0..pts.nrows() {
+                let p: Vec<f64> = pts.row(i).iter().copied().collect();
+                let (m1, s1) = gp.predict_one(&p, include_noise).unwrap();
+                assert_eq!(m[i], m1);
+                assert!((s[i] - s1).abs() <= 1e-9 * s1.max(1e-3), "{} vs {s1}", s[i]);
+            }
+        }
+        // Equal models, same query: same bits, also on the GEMM path.
+        let again = gp.clone();
+        assert_eq!(again.predict(&pts, true), gp.predict(&pts, true));
+    }
+
+    #[test]
+    fn push_equals_rebuild_bitwise() {
+        let (x, y) = synthetic(25, 3, 5);
+        let config = GpConfig::default();
+        let inner = GaussianProcess::with_hyperparameters(
+            &config,
+            &x.rows(0, 10).into_owned(),
+            &y[..10],
+            PriorMean::Zero,
+            hyper(3),
+        )
+        .unwrap();
+        let pts = grid(20, 3, 6);
+        for prior in [
+            PriorMean::Zero,
+            PriorMean::Constant(-1.5),
+            PriorMean::Gp(Box::new(inner)),
+        ] {
+            // Start from zero observations and push everything.
+            let empty = DMatrix::zeros(0, 3);
+            let mut gp = GaussianProcess::with_hyperparameters(
+                &config,
+                &empty,
+                &[],
+                prior.clone(),
+                hyper(3),
+            )
+            .unwrap();
+            for i in 0..25 {
+                let p: Vec<f64> = x.row(i).iter().copied().collect();
+                gp.push(&p, y[i]).unwrap();
+                let rebuilt = GaussianProcess::with_hyperparameters(
+                    &config,
+                    &x.rows(0, i + 1).into_owned(),
+                    &y[..=i],
+                    prior.clone(),
+                    hyper(3),
+                )
+                .unwrap();
+                assert_eq!(gp.predict(&pts, true), rebuilt.predict(&pts, true));
+                assert_eq!(gp.predict(&pts, false), rebuilt.predict(&pts, false));
+                assert_eq!(
+                    gp.log_marginal_likelihood(),
+                    rebuilt.log_marginal_likelihood()
+                );
+                assert_eq!(gp, rebuilt);
+            }
+        }
+    }
+
+    #[test]
+    fn serde_round_trip_is_bit_identical() {
+        let (x, y) = synthetic(20, 2, 7);
+        let config = GpConfig::default();
+        let inner = GaussianProcess::with_hyperparameters(
+            &config,
+            &x.rows(0, 5).into_owned(),
+            &y[..5],
+            PriorMean::Constant(0.25),
+            hyper(2),
+        )
+        .unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let gp = GaussianProcess::fit(
+            &config,
+            &x,
+            &y,
+            PriorMean::Gp(Box::new(inner)),
+            None,
+            &mut rng,
+        )
+        .unwrap();
+        let json = serde_json::to_string(&gp).unwrap();
+        assert!(!json.contains("chol") && !json.contains("weights"));
+        let back: GaussianProcess = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, gp);
+        let pts = grid(30, 2, 8);
+        assert_eq!(back.predict(&pts, true), gp.predict(&pts, true));
+        // And through restore() from the parts.
+        let restored = GaussianProcess::restore(
+            gp.config(),
+            &gp.x_train(),
+            gp.y_train(),
+            gp.prior_mean().clone(),
+            gp.hyperparameters().clone(),
+            gp.jitter(),
+        )
+        .unwrap();
+        assert_eq!(restored, gp);
+    }
+
+    #[test]
+    fn deserialisation_validates() {
+        let bad = r#"{"config":{},"dim":2,"x":[[0.0]],"y":[1.0],"prior":"Zero",
+            "hyperparameters":{"signal_variance":1.0,"length_scales":[1.0,1.0],
+            "noise_variance":0.01},"jitter":0.0}"#;
+        let err = serde_json::from_str::<GaussianProcess>(bad).unwrap_err();
+        assert!(err.to_string().contains("dimension mismatch"), "{err}");
+    }
+
+    #[test]
+    fn jitter_fallback_is_recorded_and_restored() {
+        // Duplicate inputs and (almost) no noise or alpha: K is singular without jitter.
+        let config = GpConfig {
+            alpha: 0.0,
+            normalize_y: false,
+            ..GpConfig::default()
+        };
+        let h = Hyperparameters {
+            signal_variance: 1.0,
+            length_scales: vec![0.5],
+            noise_variance: 1e-300,
+        };
+        let x = DMatrix::from_row_slice(3, 1, &[0.1, 0.1, 0.1]);
+        let gp = GaussianProcess::with_hyperparameters(
+            &config,
+            &x,
+            &[1.0, 1.1, 0.9],
+            PriorMean::Zero,
+            h.clone(),
+        )
+        .unwrap();
+        assert!(gp.jitter() > 0.0);
+        let (m, s) = gp.predict_one(&[0.1], false).unwrap();
+        assert!(m.is_finite() && s.is_finite());
+        let back: GaussianProcess =
+            serde_json::from_str(&serde_json::to_string(&gp).unwrap()).unwrap();
+        assert_eq!(back, gp);
+        assert_eq!(back.jitter(), gp.jitter());
+
+        // Pushing another duplicate into a jitter-free model triggers a refactor.
+        let one = GaussianProcess::with_hyperparameters(
+            &config,
+            &DMatrix::from_row_slice(1, 1, &[0.1]),
+            &[1.0],
+            PriorMean::Zero,
+            h.clone(),
+        )
+        .unwrap();
+        assert_eq!(one.jitter(), 0.0);
+        let mut pushed = one.clone();
+        pushed.push(&[0.1], 1.1).unwrap();
+        assert!(pushed.jitter() > 0.0);
+        let rebuilt = GaussianProcess::with_hyperparameters(
+            &config,
+            &DMatrix::from_row_slice(2, 1, &[0.1, 0.1]),
+            &[1.0, 1.1],
+            PriorMean::Zero,
+            h.clone(),
+        )
+        .unwrap();
+        assert_eq!(pushed, rebuilt);
+
+        // No jitter allowed: typed error, and a failed push leaves the model unchanged.
+        let strict = GpConfig {
+            max_jitter: 0.0,
+            ..config
+        };
+        let err = GaussianProcess::with_hyperparameters(
+            &strict,
+            &x,
+            &[1.0, 1.1, 0.9],
+            PriorMean::Zero,
+            h.clone(),
+        )
+        .unwrap_err();
+        assert!(matches!(err, GpError::NotPositiveDefinite { n: 3, .. }));
+        let mut strict_one = GaussianProcess::with_hyperparameters(
+            &strict,
+            &DMatrix::from_row_slice(1, 1, &[0.1]),
+            &[1.0],
+            PriorMean::Zero,
+            h,
+        )
+        .unwrap();
+        let before = strict_one.clone();
+        assert!(strict_one.push(&[0.1], 2.0).is_err());
+        assert_eq!(strict_one, before);
+    }
+
+    #[test]
+    fn zero_observations_return_the_prior() {
+        let config = GpConfig::default();
+        let empty = DMatrix::zeros(0, 3);
+        let gp = GaussianProcess::with_hyperparameters(
+            &config,
+            &empty,
+            &[],
+            PriorMean::Constant(2.5),
+            hyper(3),
+        )
+        .unwrap();
+        assert_eq!(gp.n_observations(), 0);
+        assert_eq!(gp.log_marginal_likelihood(), 0.0);
+        let (m, s) = gp.predict(&grid(5, 3, 1), false).unwrap();
+        assert!(m.iter().all(|&v| v == 2.5));
+        assert!(s.iter().all(|&v| v == 1.3f64.sqrt()));
+        let (_, s) = gp.predict_one(&[0.2, 0.2, 0.2], true).unwrap();
+        assert_eq!(s, (1.3f64 + 1e-2).sqrt());
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        assert!(matches!(
+            GaussianProcess::fit(&config, &empty, &[], PriorMean::Zero, None, &mut rng),
+            Err(GpError::EmptyData { .. })
+        ));
+    }
+
+    #[test]
+    fn constant_targets_use_unit_std() {
+        let x = DMatrix::from_row_slice(3, 1, &[0.0, 0.5, 1.0]);
+        let gp = GaussianProcess::with_hyperparameters(
+            &GpConfig::default(),
+            &x,
+            &[4.0, 4.0, 4.0],
+            PriorMean::Zero,
+            hyper(1),
+        )
+        .unwrap();
+        assert_eq!(gp.target_normalisation(), (4.0, 1.0));
+        let (m, _) = gp.predict_one(&[0.3], false).unwrap();
+        assert_eq!(m, 4.0);
+    }
+
+    #[test]
+    fn bad_inputs_are_typed_errors() {
+        let config = GpConfig::default();
+        let x = DMatrix::from_row_slice(2, 2, &[0.0, 0.1, 0.2, 0.3]);
+        let e =
+            GaussianProcess::with_hyperparameters(&config, &x, &[1.0], PriorMean::Zero, hyper(2));
+        assert!(matches!(e, Err(GpError::DimensionMismatch { .. })));
+        let e = GaussianProcess::with_hyperparameters(
+            &config,
+            &x,
+            &[1.0, f64::NAN],
+            PriorMean::Zero,
+            hyper(2),
+        );
+        assert!(matches!(e, Err(GpError::NonFinite { index: 1, .. })));
+        let xin = DMatrix::from_row_slice(2, 2, &[0.0, 0.1, f64::INFINITY, 0.3]);
+        let e = GaussianProcess::with_hyperparameters(
+            &config,
+            &xin,
+            &[1.0, 2.0],
+            PriorMean::Zero,
+            hyper(2),
+        );
+        assert!(matches!(e, Err(GpError::NonFinite { index: 2, .. })));
+        let e = GaussianProcess::with_hyperparameters(
+            &config,
+            &x,
+            &[1.0, 2.0],
+            PriorMean::Zero,
+            hyper(3),
+        );
+        assert!(matches!(e, Err(GpError::DimensionMismatch { .. })));
+        let mut gp = GaussianProcess::with_hyperparameters(
+            &config,
+            &x,
+            &[1.0, 2.0],
+            PriorMean::Zero,
+            hyper(2),
+        )
+        .unwrap();
+        assert!(gp.push(&[0.1], 1.0).is_err());
+        assert!(gp.push(&[0.1, f64::NAN], 1.0).is_err());
+        assert!(gp.push(&[0.1, 0.2], f64::INFINITY).is_err());
+        assert_eq!(gp.n_observations(), 2);
+        assert!(gp.predict(&DMatrix::zeros(3, 3), false).is_err());
+        assert!(gp.predict_one(&[f64::NAN, 0.0], false).is_err());
+        assert!(
+            gp.predict(&DMatrix::zeros(0, 7), false)
+                .unwrap()
+                .0
+                .is_empty()
+        );
+        let wrong_prior = PriorMean::Gp(Box::new(gp.clone()));
+        let e = GaussianProcess::with_hyperparameters(
+            &config,
+            &DMatrix::zeros(0, 3),
+            &[],
+            wrong_prior,
+            hyper(3),
+        );
+        assert!(matches!(e, Err(GpError::DimensionMismatch { .. })));
+        let e = GaussianProcess::with_hyperparameters(
+            &config,
+            &x,
+            &[1.0, 2.0],
+            PriorMean::Constant(f64::NAN),
+            hyper(2),
+        );
+        assert!(matches!(e, Err(GpError::NonFinite { .. })));
+    }
+
+    #[test]
+    fn fit_improves_lml_and_is_deterministic() {
+        let (x, y) = synthetic(40, 3, 9);
+        let config = GpConfig {
+            restarts: 2,
+            ..GpConfig::default()
+        };
+        let start = GaussianProcess::with_hyperparameters(
+            &config,
+            &x,
+            &y,
+            PriorMean::Zero,
+            config.initial_hyperparameters(3),
+        )
+        .unwrap();
+        let fit = |seed| {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            GaussianProcess::fit(&config, &x, &y, PriorMean::Zero, None, &mut rng).unwrap()
+        };
+        let a = fit(3);
+        assert!(a.log_marginal_likelihood() > start.log_marginal_likelihood());
+        assert_eq!(a, fit(3));
+        let single = {
+            let mut rng = ChaCha8Rng::seed_from_u64(3);
+            GaussianProcess::fit(
+                &GpConfig {
+                    restarts: 0,
+                    ..config.clone()
+                },
+                &x,
+                &y,
+                PriorMean::Zero,
+                None,
+                &mut rng,
+            )
+            .unwrap()
+        };
+        assert!(a.log_marginal_likelihood() >= single.log_marginal_likelihood() - 1e-9);
+        // Hyper-parameters stay in the box.
+        let h = a.hyperparameters();
+        assert!(
+            h.noise_variance >= 1e-4 * (1.0 - 1e-12) && h.noise_variance <= 1e-1 * (1.0 + 1e-12)
+        );
+        // Warm start from the optimum stays there.
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let warm = GaussianProcess::fit(
+            &GpConfig {
+                restarts: 0,
+                ..config.clone()
+            },
+            &x,
+            &y,
+            PriorMean::Zero,
+            Some(h),
+            &mut rng,
+        )
+        .unwrap();
+        assert!((warm.log_marginal_likelihood() - a.log_marginal_likelihood()).abs() < 1e-6);
+        // At the optimum the projected gradient is small (free variables near zero).
+        let g = a.log_marginal_likelihood_gradient();
+        let theta = h.to_theta();
+        let (lo, hi) = config.theta_bounds(3);
+        for p in 0..theta.len() {
+            let at_bound = (theta[p] - lo[p]).abs() < 1e-6 || (theta[p] - hi[p]).abs() < 1e-6;
+            if !at_bound {
+                assert!(g[p].abs() < 1e-3, "free gradient {p}: {}", g[p]);
+            }
+        }
+    }
+
+    #[test]
+    fn gp_prior_models_residuals() {
+        // Demonstrations define the prior; the outer GP only sees a constant offset.
+        let (x, y) = synthetic(30, 2, 10);
+        let config = GpConfig::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let demo = GaussianProcess::fit(&config, &x, &y, PriorMean::Zero, None, &mut rng).unwrap();
+        let demo_mean = demo.predict_mean(&x).unwrap();
+        let shifted: Vec<f64> = demo_mean.iter().map(|m| m + 3.0).collect();
+        let outer = GaussianProcess::with_hyperparameters(
+            &config,
+            &x,
+            &shifted,
+            PriorMean::Gp(Box::new(demo.clone())),
+            hyper(2),
+        )
+        .unwrap();
+        let pts = grid(10, 2, 11);
+        let expected = demo.predict_mean(&pts).unwrap();
+        let (m, _) = outer.predict(&pts, false).unwrap();
+        for (a, b) in m.iter().zip(&expected) {
+            assert!((a - (b + 3.0)).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn isotropic_kernel_fits() {
+        let (x, y) = synthetic(30, 3, 12);
+        let config = GpConfig {
+            kernel: KernelKind::Isotropic,
+            ..GpConfig::default()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let gp = GaussianProcess::fit(&config, &x, &y, PriorMean::Zero, None, &mut rng).unwrap();
+        assert_eq!(gp.hyperparameters().length_scales.len(), 1);
+        assert_eq!(gp.x_train(), x);
+        assert_eq!(gp.point(1).unwrap(), &[x[(1, 0)], x[(1, 1)], x[(1, 2)]]);
+        assert!(gp.point(30).is_none());
+    }
+}

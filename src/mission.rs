@@ -1,0 +1,260 @@
+//! The ask/tell engine of one mission: team, tasks, trait-reward maps, history and strategy.
+//!
+//! Pure and deterministic: the randomness of the `k`-th proposal comes from a ChaCha stream
+//! derived from the mission's seed and `k`, and that of the `n`-th model update from the seed
+//! and `n`, so the whole state is the serialisable [`Mission`] value and a restored mission
+//! continues exactly as the original would have. It accepts observations of allocations it did
+//! not propose. It performs no I/O.
+
+use nalgebra::DMatrix;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::domain::{Allocation, DomainError, Name, Team, unique_names};
+use crate::gp::GpError;
+use crate::model::TraitRewardMaps;
+use crate::strategy::{
+    Context, Observation, Proposal, Strategy, StrategyError, StrategySpec, StrategyState,
+};
+
+/// Stream offsets: proposals use streams `0..`, model updates `2^40..`.
+const UPDATE_STREAM: u64 = 1 << 40;
+
+#[derive(Debug, Error)]
+pub enum MissionError {
+    #[error("{0}")]
+    Domain(#[from] DomainError),
+    #[error("{field}: {reason}")]
+    Invalid { field: String, reason: String },
+    #[error("strategy: {0}")]
+    Strategy(#[from] StrategyError),
+    #[error("model: {0}")]
+    Model(#[from] GpError),
+}
+
+/// The fixed configuration of a mission.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MissionConfig {
+    pub tasks: Vec<Name>,
+    /// Planned number of trials (drives the strategies' schedules).
+    pub horizon: usize,
+    pub seed: u64,
+    pub strategy: StrategySpec,
+}
+
+/// A proposal with the model's prediction for each task.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Suggestion {
+    pub proposal: Proposal,
+    /// Raw trait aggregate per task.
+    pub aggregate: Vec<Vec<f64>>,
+    /// Predicted reward per task: (mean, standard deviation).
+    pub predicted: Vec<(f64, f64)>,
+}
+
+/// One mission's whole state.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Mission {
+    config: MissionConfig,
+    team: Team,
+    team_version: u32,
+    maps: TraitRewardMaps,
+    history: Vec<Observation>,
+    strategy: StrategyState,
+    proposals: u64,
+    updates: u64,
+}
+
+impl Mission {
+    pub fn new<S: AsRef<str>>(
+        tasks: &[S],
+        team: Team,
+        horizon: usize,
+        seed: u64,
+        strategy: StrategySpec,
+    ) -> Result<Self, MissionError> {
+        let tasks = unique_names(tasks, "tasks")?;
+        if horizon == 0 {
+            return Err(MissionError::Invalid {
+                field: "horizon".into(),
+                reason: "must be at least 1".into(),
+            });
+        }
+        let state = strategy.build();
+        let maps = TraitRewardMaps::new(state.map_config(), tasks.len(), team.active_traits().len())?;
+        Ok(Mission {
+            config: MissionConfig {
+                tasks,
+                horizon,
+                seed,
+                strategy,
+            },
+            team,
+            team_version: 0,
+            maps,
+            history: Vec::new(),
+            strategy: state,
+            proposals: 0,
+            updates: 0,
+        })
+    }
+
+    pub fn config(&self) -> &MissionConfig {
+        &self.config
+    }
+    pub fn team(&self) -> &Team {
+        &self.team
+    }
+    pub fn team_version(&self) -> u32 {
+        self.team_version
+    }
+    pub fn history(&self) -> &[Observation] {
+        &self.history
+    }
+    pub fn maps(&self) -> &TraitRewardMaps {
+        &self.maps
+    }
+    pub fn strategy(&self) -> &StrategyState {
+        &self.strategy
+    }
+    pub fn n_tasks(&self) -> usize {
+        self.config.tasks.len()
+    }
+
+    fn rng(&self, stream: u64) -> ChaCha8Rng {
+        let mut rng = ChaCha8Rng::seed_from_u64(self.config.seed);
+        rng.set_stream(stream);
+        rng
+    }
+
+    /// The next coalition using all robots.
+    pub fn ask(&mut self) -> Result<Suggestion, MissionError> {
+        let counts = self.team.counts();
+        self.ask_within(&counts)
+    }
+
+    /// The next coalition using at most `available` robots per species (the others are
+    /// reserved by pending trials).
+    pub fn ask_within(&mut self, available: &[u32]) -> Result<Suggestion, MissionError> {
+        if available.len() != self.team.n_species()
+            || available.iter().zip(self.team.counts()).any(|(a, n)| *a > n)
+        {
+            return Err(MissionError::Invalid {
+                field: "available".into(),
+                reason: "must give, per species, at most the team's count".into(),
+            });
+        }
+        let mut rng = self.rng(self.proposals);
+        let ctx = Context {
+            team: &self.team,
+            available,
+            n_tasks: self.config.tasks.len(),
+            horizon: self.config.horizon,
+            maps: &self.maps,
+            history: &self.history,
+        };
+        let proposal = self.strategy.propose(&ctx, &mut rng)?;
+        debug_assert!(proposal.allocation.fits(available));
+        self.proposals += 1;
+        let aggregate = rows_of(&proposal.allocation.aggregate(&self.team));
+        let predicted = self.predict_allocation(&proposal.allocation)?;
+        Ok(Suggestion {
+            proposal,
+            aggregate,
+            predicted,
+        })
+    }
+
+    /// Predicted (mean, std) per task for an allocation of the current team.
+    pub fn predict_allocation(&self, allocation: &Allocation) -> Result<Vec<(f64, f64)>, MissionError> {
+        let x = allocation.normalised_aggregate(&self.team);
+        (0..self.n_tasks())
+            .map(|m| {
+                let point = DMatrix::from_fn(1, x.ncols(), |_, j| x[(m, j)]);
+                let (mu, sd) = self.maps.predict(m, &point)?;
+                Ok((mu[0], sd[0]))
+            })
+            .collect()
+    }
+
+    /// Records the observed per-task rewards of an allocation (proposed or not).
+    pub fn tell(&mut self, rows: Vec<Vec<u32>>, rewards: &[f64]) -> Result<&Observation, MissionError> {
+        let allocation = Allocation::new(rows, &self.team, self.n_tasks())?;
+        if rewards.len() != self.n_tasks() {
+            return Err(DomainError::DimensionMismatch {
+                field: "rewards".into(),
+                expected: self.n_tasks(),
+                found: rewards.len(),
+            }
+            .into());
+        }
+        if let Some(m) = rewards.iter().position(|r| !r.is_finite()) {
+            return Err(MissionError::Invalid {
+                field: format!("rewards[{m}]"),
+                reason: "must be a finite number".into(),
+            });
+        }
+        let aggregate = allocation.aggregate(&self.team);
+        let inputs = allocation.normalised_aggregate(&self.team);
+        let mut rng = self.rng(UPDATE_STREAM + self.updates);
+        // Update the model on a copy so that a failure leaves the mission unchanged.
+        let mut maps = self.maps.clone();
+        maps.add(&inputs, rewards, &mut rng)?;
+        self.maps = maps;
+        self.updates += 1;
+        self.history.push(Observation {
+            allocation,
+            aggregate: rows_of(&aggregate),
+            rewards: rewards.to_vec(),
+            team_version: self.team_version,
+        });
+        let ctx = Context {
+            team: &self.team,
+            available: &self.team.counts(),
+            n_tasks: self.config.tasks.len(),
+            horizon: self.config.horizon,
+            maps: &self.maps,
+            history: &self.history,
+        };
+        let last = self.history.last().expect("just pushed").clone();
+        self.strategy.observe(&ctx, &last);
+        Ok(self.history.last().expect("just pushed"))
+    }
+
+    /// Replaces the team (other counts, species added or removed). The maps carry over: every
+    /// past observation is re-expressed in the new team's normalised coordinates and the maps
+    /// are refit; strategy state tied to the old team is reset.
+    pub fn set_team(&mut self, team: Team) -> Result<(), MissionError> {
+        if team.traits() != self.team.traits() {
+            return Err(MissionError::Invalid {
+                field: "traits".into(),
+                reason: "a new team must have the mission's traits, in the same order".into(),
+            });
+        }
+        let active = team.active_traits();
+        let totals = team.totals();
+        let data: Vec<(DMatrix<f64>, Vec<f64>)> = (0..self.n_tasks())
+            .map(|m| {
+                let x = DMatrix::from_fn(self.history.len(), active.len(), |i, k| {
+                    self.history[i].aggregate[m][active[k]] / totals[active[k]]
+                });
+                let y = self.history.iter().map(|o| o.rewards[m]).collect();
+                (x, y)
+            })
+            .collect();
+        let mut rng = self.rng(UPDATE_STREAM + self.updates);
+        let maps = TraitRewardMaps::rebuild(self.maps.config().clone(), active.len(), &data, &mut rng)?;
+        self.updates += 1;
+        self.maps = maps;
+        self.team = team;
+        self.team_version += 1;
+        self.strategy.team_changed();
+        Ok(())
+    }
+}
+
+fn rows_of(m: &DMatrix<f64>) -> Vec<Vec<f64>> {
+    (0..m.nrows()).map(|i| m.row(i).iter().copied().collect()).collect()
+}

@@ -1,0 +1,96 @@
+//! Pieces the strategies share: the reference code's `beta` schedule and zooming radius, and
+//! the projection of a normalised target onto the team's allocations through the solver.
+
+use nalgebra::DMatrix;
+use std::f64::consts::PI;
+
+use super::{Context, StrategyError};
+use crate::domain::Allocation;
+use crate::solver::{CoalitionProblem, CoverPolicy, SolveOptions, SolverError, solve};
+
+/// Node budget of one projection: deterministic (no wall-clock limit), generous enough to prove
+/// optimality on every team the strategies are run on.
+pub const PROJECTION_NODE_LIMIT: u64 = 2_000_000;
+
+/// The reference code's exploration weight at loop iteration `i` of a `horizon`-trial run:
+///
+/// `beta_i = [0.08 ln(2 pi^2 (T-i)^2 / (3 delta)) + 2 d ln(d (T-i)^2 sqrt(ln(4 d / delta)))] / (2 s_i^2)`,
+/// `s_i = 5 + 5 i / (T - i)`. Past the horizon `i` is held at `T - 1` (the formula is undefined
+/// at `i = T`).
+pub fn beta_schedule(i: usize, horizon: usize, delta: f64, d: f64) -> f64 {
+    let t = horizon.max(1) as f64;
+    let i = (i as f64).min(t - 1.0);
+    let left = t - i;
+    let s = 5.0 + 5.0 * i / left;
+    let a = 0.08 * (2.0 * PI * PI * left * left / (3.0 * delta)).ln();
+    let b = 2.0 * d * (d * left * left * (4.0 * d / delta).ln().sqrt()).ln();
+    (a + b) / (2.0 * s * s)
+}
+
+/// The reference code's confidence radius after `pulls` pulls:
+/// `initial` when never pulled, else `sqrt(2 log10(T) * scale / (pulls + 1))`.
+pub fn zooming_radius(pulls: u32, horizon: usize, initial: f64, scale: f64) -> f64 {
+    if pulls == 0 {
+        initial
+    } else {
+        (2.0 * (horizon.max(2) as f64).log10() * scale / (f64::from(pulls) + 1.0)).sqrt()
+    }
+}
+
+/// Projects a normalised target (tasks x active traits) onto an allocation of the robots in
+/// `ctx.available`. Returns `None` only under [`CoverPolicy::Require`] when no allocation covers
+/// the target.
+pub fn project(
+    ctx: &Context,
+    target: &DMatrix<f64>,
+    cover: CoverPolicy,
+) -> Result<Option<Allocation>, StrategyError> {
+    let totals = ctx.team.active_totals();
+    let raw = DMatrix::from_fn(target.nrows(), target.ncols(), |m, k| target[(m, k)] * totals[k]);
+    let problem = CoalitionProblem::new(ctx.team.active_q(), ctx.available.to_vec(), totals, raw)?;
+    let options = SolveOptions {
+        cover,
+        time_limit: None,
+        node_limit: Some(PROJECTION_NODE_LIMIT),
+    };
+    match solve(&problem, &options) {
+        Ok(solution) => Ok(Some(Allocation::from_rows_unchecked(solution.allocation))),
+        Err(SolverError::NotCoverable) if matches!(cover, CoverPolicy::Require) => Ok(None),
+        Err(SolverError::NoIncumbent) if matches!(cover, CoverPolicy::Require) => Ok(None),
+        Err(err) => Err(err.into()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn beta_matches_the_reference_values() {
+        // Values of the reference schedule (T = 400, delta = 0.8, d = 5).
+        let cases = [
+            (0, 2.8579),
+            (50, 2.1469),
+            (100, 1.5423),
+            (200, 0.6446),
+            (300, 0.1437),
+            (350, 0.0316),
+        ];
+        for (i, want) in cases {
+            let got = beta_schedule(i, 400, 0.8, 5.0);
+            assert!((got - want).abs() < 5e-4, "beta_{i} = {got}, want {want}");
+        }
+        assert!((beta_schedule(399, 400, 0.8, 5.0) - 2.8e-6).abs() < 1e-6);
+        assert_eq!(beta_schedule(400, 400, 0.8, 5.0), beta_schedule(399, 400, 0.8, 5.0));
+    }
+
+    #[test]
+    fn radius_matches_the_reference_values() {
+        let r = |n| zooming_radius(n, 400, 0.25, 0.01);
+        assert_eq!(r(0), 0.25);
+        for (n, want) in [(1, 0.161309), (2, 0.131708), (5, 0.093132), (20, 0.049781), (41, 0.035201), (42, 0.034789)] {
+            assert!((r(n) - want).abs() < 1e-6, "r({n}) = {}", r(n));
+        }
+        assert!(r(41) > 0.035 && r(42) <= 0.035, "the stop rule fires at 42 pulls");
+    }
+}

@@ -1,0 +1,192 @@
+//! Strategies: how the next coalition is chosen. The mission engine drives them.
+//!
+//! A strategy reads the mission's [`Context`] (team, robots available, per-task trait-reward
+//! maps, history) and proposes an allocation; it may keep its own state (CMTAB's zooming balls)
+//! and learn from each observation. Strategies are pure and deterministic given the RNG they are
+//! handed; all their state is serialisable. They call the coalition solver, never storage.
+
+mod baselines;
+pub mod cmtab;
+mod common;
+
+use nalgebra::DMatrix;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+pub use baselines::{Fd, FdOptions, Ia, IaOptions, RandomAllocation, Us, UsOptions};
+pub use cmtab::{Cmtab, CmtabOptions, Projection, RescaleOver};
+pub use common::{beta_schedule, project, zooming_radius};
+
+use crate::domain::{Allocation, Team};
+use crate::gp::GpError;
+use crate::model::{MapConfig, TraitRewardMaps};
+use crate::solver::SolverError;
+
+/// One observed trial as the engine records it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Observation {
+    pub allocation: Allocation,
+    /// Raw task-trait aggregate `X Q` (tasks x all traits) of the team that ran it.
+    pub aggregate: Vec<Vec<f64>>,
+    pub rewards: Vec<f64>,
+    /// Which team composition ran it (0 = the first).
+    pub team_version: u32,
+}
+
+impl Observation {
+    pub fn total(&self) -> f64 {
+        self.rewards.iter().sum()
+    }
+}
+
+/// What a strategy sees when it proposes.
+pub struct Context<'a> {
+    pub team: &'a Team,
+    /// Robots of each species that may be used now (team counts minus reserved ones).
+    pub available: &'a [u32],
+    pub n_tasks: usize,
+    /// The planned number of trials.
+    pub horizon: usize,
+    pub maps: &'a TraitRewardMaps,
+    pub history: &'a [Observation],
+}
+
+impl Context<'_> {
+    /// Normalised aggregate (tasks x active traits) of raw aggregate rows under the current team.
+    pub fn normalise_rows(&self, raw: &[Vec<f64>]) -> DMatrix<f64> {
+        let active = self.team.active_traits();
+        let totals = self.team.totals();
+        DMatrix::from_fn(raw.len(), active.len(), |m, k| {
+            raw[m][active[k]] / totals[active[k]]
+        })
+    }
+}
+
+/// A proposed coalition.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Proposal {
+    pub allocation: Allocation,
+    /// The normalised target (tasks x active traits) the allocation was projected from, if any.
+    pub target: Option<Vec<Vec<f64>>>,
+    /// A short machine-readable account of why (e.g. `zoom`, `final`, `random`).
+    pub reason: String,
+}
+
+#[derive(Debug, Error)]
+pub enum StrategyError {
+    #[error("model: {0}")]
+    Model(#[from] GpError),
+    #[error("solver: {0}")]
+    Solver(#[from] SolverError),
+    #[error("{0}")]
+    Infeasible(String),
+}
+
+/// The behaviour every strategy implements.
+pub trait Strategy {
+    /// The maps this strategy wants the engine to keep.
+    fn map_config(&self) -> MapConfig;
+    /// The next coalition, within `ctx.available`.
+    fn propose(&mut self, ctx: &Context, rng: &mut ChaCha8Rng) -> Result<Proposal, StrategyError>;
+    /// Called after each observation has been added to the maps and history.
+    fn observe(&mut self, _ctx: &Context, _observation: &Observation) {}
+    /// Called when the team composition changes; strategy state tied to the old team is reset.
+    fn team_changed(&mut self) {}
+}
+
+/// A strategy chosen by name with its options (the serialisable configuration).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "name", content = "options", rename_all = "lowercase")]
+pub enum StrategySpec {
+    Cmtab(CmtabOptions),
+    Fd(FdOptions),
+    Ia(IaOptions),
+    Us(UsOptions),
+    Random,
+}
+
+impl StrategySpec {
+    /// Names accepted by [`StrategySpec::by_name`].
+    pub const NAMES: [&'static str; 5] = ["cmtab", "fd", "ia", "us", "random"];
+
+    /// The strategy of that name with its default options.
+    pub fn by_name(name: &str) -> Option<Self> {
+        Some(match name {
+            "cmtab" => StrategySpec::Cmtab(CmtabOptions::default()),
+            "fd" => StrategySpec::Fd(FdOptions::default()),
+            "ia" => StrategySpec::Ia(IaOptions::default()),
+            "us" => StrategySpec::Us(UsOptions::default()),
+            "random" => StrategySpec::Random,
+            _ => return None,
+        })
+    }
+
+    pub fn name(&self) -> &'static str {
+        match self {
+            StrategySpec::Cmtab(_) => "cmtab",
+            StrategySpec::Fd(_) => "fd",
+            StrategySpec::Ia(_) => "ia",
+            StrategySpec::Us(_) => "us",
+            StrategySpec::Random => "random",
+        }
+    }
+
+    pub fn build(&self) -> StrategyState {
+        match self {
+            StrategySpec::Cmtab(o) => StrategyState::Cmtab(Cmtab::new(o.clone())),
+            StrategySpec::Fd(o) => StrategyState::Fd(Fd::new(o.clone())),
+            StrategySpec::Ia(o) => StrategyState::Ia(Ia::new(o.clone())),
+            StrategySpec::Us(o) => StrategyState::Us(Us::new(o.clone())),
+            StrategySpec::Random => StrategyState::Random(RandomAllocation),
+        }
+    }
+}
+
+/// A running strategy and its state (serialisable, for persistence).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(tag = "name", content = "state", rename_all = "lowercase")]
+pub enum StrategyState {
+    Cmtab(Cmtab),
+    Fd(Fd),
+    Ia(Ia),
+    Us(Us),
+    Random(RandomAllocation),
+}
+
+impl StrategyState {
+    fn inner(&self) -> &dyn Strategy {
+        match self {
+            StrategyState::Cmtab(s) => s,
+            StrategyState::Fd(s) => s,
+            StrategyState::Ia(s) => s,
+            StrategyState::Us(s) => s,
+            StrategyState::Random(s) => s,
+        }
+    }
+
+    fn inner_mut(&mut self) -> &mut dyn Strategy {
+        match self {
+            StrategyState::Cmtab(s) => s,
+            StrategyState::Fd(s) => s,
+            StrategyState::Ia(s) => s,
+            StrategyState::Us(s) => s,
+            StrategyState::Random(s) => s,
+        }
+    }
+}
+
+impl Strategy for StrategyState {
+    fn map_config(&self) -> MapConfig {
+        self.inner().map_config()
+    }
+    fn propose(&mut self, ctx: &Context, rng: &mut ChaCha8Rng) -> Result<Proposal, StrategyError> {
+        self.inner_mut().propose(ctx, rng)
+    }
+    fn observe(&mut self, ctx: &Context, observation: &Observation) {
+        self.inner_mut().observe(ctx, observation)
+    }
+    fn team_changed(&mut self) {
+        self.inner_mut().team_changed()
+    }
+}

@@ -1,0 +1,172 @@
+//! The ask/tell engine and its strategies on the paper's problems: feasibility, CMTAB's
+//! structures against the reference code's verified figures, determinism, persistence.
+
+use cocoa::mission::Mission;
+use cocoa::sim::{Problem, load_problems};
+use cocoa::strategy::{StrategySpec, StrategyState};
+
+fn paper(names: &[&str]) -> Vec<Problem> {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/paper-problems.json");
+    let names: Vec<String> = names.iter().map(|s| s.to_string()).collect();
+    load_problems(&path, Some(&names)).expect("paper problems load")
+}
+
+fn mission(problem: &Problem, strategy: &str, seed: u64) -> Mission {
+    Mission::new(
+        &problem.tasks,
+        problem.team.clone(),
+        400,
+        seed,
+        StrategySpec::by_name(strategy).unwrap(),
+    )
+    .unwrap()
+}
+
+/// Asks and tells `n` times with the expected rewards; returns the allocations.
+fn drive(mission: &mut Mission, problem: &Problem, n: usize) -> Vec<Vec<Vec<u32>>> {
+    (0..n)
+        .map(|_| {
+            let s = mission.ask().unwrap();
+            let rows = s.proposal.allocation.rows().to_vec();
+            let rewards = problem.expected_rewards(&s.proposal.allocation);
+            mission.tell(rows.clone(), &rewards).unwrap();
+            rows
+        })
+        .collect()
+}
+
+#[test]
+fn cmtab_initial_balls_match_the_reference_counts() {
+    // The reference's strict-IP filter of the 1000-element coarse set keeps these many balls
+    // (verified there with an exact solver).
+    let want = [
+        ("paper-team-0", 64),
+        ("paper-team-1", 46),
+        ("paper-team-2", 58),
+        ("paper-team-3", 40),
+        ("paper-team-4", 52),
+        ("paper-team-5", 52),
+        ("paper-team-6", 58),
+    ];
+    let names: Vec<&str> = want.iter().map(|w| w.0).collect();
+    for (problem, (name, balls)) in paper(&names).iter().zip(want) {
+        let mut m = mission(problem, "cmtab", 1);
+        m.ask().unwrap();
+        let StrategyState::Cmtab(cmtab) = m.strategy() else {
+            panic!("cmtab")
+        };
+        let zooming = cmtab.zooming().unwrap();
+        assert_eq!(
+            zooming.coarse_size, 1000,
+            "|Y_D| = 10^3 for 3 tasks and 3 traits"
+        );
+        // One ball was pulled by the first ask and may have spawned children; count the
+        // initial ones (never pulled, initial radius) plus the pulled one.
+        let initial = zooming
+            .balls
+            .iter()
+            .filter(|b| {
+                b.center
+                    .iter()
+                    .all(|c| [0.2, 0.4, 0.6].iter().any(|v| (c - v).abs() < 1e-12))
+            })
+            .count();
+        assert_eq!(initial, balls, "{name}");
+        assert_eq!((zooming.lo, zooming.hi, zooming.one), (10, 30, 50));
+    }
+}
+
+#[test]
+fn every_strategy_proposes_only_feasible_allocations() {
+    let problems = paper(&["paper-team-1"]);
+    let problem = &problems[0];
+    for name in StrategySpec::NAMES {
+        let mut m = mission(problem, name, 7);
+        for rows in drive(&mut m, problem, 25) {
+            assert!(
+                cocoa::domain::Allocation::new(rows.clone(), &problem.team, 3).is_ok(),
+                "{name} proposed {rows:?}"
+            );
+        }
+        assert_eq!(m.history().len(), 25);
+    }
+}
+
+#[test]
+fn same_seed_same_run_and_other_seed_other_run() {
+    let problems = paper(&["paper-team-2"]);
+    let problem = &problems[0];
+    for name in ["cmtab", "us", "random"] {
+        let a = drive(&mut mission(problem, name, 11), problem, 15);
+        let b = drive(&mut mission(problem, name, 11), problem, 15);
+        assert_eq!(a, b, "{name} is deterministic for a seed");
+    }
+    let a = drive(&mut mission(problem, "random", 11), problem, 5);
+    let c = drive(&mut mission(problem, "random", 12), problem, 5);
+    assert_ne!(a, c, "another seed gives another random run");
+}
+
+#[test]
+fn a_restored_mission_continues_identically() {
+    let problems = paper(&["paper-team-5"]);
+    let problem = &problems[0];
+    for name in StrategySpec::NAMES {
+        let mut original = mission(problem, name, 3);
+        drive(&mut original, problem, 12);
+        let saved = serde_json::to_string(&original).unwrap();
+        let mut restored: Mission = serde_json::from_str(&saved).unwrap();
+        let a = drive(&mut original, problem, 8);
+        let b = drive(&mut restored, problem, 8);
+        assert_eq!(a, b, "{name} continues identically after a round trip");
+    }
+}
+
+#[test]
+fn observations_of_unproposed_allocations_are_learned_from() {
+    let problems = paper(&["paper-team-1"]);
+    let problem = &problems[0];
+    let mut m = mission(problem, "cmtab", 5);
+    let best = problem.optimum_allocation.clone();
+    let rewards = problem.expected_rewards(&best);
+    m.tell(best.rows().to_vec(), &rewards).unwrap();
+    let predicted = m.predict_allocation(&best).unwrap();
+    for ((mean, _), want) in predicted.iter().zip(&rewards) {
+        assert!(
+            (mean - want).abs() < 0.05 * want.abs().max(1.0),
+            "{mean} vs {want}"
+        );
+    }
+    // Bad observations change nothing.
+    assert!(
+        m.tell(vec![vec![99, 0, 0, 0], vec![0; 4], vec![0; 4]], &rewards)
+            .is_err()
+    );
+    assert!(m.tell(best.rows().to_vec(), &[1.0, f64::NAN, 1.0]).is_err());
+    assert!(m.tell(best.rows().to_vec(), &[1.0]).is_err());
+    assert_eq!(m.history().len(), 1);
+}
+
+#[test]
+fn cmtab_moves_to_its_final_phase_and_keeps_learning() {
+    let problems = paper(&["paper-team-1"]);
+    let problem = &problems[0];
+    // A short horizon makes the zooming loop end early.
+    let mut m = Mission::new(
+        &problem.tasks,
+        problem.team.clone(),
+        30,
+        2,
+        StrategySpec::by_name("cmtab").unwrap(),
+    )
+    .unwrap();
+    drive(&mut m, problem, 40);
+    let StrategyState::Cmtab(cmtab) = m.strategy() else {
+        panic!("cmtab")
+    };
+    assert!(cmtab.in_final_phase());
+    assert_eq!(m.history().len(), 40);
+    assert!(
+        m.maps().gp(0).n_observations() >= 40,
+        "the final phase still feeds the maps"
+    );
+}
