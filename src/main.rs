@@ -132,7 +132,10 @@ fn main() -> ExitCode {
             }
             match cocoa::cli::allocate::run(&input) {
                 Ok(response) => {
-                    println!("{}", serde_json::to_string(&response).expect("response serialises"));
+                    println!(
+                        "{}",
+                        serde_json::to_string(&response).expect("response serialises")
+                    );
                     ExitCode::SUCCESS
                 }
                 Err(err) => {
@@ -211,4 +214,3 @@ fn serve(settings: cocoa::startup::Settings) -> anyhow::Result<()> {
         app.run_until_stopped().await
     })
 }
-

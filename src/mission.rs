@@ -83,7 +83,8 @@ impl Mission {
             });
         }
         let state = strategy.build();
-        let maps = TraitRewardMaps::new(state.map_config(), tasks.len(), team.active_traits().len())?;
+        let maps =
+            TraitRewardMaps::new(state.map_config(), tasks.len(), team.active_traits().len())?;
         Ok(Mission {
             config: MissionConfig {
                 tasks,
@@ -139,7 +140,10 @@ impl Mission {
     /// reserved by pending trials).
     pub fn ask_within(&mut self, available: &[u32]) -> Result<Suggestion, MissionError> {
         if available.len() != self.team.n_species()
-            || available.iter().zip(self.team.counts()).any(|(a, n)| *a > n)
+            || available
+                .iter()
+                .zip(self.team.counts())
+                .any(|(a, n)| *a > n)
         {
             return Err(MissionError::Invalid {
                 field: "available".into(),
@@ -168,7 +172,10 @@ impl Mission {
     }
 
     /// Predicted (mean, std) per task for an allocation of the current team.
-    pub fn predict_allocation(&self, allocation: &Allocation) -> Result<Vec<(f64, f64)>, MissionError> {
+    pub fn predict_allocation(
+        &self,
+        allocation: &Allocation,
+    ) -> Result<Vec<(f64, f64)>, MissionError> {
         let x = allocation.normalised_aggregate(&self.team);
         (0..self.n_tasks())
             .map(|m| {
@@ -180,7 +187,11 @@ impl Mission {
     }
 
     /// Records the observed per-task rewards of an allocation (proposed or not).
-    pub fn tell(&mut self, rows: Vec<Vec<u32>>, rewards: &[f64]) -> Result<&Observation, MissionError> {
+    pub fn tell(
+        &mut self,
+        rows: Vec<Vec<u32>>,
+        rewards: &[f64],
+    ) -> Result<&Observation, MissionError> {
         let allocation = Allocation::new(rows, &self.team, self.n_tasks())?;
         if rewards.len() != self.n_tasks() {
             return Err(DomainError::DimensionMismatch {
@@ -245,7 +256,8 @@ impl Mission {
             })
             .collect();
         let mut rng = self.rng(UPDATE_STREAM + self.updates);
-        let maps = TraitRewardMaps::rebuild(self.maps.config().clone(), active.len(), &data, &mut rng)?;
+        let maps =
+            TraitRewardMaps::rebuild(self.maps.config().clone(), active.len(), &data, &mut rng)?;
         self.updates += 1;
         self.maps = maps;
         self.team = team;
@@ -256,5 +268,7 @@ impl Mission {
 }
 
 fn rows_of(m: &DMatrix<f64>) -> Vec<Vec<f64>> {
-    (0..m.nrows()).map(|i| m.row(i).iter().copied().collect()).collect()
+    (0..m.nrows())
+        .map(|i| m.row(i).iter().copied().collect())
+        .collect()
 }

@@ -39,8 +39,8 @@ impl Default for RefitSchedule {
     }
 }
 
-/// How a strategy wants its maps kept.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// How a strategy wants its maps kept (the default: ARD kernel, no phantom, latent std).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MapConfig {
     pub gp: GpConfig,
@@ -51,17 +51,6 @@ pub struct MapConfig {
     /// `predict(return_std=True)` does).
     pub include_noise_in_std: bool,
     pub refit: RefitSchedule,
-}
-
-impl Default for MapConfig {
-    fn default() -> Self {
-        MapConfig {
-            gp: GpConfig::default(),
-            phantom_origin: false,
-            include_noise_in_std: false,
-            refit: RefitSchedule::default(),
-        }
-    }
 }
 
 impl MapConfig {
@@ -110,7 +99,8 @@ impl TraitRewardMaps {
                 restarts: 0,
                 ..config.gp.clone()
             };
-            let fitted = GaussianProcess::fit(&no_restarts, &x, &y, PriorMean::Zero, None, &mut rng)?;
+            let fitted =
+                GaussianProcess::fit(&no_restarts, &x, &y, PriorMean::Zero, None, &mut rng)?;
             GaussianProcess::with_hyperparameters(
                 &config.gp,
                 &x,
@@ -177,9 +167,9 @@ impl TraitRewardMaps {
         rewards: &[f64],
         rng: &mut R,
     ) -> Result<(), GpError> {
-        for m in 0..self.gps.len() {
+        for (m, &reward) in rewards.iter().enumerate().take(self.gps.len()) {
             let x: Vec<f64> = inputs.row(m).iter().copied().collect();
-            self.gps[m].push(&x, rewards[m])?;
+            self.gps[m].push(&x, reward)?;
             let n = self.gps[m].n_observations();
             let schedule = &self.config.refit;
             if n <= schedule.dense_until || n - self.fitted_at[m] >= schedule.every.max(1) {
@@ -223,7 +213,11 @@ impl TraitRewardMaps {
     }
 
     /// Posterior mean and standard deviation of task `m` at the rows of `points`.
-    pub fn predict(&self, m: usize, points: &DMatrix<f64>) -> Result<(Vec<f64>, Vec<f64>), GpError> {
+    pub fn predict(
+        &self,
+        m: usize,
+        points: &DMatrix<f64>,
+    ) -> Result<(Vec<f64>, Vec<f64>), GpError> {
         self.gps[m].predict(points, self.config.include_noise_in_std)
     }
 }
@@ -231,6 +225,10 @@ impl TraitRewardMaps {
 fn stack(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
     let cols = a.ncols().max(b.ncols());
     DMatrix::from_fn(a.nrows() + b.nrows(), cols, |i, j| {
-        if i < a.nrows() { a[(i, j)] } else { b[(i - a.nrows(), j)] }
+        if i < a.nrows() {
+            a[(i, j)]
+        } else {
+            b[(i - a.nrows(), j)]
+        }
     })
 }

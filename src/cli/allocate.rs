@@ -57,7 +57,13 @@ pub enum AllocateError {
 /// Parses a request, solves it and returns the response.
 pub fn run(input: &str) -> Result<AllocateResponse, AllocateError> {
     let request: AllocateRequest = serde_json::from_str(input)?;
-    let n_traits = request.species.first().map_or(0, |s| s.traits.len());
+    if request.species.is_empty() {
+        return Err(DomainError::Empty {
+            field: "species".into(),
+        }
+        .into());
+    }
+    let n_traits = request.species[0].traits.len();
     let names: Vec<String> = match &request.traits {
         Some(names) => names.clone(),
         None => (1..=n_traits).map(|u| format!("trait-{u}")).collect(),
@@ -85,7 +91,12 @@ pub fn run(input: &str) -> Result<AllocateResponse, AllocateError> {
             });
         }
     }
-    let solution = solve_targets(&team, &request.targets, request.time_limit_ms, request.node_limit)?;
+    let solution = solve_targets(
+        &team,
+        &request.targets,
+        request.time_limit_ms,
+        request.node_limit,
+    )?;
     Ok(solution)
 }
 
@@ -99,10 +110,11 @@ pub fn solve_targets(
 ) -> Result<AllocateResponse, AllocateError> {
     let active = team.active_traits();
     let target = DMatrix::from_fn(targets.len(), active.len(), |m, k| targets[m][active[k]]);
-    let uncoverable = targets.iter().any(|row| {
-        (0..team.n_traits()).any(|u| !active.contains(&u) && row[u] > 0.0)
-    });
-    let problem = CoalitionProblem::new(team.active_q(), team.counts(), team.active_totals(), target)?;
+    let uncoverable = targets
+        .iter()
+        .any(|row| (0..team.n_traits()).any(|u| !active.contains(&u) && row[u] > 0.0));
+    let problem =
+        CoalitionProblem::new(team.active_q(), team.counts(), team.active_totals(), target)?;
     let options = SolveOptions {
         cover: if uncoverable {
             CoverPolicy::Ignore

@@ -36,7 +36,10 @@ pub fn run(options: &SimulateOptions) -> anyhow::Result<()> {
         .filter(|name| !name.trim().is_empty())
         .map(|name| {
             let spec = StrategySpec::by_name(name).with_context(|| {
-                format!("--strategies: unknown strategy {name:?} (known: {})", StrategySpec::NAMES.join(", "))
+                format!(
+                    "--strategies: unknown strategy {name:?} (known: {})",
+                    StrategySpec::NAMES.join(", ")
+                )
             })?;
             Ok((name.clone(), spec))
         })
@@ -59,7 +62,13 @@ pub fn run(options: &SimulateOptions) -> anyhow::Result<()> {
     let start = Instant::now();
     let results = run_experiment(&problems, &config)?;
     let wall = start.elapsed().as_secs_f64();
-    let summary = summarise(&results, options.iterations, options.rounds, options.seed, wall);
+    let summary = summarise(
+        &results,
+        options.iterations,
+        options.rounds,
+        options.seed,
+        wall,
+    );
     write_all(&options.out, &results, &summary)?;
     print!("{}", table(&summary));
     println!(
@@ -72,9 +81,10 @@ pub fn run(options: &SimulateOptions) -> anyhow::Result<()> {
 
 /// Reads `[{"label": "..", "name": "cmtab", "options": {..}}, ..]`.
 pub fn read_strategy_file(path: &std::path::Path) -> anyhow::Result<Vec<(String, StrategySpec)>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let entries: Vec<serde_json::Value> =
-        serde_json::from_str(&text).with_context(|| format!("{}: expected a JSON array", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let entries: Vec<serde_json::Value> = serde_json::from_str(&text)
+        .with_context(|| format!("{}: expected a JSON array", path.display()))?;
     entries
         .into_iter()
         .enumerate()

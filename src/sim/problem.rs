@@ -54,7 +54,10 @@ impl GroundTruth {
     fn check(&self, n_tasks: usize, n_traits: usize) -> anyhow::Result<()> {
         match self {
             GroundTruth::GaussianBump { scale, mu, var } => {
-                ensure!(scale.is_finite() && *scale > 0.0, "ground_truth.scale must be positive");
+                ensure!(
+                    scale.is_finite() && *scale > 0.0,
+                    "ground_truth.scale must be positive"
+                );
                 for (field, rows) in [("mu", mu), ("var", var)] {
                     ensure!(
                         rows.len() == n_tasks,
@@ -202,15 +205,20 @@ impl Problem {
 
 /// Reads a problem file; `names` selects problems by name (`None`: the file's
 /// `protocol.reported_teams` if it has one, else every problem).
-pub fn load_problems(path: &std::path::Path, names: Option<&[String]>) -> anyhow::Result<Vec<Problem>> {
+pub fn load_problems(
+    path: &std::path::Path,
+    names: Option<&[String]>,
+) -> anyhow::Result<Vec<Problem>> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read problem file {}", path.display()))?;
     let file: ProblemFile = serde_json::from_str(&text)
         .with_context(|| format!("{} is not a valid problem file", path.display()))?;
     ensure!(!file.problems.is_empty(), "{}: no problems", path.display());
-    let wanted: Option<Vec<String>> = names
-        .map(<[String]>::to_vec)
-        .or_else(|| file.protocol.as_ref().and_then(|p| p.reported_teams.clone()));
+    let wanted: Option<Vec<String>> = names.map(<[String]>::to_vec).or_else(|| {
+        file.protocol
+            .as_ref()
+            .and_then(|p| p.reported_teams.clone())
+    });
     let specs: Vec<&ProblemSpec> = match &wanted {
         None => file.problems.iter().collect(),
         Some(names) => names
@@ -342,7 +350,8 @@ mod tests {
     use super::*;
 
     fn paper_file() -> Option<Vec<ProblemSpec>> {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/paper-problems.json");
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/paper-problems.json");
         let text = std::fs::read_to_string(path).ok()?;
         Some(serde_json::from_str::<ProblemFile>(&text).unwrap().problems)
     }
@@ -367,10 +376,14 @@ mod tests {
         let specs = paper_file().expect("fixture present");
         for spec in specs.iter().take(3) {
             let problem = Problem::from_spec(spec).unwrap();
-            let (best, allocation) =
-                exact_optimum(&problem.team, 3, &problem.truth).unwrap();
+            let (best, allocation) = exact_optimum(&problem.team, 3, &problem.truth).unwrap();
             let want = spec.exhaustive_optimum.as_ref().unwrap();
-            assert!((best - want.total).abs() < 1e-8, "{}: {best} vs {}", spec.name, want.total);
+            assert!(
+                (best - want.total).abs() < 1e-8,
+                "{}: {best} vs {}",
+                spec.name,
+                want.total
+            );
             assert_eq!(allocation.rows(), &want.allocation[..]);
         }
     }

@@ -58,17 +58,26 @@ fn median(values: &mut [f64]) -> f64 {
 }
 
 fn figures(runs: &[&RunResult], iterations: usize) -> Figures {
-    let mean = |f: &dyn Fn(&RunResult) -> f64| runs.iter().map(|r| f(r)).sum::<f64>() / runs.len() as f64;
+    let mean =
+        |f: &dyn Fn(&RunResult) -> f64| runs.iter().map(|r| f(r)).sum::<f64>() / runs.len() as f64;
     fn at(r: &RunResult, t: usize) -> &super::TrialRecord {
         &r.trials[t.min(r.trials.len()) - 1]
     }
     let mut bur = BTreeMap::new();
     let mut bur_published = BTreeMap::new();
-    for t in CHECKPOINTS.iter().copied().filter(|&t| t <= iterations).chain([iterations]) {
+    for t in CHECKPOINTS
+        .iter()
+        .copied()
+        .filter(|&t| t <= iterations)
+        .chain([iterations])
+    {
         bur.insert(t, mean(&|r| at(r, t).bur));
         bur_published.insert(t, mean(&|r| at(r, t).bur_published));
     }
-    let mut all: Vec<f64> = runs.iter().flat_map(|r| r.trials.iter().map(|t| t.propose_ms)).collect();
+    let mut all: Vec<f64> = runs
+        .iter()
+        .flat_map(|r| r.trials.iter().map(|t| t.propose_ms))
+        .collect();
     let mut last: Vec<f64> = runs
         .iter()
         .flat_map(|r| r.trials.iter().rev().take(50).map(|t| t.propose_ms))
@@ -87,7 +96,13 @@ fn figures(runs: &[&RunResult], iterations: usize) -> Figures {
 }
 
 /// Aggregates the runs.
-pub fn summarise(results: &[RunResult], iterations: usize, rounds: usize, seed: u64, wall_seconds: f64) -> Summary {
+pub fn summarise(
+    results: &[RunResult],
+    iterations: usize,
+    rounds: usize,
+    seed: u64,
+    wall_seconds: f64,
+) -> Summary {
     let mut problems: Vec<String> = Vec::new();
     let mut strategies: Vec<String> = Vec::new();
     for r in results {
@@ -125,7 +140,11 @@ pub fn summarise(results: &[RunResult], iterations: usize, rounds: usize, seed: 
 /// The summary as a plain-text table (one row per strategy).
 pub fn table(summary: &Summary) -> String {
     let mut out = String::new();
-    let checkpoints: Vec<usize> = summary.overall.values().next().map_or(vec![], |f| f.bur.keys().copied().collect());
+    let checkpoints: Vec<usize> = summary
+        .overall
+        .values()
+        .next()
+        .map_or(vec![], |f| f.bur.keys().copied().collect());
     out.push_str(&format!("{:<10}", "strategy"));
     for t in &checkpoints {
         out.push_str(&format!(" {:>8}", format!("BUR@{t}")));
@@ -164,7 +183,10 @@ pub fn write_all(dir: &Path, results: &[RunResult], summary: &Summary) -> anyhow
         }
     }
     csv.flush()?;
-    std::fs::write(dir.join("summary.json"), serde_json::to_string_pretty(summary)?)?;
+    std::fs::write(
+        dir.join("summary.json"),
+        serde_json::to_string_pretty(summary)?,
+    )?;
     std::fs::write(dir.join("summary.txt"), table(summary))?;
     plot_bur(&dir.join("bur.svg"), results, summary)?;
     plot_cmr(&dir.join("cmr.svg"), results, summary)?;
@@ -186,10 +208,18 @@ fn strategies_of(summary: &Summary) -> Vec<String> {
 }
 
 /// Per-trial (mean, min, max) over the runs selected.
-fn bands(runs: &[&RunResult], n: usize, value: &dyn Fn(&super::TrialRecord) -> f64) -> Vec<(f64, f64, f64)> {
+fn bands(
+    runs: &[&RunResult],
+    n: usize,
+    value: &dyn Fn(&super::TrialRecord) -> f64,
+) -> Vec<(f64, f64, f64)> {
     (0..n)
         .map(|t| {
-            let vals: Vec<f64> = runs.iter().filter_map(|r| r.trials.get(t)).map(value).collect();
+            let vals: Vec<f64> = runs
+                .iter()
+                .filter_map(|r| r.trials.get(t))
+                .map(value)
+                .collect();
             let mean = vals.iter().sum::<f64>() / vals.len().max(1) as f64;
             let lo = vals.iter().copied().fold(f64::INFINITY, f64::min);
             let hi = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -214,18 +244,34 @@ fn plot_bur(path: &Path, results: &[RunResult], summary: &Summary) -> anyhow::Re
             .x_label_area_size(28)
             .y_label_area_size(40)
             .build_cartesian_2d(1usize..n, 0f64..1.02)?;
-        chart.configure_mesh().x_desc("trial").max_light_lines(2).draw()?;
+        chart
+            .configure_mesh()
+            .x_desc("trial")
+            .max_light_lines(2)
+            .draw()?;
         for (k, s) in strategies.iter().enumerate() {
             let colour = COLOURS[k % COLOURS.len()];
-            let runs: Vec<&RunResult> = results.iter().filter(|r| &r.problem == problem && &r.strategy == s).collect();
+            let runs: Vec<&RunResult> = results
+                .iter()
+                .filter(|r| &r.problem == problem && &r.strategy == s)
+                .collect();
             let band = bands(&runs, n, &|t| t.bur);
-            let mut outline: Vec<(usize, f64)> = band.iter().enumerate().map(|(t, b)| (t + 1, b.2)).collect();
+            let mut outline: Vec<(usize, f64)> =
+                band.iter().enumerate().map(|(t, b)| (t + 1, b.2)).collect();
             outline.extend(band.iter().enumerate().rev().map(|(t, b)| (t + 1, b.1)));
-            chart.draw_series(std::iter::once(Polygon::new(outline, colour.mix(0.15).filled())))?;
+            chart.draw_series(std::iter::once(Polygon::new(
+                outline,
+                colour.mix(0.15).filled(),
+            )))?;
             chart
-                .draw_series(LineSeries::new(band.iter().enumerate().map(|(t, b)| (t + 1, b.0)), colour.stroke_width(2)))?
+                .draw_series(LineSeries::new(
+                    band.iter().enumerate().map(|(t, b)| (t + 1, b.0)),
+                    colour.stroke_width(2),
+                ))?
                 .label(s.as_str())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2))
+                });
         }
         chart
             .configure_series_labels()
@@ -252,18 +298,30 @@ fn plot_cmr(path: &Path, results: &[RunResult], summary: &Summary) -> anyhow::Re
     let root = SVGBackend::new(path, (640, 420)).into_drawing_area();
     root.fill(&WHITE)?;
     let mut chart = ChartBuilder::on(&root)
-        .caption("Cumulative multi-task regret (mean over problems and rounds)", ("sans-serif", 16))
+        .caption(
+            "Cumulative multi-task regret (mean over problems and rounds)",
+            ("sans-serif", 16),
+        )
         .margin(10)
         .x_label_area_size(30)
         .y_label_area_size(50)
         .build_cartesian_2d(1usize..n, 0f64..top)?;
-    chart.configure_mesh().x_desc("trial").y_desc("CMR").draw()?;
+    chart
+        .configure_mesh()
+        .x_desc("trial")
+        .y_desc("CMR")
+        .draw()?;
     for (k, (s, curve)) in strategies.iter().zip(&curves).enumerate() {
         let colour = COLOURS[k % COLOURS.len()];
         chart
-            .draw_series(LineSeries::new(curve.iter().enumerate().map(|(t, b)| (t + 1, b.0)), colour.stroke_width(2)))?
+            .draw_series(LineSeries::new(
+                curve.iter().enumerate().map(|(t, b)| (t + 1, b.0)),
+                colour.stroke_width(2),
+            ))?
             .label(s.as_str())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2))
+            });
     }
     chart
         .configure_series_labels()

@@ -67,7 +67,8 @@ pub struct RunResult {
 
 fn mix(seed: u64, a: u64, b: u64) -> u64 {
     // SplitMix64-style mixing of the three parts.
-    let mut z = seed ^ a.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ b.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    let mut z =
+        seed ^ a.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ b.wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
@@ -96,7 +97,8 @@ pub fn run_one(
     )?;
     let published = problem.published_optimum.unwrap_or(problem.optimum);
     let mut trials = Vec::with_capacity(iterations);
-    let (mut best, mut best_noisy, mut cmr, mut cmr_pub) = (f64::NEG_INFINITY, f64::NEG_INFINITY, 0.0, 0.0);
+    let (mut best, mut best_noisy, mut cmr, mut cmr_pub) =
+        (f64::NEG_INFINITY, f64::NEG_INFINITY, 0.0, 0.0);
     for trial in 1..=iterations {
         let t0 = Instant::now();
         let suggestion = mission
@@ -110,7 +112,9 @@ pub fn run_one(
             .zip(&problem.noise_sd)
             .map(|(&f, &sd)| {
                 if sd > 0.0 {
-                    f + Normal::new(0.0, sd).expect("valid sd").sample(&mut noise_rng)
+                    f + Normal::new(0.0, sd)
+                        .expect("valid sd")
+                        .sample(&mut noise_rng)
                 } else {
                     f
                 }
@@ -161,9 +165,11 @@ pub fn run_experiment(problems: &[Problem], config: &RunConfig) -> anyhow::Resul
     let bar = if config.progress {
         let bar = ProgressBar::new(work.len() as u64);
         bar.set_style(
-            ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} runs  eta {eta}  {msg}")
-                .expect("valid template")
-                .progress_chars("=> "),
+            ProgressStyle::with_template(
+                "{elapsed_precise} [{bar:40}] {pos}/{len} runs  eta {eta}  {msg}",
+            )
+            .expect("valid template")
+            .progress_chars("=> "),
         );
         bar
     } else {

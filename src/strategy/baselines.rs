@@ -25,13 +25,16 @@ use crate::domain::Allocation;
 use crate::model::MapConfig;
 use crate::solver::CoverPolicy;
 
-fn projected(ctx: &Context, target: Vec<Vec<f64>>, reason: &str) -> Result<Proposal, StrategyError> {
+fn projected(
+    ctx: &Context,
+    target: Vec<Vec<f64>>,
+    reason: &str,
+) -> Result<Proposal, StrategyError> {
     let m = target.len();
     let dim = target.first().map_or(0, Vec::len);
     let matrix = DMatrix::from_fn(m, dim, |i, j| target[i][j]);
-    let allocation = project(ctx, &matrix, CoverPolicy::Prefer)?.ok_or_else(|| {
-        StrategyError::Infeasible("the projection found no allocation".into())
-    })?;
+    let allocation = project(ctx, &matrix, CoverPolicy::Prefer)?
+        .ok_or_else(|| StrategyError::Infeasible("the projection found no allocation".into()))?;
     Ok(Proposal {
         allocation,
         target: Some(target),
@@ -98,7 +101,12 @@ impl Strategy for Fd {
     fn propose(&mut self, ctx: &Context, rng: &mut ChaCha8Rng) -> Result<Proposal, StrategyError> {
         let dim = ctx.team.active_traits().len();
         let grid = lattice(dim, self.options.step);
-        let beta = beta_schedule(self.iteration, ctx.horizon, self.options.delta, self.options.beta_d);
+        let beta = beta_schedule(
+            self.iteration,
+            ctx.horizon,
+            self.options.delta,
+            self.options.beta_d,
+        );
         self.iteration += 1;
         let mut target = Vec::with_capacity(ctx.n_tasks);
         for task in 0..ctx.n_tasks {

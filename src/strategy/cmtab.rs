@@ -262,10 +262,7 @@ impl Cmtab {
         }
     }
 
-    fn zoom_step(
-        &mut self,
-        ctx: &Context,
-    ) -> Result<Option<Result<Proposal, ()>>, StrategyError> {
+    fn zoom_step(&mut self, ctx: &Context) -> Result<Option<Result<Proposal, ()>>, StrategyError> {
         // Returns Some(Ok(proposal)) on a successful pull, Some(Err(())) on a failed pull,
         // None when the zooming loop is over.
         let zooming = self.zooming.as_ref().expect("set up");
@@ -277,7 +274,12 @@ impl Cmtab {
         {
             return Ok(None);
         }
-        let beta = beta_schedule(self.iteration, ctx.horizon, self.options.delta, self.options.beta_d);
+        let beta = beta_schedule(
+            self.iteration,
+            ctx.horizon,
+            self.options.delta,
+            self.options.beta_d,
+        );
         let Some((b, target)) = self.select(ctx, beta)? else {
             return Ok(None);
         };
@@ -380,7 +382,10 @@ impl Cmtab {
                         .sum::<f64>()
                         + bonus;
                     if ball_best.as_ref().is_none_or(|(v, _)| value > *v) {
-                        ball_best = Some((value, chosen.iter().flat_map(|p| p.iter().copied()).collect()));
+                        ball_best = Some((
+                            value,
+                            chosen.iter().flat_map(|p| p.iter().copied()).collect(),
+                        ));
                     }
                 },
             );
@@ -467,7 +472,10 @@ impl Cmtab {
             .map(|r| {
                 (0..dim)
                     .map(|k| {
-                        r.iter().enumerate().map(|(s, &x)| f64::from(x) * q[(s, k)]).sum::<f64>()
+                        r.iter()
+                            .enumerate()
+                            .map(|(s, &x)| f64::from(x) * q[(s, k)])
+                            .sum::<f64>()
                             / totals[k]
                     })
                     .collect()
@@ -479,11 +487,18 @@ impl Cmtab {
             let per_task: Vec<Vec<usize>> = (0..m)
                 .map(|task| {
                     (0..rows.len())
-                        .filter(|&i| (0..dim).all(|u| (norm[i][u] - center[(task, u)]).abs() <= half))
+                        .filter(|&i| {
+                            (0..dim).all(|u| (norm[i][u] - center[(task, u)]).abs() <= half)
+                        })
                         .collect()
                 })
                 .collect();
-            let found = combine_rows(&rows, &per_task, ctx.available, self.options.final_max_candidates);
+            let found = combine_rows(
+                &rows,
+                &per_task,
+                ctx.available,
+                self.options.final_max_candidates,
+            );
             if !found.is_empty() || half >= 1.0 {
                 return Ok(found);
             }
@@ -510,7 +525,12 @@ impl Cmtab {
                 if !ids[task].contains_key(row) {
                     ids[task].insert(row.clone(), inputs[task].len());
                     let raw: Vec<f64> = (0..ctx.team.n_traits())
-                        .map(|u| row.iter().enumerate().map(|(s, &x)| f64::from(x) * q[(s, u)]).sum())
+                        .map(|u| {
+                            row.iter()
+                                .enumerate()
+                                .map(|(s, &x)| f64::from(x) * q[(s, u)])
+                                .sum()
+                        })
                         .collect();
                     inputs[task].push(ctx.team.normalise(&raw).iter().copied().collect());
                 }
@@ -526,8 +546,18 @@ impl Cmtab {
             sds.push(sd);
         }
         // The reference uses beta at the number of samples so far in this phase.
-        let beta = beta_schedule(ctx.history.len(), ctx.horizon, self.options.delta, self.options.beta_d);
-        let scores = ucb_scores(&means, &sds, self.options.rescale, self.options.beta_weight * beta);
+        let beta = beta_schedule(
+            ctx.history.len(),
+            ctx.horizon,
+            self.options.delta,
+            self.options.beta_d,
+        );
+        let scores = ucb_scores(
+            &means,
+            &sds,
+            self.options.rescale,
+            self.options.beta_weight * beta,
+        );
         let mut best = (f64::NEG_INFINITY, 0usize);
         for (c, allocation) in candidates.iter().enumerate() {
             let value: f64 = allocation
@@ -590,9 +620,19 @@ impl Strategy for Cmtab {
 
 /// Per-task UCB scores `mu' + w sd'`, with `mu` and `sd` divided by their per-task maxima when
 /// `rescale` is on and every task's maximum is non-zero (the reference code's guard).
-pub(crate) fn ucb_scores(means: &[Vec<f64>], sds: &[Vec<f64>], rescale: bool, w: f64) -> Vec<Vec<f64>> {
+pub(crate) fn ucb_scores(
+    means: &[Vec<f64>],
+    sds: &[Vec<f64>],
+    rescale: bool,
+    w: f64,
+) -> Vec<Vec<f64>> {
     let maxima = rescale.then(|| (per_task_max(means), per_task_max(sds)));
-    ucb_scores_with(means, sds, maxima.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice())), w)
+    ucb_scores_with(
+        means,
+        sds,
+        maxima.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice())),
+        w,
+    )
 }
 
 /// The per-task maxima of a set of values.
@@ -720,7 +760,9 @@ fn combos<'a>(
 }
 
 fn rows(values: &[f64], m: usize, dim: usize) -> Vec<Vec<f64>> {
-    (0..m).map(|t| values[t * dim..(t + 1) * dim].to_vec()).collect()
+    (0..m)
+        .map(|t| values[t * dim..(t + 1) * dim].to_vec())
+        .collect()
 }
 
 /// Every row `0 <= x <= available` (mixed radix, species 0 fastest).
@@ -784,7 +826,14 @@ fn combine_rows(
         }
     }
     let mut out = Vec::new();
-    rec(rows, per_task, &mut available.to_vec(), &mut Vec::new(), &mut out, cap);
+    rec(
+        rows,
+        per_task,
+        &mut available.to_vec(),
+        &mut Vec::new(),
+        &mut out,
+        cap,
+    );
     out
 }
 
@@ -796,7 +845,11 @@ mod tests {
     fn three_tasks_on_five_intervals_have_ten_tuples_per_trait() {
         let tuples = coarse_tuples(3, 5);
         assert_eq!(tuples.len(), 10);
-        assert!(tuples.iter().all(|t| t.iter().sum::<i64>() <= 5 && t.iter().all(|&k| (1..=3).contains(&k))));
+        assert!(
+            tuples
+                .iter()
+                .all(|t| t.iter().sum::<i64>() <= 5 && t.iter().all(|&k| (1..=3).contains(&k)))
+        );
         // |Y_D| = 10^U.
         assert_eq!(tuples.len().pow(3), 1000);
         assert_eq!(tuples.len().pow(4), 10_000);
@@ -835,11 +888,25 @@ mod tests {
 
     #[test]
     fn ucb_scores_rescale_only_when_every_maximum_is_nonzero() {
-        let s = ucb_scores(&[vec![1.0, 2.0], vec![4.0]], &[vec![0.5, 1.0], vec![2.0]], true, 0.1);
+        let s = ucb_scores(
+            &[vec![1.0, 2.0], vec![4.0]],
+            &[vec![0.5, 1.0], vec![2.0]],
+            true,
+            0.1,
+        );
         assert_eq!(s[0], vec![0.5 + 0.05, 1.0 + 0.1]);
         assert_eq!(s[1], vec![1.0 + 0.1]);
-        let s = ucb_scores(&[vec![0.0, 0.0], vec![4.0]], &[vec![0.5, 1.0], vec![2.0]], true, 0.1);
-        assert_eq!(s[1], vec![4.0 + 0.1], "means stay unscaled when a task's max is zero");
+        let s = ucb_scores(
+            &[vec![0.0, 0.0], vec![4.0]],
+            &[vec![0.5, 1.0], vec![2.0]],
+            true,
+            0.1,
+        );
+        assert_eq!(
+            s[1],
+            vec![4.0 + 0.1],
+            "means stay unscaled when a task's max is zero"
+        );
     }
 
     #[test]

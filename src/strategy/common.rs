@@ -46,7 +46,9 @@ pub fn project(
     cover: CoverPolicy,
 ) -> Result<Option<Allocation>, StrategyError> {
     let totals = ctx.team.active_totals();
-    let raw = DMatrix::from_fn(target.nrows(), target.ncols(), |m, k| target[(m, k)] * totals[k]);
+    let raw = DMatrix::from_fn(target.nrows(), target.ncols(), |m, k| {
+        target[(m, k)] * totals[k]
+    });
     let problem = CoalitionProblem::new(ctx.team.active_q(), ctx.available.to_vec(), totals, raw)?;
     let options = SolveOptions {
         cover,
@@ -81,16 +83,29 @@ mod tests {
             assert!((got - want).abs() < 5e-4, "beta_{i} = {got}, want {want}");
         }
         assert!((beta_schedule(399, 400, 0.8, 5.0) - 2.8e-6).abs() < 1e-6);
-        assert_eq!(beta_schedule(400, 400, 0.8, 5.0), beta_schedule(399, 400, 0.8, 5.0));
+        assert_eq!(
+            beta_schedule(400, 400, 0.8, 5.0),
+            beta_schedule(399, 400, 0.8, 5.0)
+        );
     }
 
     #[test]
     fn radius_matches_the_reference_values() {
         let r = |n| zooming_radius(n, 400, 0.25, 0.01);
         assert_eq!(r(0), 0.25);
-        for (n, want) in [(1, 0.161309), (2, 0.131708), (5, 0.093132), (20, 0.049781), (41, 0.035201), (42, 0.034789)] {
+        for (n, want) in [
+            (1, 0.161309),
+            (2, 0.131708),
+            (5, 0.093132),
+            (20, 0.049781),
+            (41, 0.035201),
+            (42, 0.034789),
+        ] {
             assert!((r(n) - want).abs() < 1e-6, "r({n}) = {}", r(n));
         }
-        assert!(r(41) > 0.035 && r(42) <= 0.035, "the stop rule fires at 42 pulls");
+        assert!(
+            r(41) > 0.035 && r(42) <= 0.035,
+            "the stop rule fires at 42 pulls"
+        );
     }
 }

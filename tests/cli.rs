@@ -1,0 +1,91 @@
+//! The `cocoa` binary's command-line tools, run as a user would.
+
+use std::io::Write;
+use std::process::{Command, Stdio};
+
+fn allocate(input: &str) -> (i32, String, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_cocoa"))
+        .arg("allocate")
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("cocoa runs");
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(input.as_bytes())
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).to_string(),
+        String::from_utf8_lossy(&out.stderr).to_string(),
+    )
+}
+
+#[test]
+fn allocate_finds_the_exact_cover_and_says_it_is_optimal() {
+    // Two drones (speed 2, payload 1) and one rover (speed 1, payload 4); targets a team can
+    // meet exactly: task 1 = one drone + the rover, task 2 = one drone.
+    let input = r#"{"species":[{"name":"drone","count":2,"traits":[2,1]},
+                               {"name":"rover","count":1,"traits":[1,4]}],
+                    "targets":[[3,5],[2,1]]}"#;
+    let (code, stdout, stderr) = allocate(input);
+    assert_eq!(code, 0, "{stderr}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(v["allocation"], serde_json::json!([[1, 1], [1, 0]]));
+    assert_eq!(v["covered"], true);
+    assert_eq!(v["optimal"], true);
+    assert!(v["objective"].as_f64().unwrap().abs() < 1e-12);
+    assert_eq!(stdout.lines().count(), 1, "one line of JSON");
+}
+
+#[test]
+fn allocate_falls_back_to_the_nearest_when_nothing_covers() {
+    let input = r#"{"species":[{"name":"a","count":1,"traits":[1]}],"targets":[[5],[5]]}"#;
+    let (code, stdout, _) = allocate(input);
+    assert_eq!(code, 0);
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(v["covered"], false);
+    assert_eq!(v["optimal"], true);
+    // One robot, two tasks wanting 5 units each: either task gets it; distance
+    // sqrt((4^2 + 5^2)) / T with T = 1.
+    assert!((v["objective"].as_f64().unwrap() - 41f64.sqrt()).abs() < 1e-9);
+}
+
+#[test]
+fn bad_requests_exit_2_with_one_line_naming_the_problem() {
+    let cases = [
+        ("not json", "invalid JSON"),
+        (r#"{"species":[],"targets":[[1]]}"#, "species"),
+        (
+            r#"{"species":[{"name":"a","count":1,"traits":[-1]}],"targets":[[1]]}"#,
+            "species[0].traits[0]",
+        ),
+        (
+            r#"{"species":[{"name":"a","count":1,"traits":[1]}],"targets":[[1,2]]}"#,
+            "targets[0]",
+        ),
+        (
+            r#"{"species":[{"name":"a","count":1,"traits":[1]}],"targets":[]}"#,
+            "targets",
+        ),
+        (
+            r#"{"species":[{"name":"a","count":1,"traits":[1]}],"targets":[[1]],"extra":1}"#,
+            "unknown field",
+        ),
+        (
+            r#"{"species":[{"name":"a","count":0,"traits":[1]}],"targets":[[1]]}"#,
+            "no robots",
+        ),
+    ];
+    for (input, needle) in cases {
+        let (code, stdout, stderr) = allocate(input);
+        assert_eq!(code, 2, "{input}: {stderr}");
+        assert!(stdout.is_empty());
+        assert_eq!(stderr.trim_end().lines().count(), 1, "{stderr}");
+        assert!(stderr.contains(needle), "{input}: {stderr}");
+    }
+}
