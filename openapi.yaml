@@ -1,34 +1,1004 @@
 openapi: 3.1.0
 info:
   title: cocoa
+  description: |-
+    Online learning of multi-robot coalitions for concurrent tasks with unknown trait-reward maps.
+    Errors are application/problem+json bodies with a stable `type`, the status, a `detail` naming the field, and the `field`.
+  license:
+    name: Apache-2.0
   version: 0.1.0
-  description: >
-    Online learning of multi-robot coalitions for concurrent tasks with unknown
-    trait-reward maps. This document is the contract of the daemon started by `cocoa serve`.
 paths:
   /healthz:
     get:
-      operationId: healthz
+      tags:
+      - service
       summary: Liveness and database reachability.
+      operationId: healthz
       responses:
-        "200":
-          description: The daemon is up and its database answers.
+        '200':
           content:
             application/json:
               schema:
-                type: object
-                required: [status, version]
-                properties:
-                  status: { type: string, enum: [ok] }
-                  version: { type: string }
-              example: { status: ok, version: 0.1.0 }
-        "503":
-          description: The database does not answer.
+                $ref: '#/components/schemas/Health'
+        '503':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /metrics:
+    get:
+      tags:
+      - service
+      summary: 'Prometheus metrics: requests, latencies, suggestion timings.'
+      operationId: metrics_text
+      responses:
+        '200':
+          description: Prometheus text format
+          content:
+            text/plain: {}
+  /openapi.yaml:
+    get:
+      tags:
+      - service
+      summary: This document.
+      operationId: openapi_document
+      responses:
+        '200':
+          description: OpenAPI 3.1 document
+          content:
+            application/yaml: {}
+  /v1/missions:
+    get:
+      tags:
+      - missions
+      summary: Lists missions.
+      operationId: list_missions
+      responses:
+        '200':
           content:
             application/json:
               schema:
-                type: object
-                required: [status, reason]
-                properties:
-                  status: { type: string, enum: [unavailable] }
-                  reason: { type: string }
+                $ref: '#/components/schemas/MissionList'
+    post:
+      tags:
+      - missions
+      summary: Creates a mission.
+      operationId: create_mission
+      requestBody:
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/CreateMissionBody'
+        required: true
+      responses:
+        '201':
+          description: Created
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/MissionView'
+        '400':
+          description: Invalid request
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /v1/missions/{id}:
+    get:
+      tags:
+      - missions
+      summary: One mission.
+      operationId: get_mission
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: integer
+          format: int64
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/MissionView'
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+    delete:
+      tags:
+      - missions
+      summary: Deletes a mission and everything it recorded.
+      operationId: delete_mission
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: integer
+          format: int64
+      responses:
+        '204':
+          description: Deleted
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /v1/missions/{id}/model:
+    get:
+      tags:
+      - missions
+      summary: |-
+        The trait-reward maps: posterior mean and std at given trait points, and the allocation the
+        model believes best now.
+      operationId: get_model
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: integer
+          format: int64
+      - name: points
+        in: query
+        description: |-
+          JSON array of trait points, e.g. `[[60,800,80]]`, in raw units (or normalised, see
+          `space`); each point is predicted for every task (or only `task`).
+        required: false
+        schema:
+          type: string
+      - name: space
+        in: query
+        description: '`raw` (default) or `normalised`.'
+        required: false
+        schema:
+          type: string
+      - name: task
+        in: query
+        required: false
+        schema:
+          type: string
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ModelView'
+        '400':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /v1/missions/{id}/team:
+    put:
+      tags:
+      - missions
+      summary: |-
+        Replaces the team composition (counts, species added or removed; same traits). The
+        trait-reward maps carry over.
+      operationId: put_team
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: integer
+          format: int64
+      requestBody:
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/TeamBody'
+        required: true
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/MissionView'
+        '400':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '409':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /v1/missions/{id}/trials:
+    get:
+      tags:
+      - trials
+      summary: |-
+        Lists trials (paged by `after`, filtered by `status` or `since_revision`); CSV with
+        `Accept: text/csv`.
+      operationId: list_trials
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: integer
+          format: int64
+      - name: status
+        in: query
+        description: '`pending`, `completed` or `abandoned`.'
+        required: false
+        schema:
+          type: string
+      - name: after
+        in: query
+        description: Only trials numbered above this (a cursor).
+        required: false
+        schema:
+          type: integer
+          format: int64
+      - name: since_revision
+        in: query
+        description: Only trials changed after this mission revision (for polling).
+        required: false
+        schema:
+          type: integer
+          format: int64
+      - name: limit
+        in: query
+        description: At most this many (default 100, at most 1000).
+        required: false
+        schema:
+          type: integer
+          format: int64
+      responses:
+        '200':
+          description: CSV export
+          content:
+            text/csv: {}
+        '400':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+    post:
+      tags:
+      - trials
+      summary: |-
+        Asks for the next coalition (empty body), or records an externally chosen trial
+        (`allocation` and `rewards`). While `max_pending` trials are pending, asking returns the
+        oldest of them (200) instead of a new one (201).
+      operationId: post_trial
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: integer
+          format: int64
+      requestBody:
+        description: Empty to ask; allocation + rewards to record
+        content:
+          application/json:
+            schema:
+              oneOf:
+              - $ref: '#/components/schemas/TrialRequest'
+              - type: 'null'
+      responses:
+        '200':
+          description: The pending trial, again
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/TrialView'
+        '201':
+          description: A new trial
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/TrialView'
+        '400':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '409':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /v1/missions/{id}/trials/{number}:
+    get:
+      tags:
+      - trials
+      summary: One trial.
+      operationId: get_trial
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: integer
+          format: int64
+      - name: number
+        in: path
+        required: true
+        schema:
+          type: integer
+          format: int64
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/TrialView'
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /v1/missions/{id}/trials/{number}/abandon:
+    post:
+      tags:
+      - trials
+      summary: 'Abandons a pending trial: its robots are released and it will never be observed.'
+      operationId: abandon
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: integer
+          format: int64
+      - name: number
+        in: path
+        required: true
+        schema:
+          type: integer
+          format: int64
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/TrialView'
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '409':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /v1/missions/{id}/trials/{number}/observations:
+    post:
+      tags:
+      - trials
+      summary: |-
+        Posts the observed reward of every task of a pending trial. The same rewards again are a
+        no-op; other rewards for a completed trial are a conflict.
+      operationId: observe
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: integer
+          format: int64
+      - name: number
+        in: path
+        required: true
+        schema:
+          type: integer
+          format: int64
+      requestBody:
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/ObservationBody'
+        required: true
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/TrialView'
+        '400':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '409':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+components:
+  schemas:
+    CreateMissionBody:
+      type: object
+      description: '`POST /v1/missions`.'
+      required:
+      - name
+      - tasks
+      - traits
+      - species
+      properties:
+        horizon:
+          type:
+          - integer
+          - 'null'
+          description: Planned number of trials (default 400); drives the strategy's schedules.
+          minimum: 0
+        max_pending:
+          type:
+          - integer
+          - 'null'
+          format: int32
+          description: Trials that may be pending at once (default 1); their robots are reserved.
+          minimum: 0
+        name:
+          type: string
+        seed:
+          type:
+          - integer
+          - 'null'
+          format: int64
+          description: 'Seed of every random choice (default: drawn once and stored).'
+          minimum: 0
+        species:
+          type: array
+          items:
+            $ref: '#/components/schemas/SpeciesBody'
+        strategy:
+          type:
+          - string
+          - 'null'
+          description: '`cmtab` (default), `fd`, `ia`, `us` or `random`.'
+        strategy_options:
+          type:
+          - object
+          - 'null'
+          description: 'The strategy''s options (every constant of it; see the README). Omitted: defaults.'
+        tasks:
+          type: array
+          items:
+            type: string
+          description: Names of the concurrent tasks.
+        traits:
+          type: array
+          items:
+            type: string
+          description: Names of the traits, in the order of every species' `traits`.
+      additionalProperties: false
+      example:
+        horizon: 100
+        name: flood-response
+        seed: 7
+        species:
+        - count: 4
+          name: drone
+          traits:
+          - 30.0
+          - 40.0
+          - 30.0
+        - count: 3
+          name: rover
+          traits:
+          - 10.0
+          - 400.0
+          - 50.0
+        strategy: cmtab
+        tasks:
+        - search
+        - debris
+        - supply
+        traits:
+        - speed
+        - payload
+        - battery
+    Health:
+      type: object
+      required:
+      - status
+      - version
+      properties:
+        status:
+          type: string
+          example: ok
+        version:
+          type: string
+    MissionList:
+      type: object
+      required:
+      - missions
+      properties:
+        missions:
+          type: array
+          items:
+            $ref: '#/components/schemas/MissionSummary'
+    MissionSummary:
+      type: object
+      description: One line of the mission list.
+      required:
+      - id
+      - name
+      - strategy
+      - robots
+      - horizon
+      - trials_completed
+      - revision
+      - updated_at
+      properties:
+        best_total:
+          type:
+          - number
+          - 'null'
+          format: double
+        horizon:
+          type: integer
+          format: int64
+        id:
+          type: integer
+          format: int64
+        name:
+          type: string
+        revision:
+          type: integer
+          format: int64
+        robots:
+          type: integer
+          format: int64
+          minimum: 0
+        strategy:
+          type: string
+        trials_completed:
+          type: integer
+          format: int64
+        updated_at:
+          type: string
+    MissionView:
+      type: object
+      description: A mission.
+      required:
+      - id
+      - name
+      - tasks
+      - traits
+      - strategy
+      - strategy_options
+      - horizon
+      - max_pending
+      - seed
+      - team
+      - teams
+      - trials_completed
+      - revision
+      - created_at
+      - updated_at
+      properties:
+        best_total:
+          type:
+          - number
+          - 'null'
+          format: double
+        created_at:
+          type: string
+        horizon:
+          type: integer
+          format: int64
+        id:
+          type: integer
+          format: int64
+        max_pending:
+          type: integer
+          format: int64
+        name:
+          type: string
+        revision:
+          type: integer
+          format: int64
+          description: Bumped by every change to the mission; pass it as `since_revision` to poll cheaply.
+        seed:
+          type: integer
+          format: int64
+          minimum: 0
+        strategy:
+          type: string
+        strategy_options:
+          type: object
+        tasks:
+          type: array
+          items:
+            type: string
+        team:
+          $ref: '#/components/schemas/TeamView'
+        teams:
+          type: array
+          items:
+            $ref: '#/components/schemas/TeamView'
+          description: Every team the mission has had, oldest first.
+        traits:
+          type: array
+          items:
+            type: string
+        trials_completed:
+          type: integer
+          format: int64
+        updated_at:
+          type: string
+    ModelView:
+      type: object
+      description: What the model believes now.
+      required:
+      - traits
+      - tasks
+      properties:
+        best_allocation:
+          type:
+          - array
+          - 'null'
+          items:
+            type: array
+            items:
+              type: integer
+              format: int32
+              minimum: 0
+          description: The allocation with the highest predicted total, if the team is small enough to search.
+        best_predicted_total:
+          type:
+          - number
+          - 'null'
+          format: double
+        tasks:
+          type: array
+          items:
+            $ref: '#/components/schemas/TaskModel'
+        traits:
+          type: array
+          items:
+            type: string
+          description: The traits the maps are over (those some robot has), in order.
+    ObservationBody:
+      type: object
+      description: '`POST /v1/missions/{id}/trials/{number}/observations`.'
+      required:
+      - rewards
+      properties:
+        rewards:
+          type: object
+          description: 'The observed reward of every task: an array in task order, or an object by task name.'
+      additionalProperties: false
+      example:
+        rewards:
+          debris: 8.0
+          search: 12.5
+          supply: 3.25
+    Problem:
+      type: object
+      description: The body of every error response (RFC 9457 problem details).
+      required:
+      - type
+      - title
+      - status
+      - detail
+      properties:
+        detail:
+          type: string
+          description: What is wrong, naming the field.
+        field:
+          type:
+          - string
+          - 'null'
+          description: The offending field (a path such as `species[1].traits[0]`), when there is one.
+        status:
+          type: integer
+          format: int32
+          minimum: 0
+        title:
+          type: string
+        type:
+          type: string
+          description: Stable machine-readable kind, e.g. `/problems/invalid-request`.
+    SpeciesBody:
+      type: object
+      description: 'A species of robot: how many, and each robot''s trait values (in the mission''s trait order).'
+      required:
+      - name
+      - count
+      - traits
+      properties:
+        count:
+          type: integer
+          format: int32
+          example: 3
+          minimum: 0
+        name:
+          type: string
+          example: drone
+        traits:
+          type: array
+          items:
+            type: number
+            format: double
+          example:
+          - 30.0
+          - 400.0
+          - 40.0
+      additionalProperties: false
+    TaskCoalition:
+      type: object
+      description: Robots of one task, by species name.
+      required:
+      - task
+      - robots
+      - traits
+      - predicted_mean
+      - predicted_std
+      properties:
+        predicted_mean:
+          type: number
+          format: double
+          description: The model's prediction of this task's reward when the trial was proposed.
+        predicted_std:
+          type: number
+          format: double
+        reward:
+          type:
+          - number
+          - 'null'
+          format: double
+          description: The observed reward, once completed.
+        robots:
+          type: object
+        task:
+          type: string
+        traits:
+          type: object
+          description: Trait aggregate of the coalition, by trait name (raw units).
+    TaskModel:
+      type: object
+      description: The posterior of one task's trait-reward map.
+      required:
+      - task
+      - observations
+      - signal_variance
+      - length_scales
+      - noise_variance
+      - mean
+      - std
+      properties:
+        length_scales:
+          type: array
+          items:
+            type: number
+            format: double
+        mean:
+          type: array
+          items:
+            type: number
+            format: double
+          description: Mean and std at each requested point (normalised trait space underneath).
+        noise_variance:
+          type: number
+          format: double
+        observations:
+          type: integer
+          minimum: 0
+        signal_variance:
+          type: number
+          format: double
+        std:
+          type: array
+          items:
+            type: number
+            format: double
+        task:
+          type: string
+    TeamBody:
+      type: object
+      description: '`PUT /v1/missions/{id}/team`.'
+      required:
+      - species
+      properties:
+        species:
+          type: array
+          items:
+            $ref: '#/components/schemas/SpeciesBody'
+      additionalProperties: false
+      example:
+        species:
+        - count: 2
+          name: drone
+          traits:
+          - 30.0
+          - 40.0
+          - 30.0
+        - count: 5
+          name: rover
+          traits:
+          - 10.0
+          - 400.0
+          - 50.0
+    TeamView:
+      type: object
+      description: A team composition.
+      required:
+      - version
+      - first_trial
+      - species
+      - created_at
+      properties:
+        created_at:
+          type: string
+        first_trial:
+          type: integer
+          format: int64
+          description: Number of the first trial run with this team.
+        species:
+          type: array
+          items:
+            $ref: '#/components/schemas/SpeciesBody'
+        version:
+          type: integer
+          format: int64
+    TrialPage:
+      type: object
+      description: A page of trials.
+      required:
+      - trials
+      - revision
+      properties:
+        next_after:
+          type:
+          - integer
+          - 'null'
+          format: int64
+          description: Pass as `after` for the next page; absent on the last page.
+        revision:
+          type: integer
+          format: int64
+          description: The mission's revision when the page was read.
+        trials:
+          type: array
+          items:
+            $ref: '#/components/schemas/TrialView'
+    TrialRequest:
+      type: object
+      description: |-
+        `POST /v1/missions/{id}/trials`: empty (or `{}`) to ask for the next coalition; with
+        `allocation` and `rewards` to record a trial chosen outside the service.
+      properties:
+        allocation:
+          type:
+          - array
+          - 'null'
+          items:
+            type: array
+            items:
+              type: integer
+              format: int32
+              minimum: 0
+          description: Rows = tasks, columns = species.
+        rewards:
+          type:
+          - object
+          - 'null'
+          description: Per task, in task order or by task name.
+      additionalProperties: false
+      example: {}
+    TrialView:
+      type: object
+      description: 'A trial: a coalition deployed (or to deploy) and what it earned.'
+      required:
+      - number
+      - status
+      - source
+      - team_version
+      - coalition
+      - allocation
+      - aggregate
+      - reason
+      - revision
+      - created_at
+      properties:
+        aggregate:
+          type: array
+          items:
+            type: array
+            items:
+              type: number
+              format: double
+          description: 'Trait aggregates: rows = tasks, columns = traits (raw units).'
+        allocation:
+          type: array
+          items:
+            type: array
+            items:
+              type: integer
+              format: int32
+              minimum: 0
+          description: 'The allocation as a matrix: rows = tasks, columns = species of the trial''s team.'
+        coalition:
+          type: array
+          items:
+            $ref: '#/components/schemas/TaskCoalition'
+        completed_at:
+          type:
+          - string
+          - 'null'
+        created_at:
+          type: string
+        number:
+          type: integer
+          format: int64
+        reason:
+          type: string
+        revision:
+          type: integer
+          format: int64
+        rewards:
+          type:
+          - array
+          - 'null'
+          items:
+            type: number
+            format: double
+        source:
+          type: string
+          description: '`suggested` by the service or `external` (chosen by the caller).'
+        status:
+          type: string
+          description: '`pending`, `completed` or `abandoned`.'
+        target:
+          type:
+          - array
+          - 'null'
+          items:
+            type: array
+            items:
+              type: number
+              format: double
+          description: The normalised target the strategy projected, if it had one.
+        team_version:
+          type: integer
+          format: int64
+        total:
+          type:
+          - number
+          - 'null'
+          format: double
+tags:
+- name: missions
+  description: Missions, their teams and their models
+- name: trials
+  description: Ask for coalitions, post observed rewards
+- name: service
+  description: Health, metrics, this document

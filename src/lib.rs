@@ -23,6 +23,7 @@ pub mod gp;
 pub mod http;
 pub mod mission;
 pub mod model;
+pub mod service;
 pub mod sim;
 pub mod solver;
 pub mod startup;

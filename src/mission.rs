@@ -15,6 +15,7 @@ use thiserror::Error;
 use crate::domain::{Allocation, DomainError, Name, Team, unique_names};
 use crate::gp::GpError;
 use crate::model::TraitRewardMaps;
+use crate::solver::{best_allocation, box_rows};
 use crate::strategy::{
     Context, Observation, Proposal, Strategy, StrategyError, StrategySpec, StrategyState,
 };
@@ -184,6 +185,34 @@ impl Mission {
                 Ok((mu[0], sd[0]))
             })
             .collect()
+    }
+
+    /// The allocation whose predicted total reward (sum of posterior means) is highest, and that
+    /// total, found exactly over every allocation of the team; `None` when the team is too large
+    /// for the exact search (more than `max_rows` rows in a task's species box).
+    pub fn best_believed(
+        &self,
+        max_rows: usize,
+    ) -> Result<Option<(f64, Allocation)>, MissionError> {
+        let counts = self.team.counts();
+        let size: f64 = counts.iter().map(|&n| f64::from(n) + 1.0).product();
+        if size > max_rows as f64 {
+            return Ok(None);
+        }
+        let rows = box_rows(&counts);
+        let x = DMatrix::from_fn(rows.len(), self.team.n_species(), |i, s| {
+            f64::from(rows[i][s])
+        });
+        let inputs = (x * self.team.active_q())
+            * DMatrix::from_diagonal(&nalgebra::DVector::from_iterator(
+                self.team.active_traits().len(),
+                self.team.active_totals().into_iter().map(|t| 1.0 / t),
+            ));
+        let means = (0..self.n_tasks())
+            .map(|m| self.maps.gp(m).predict_mean(&inputs))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(best_allocation(&counts, &means, 1e9)
+            .map(|(total, rows)| (total, Allocation::from_rows_unchecked(rows))))
     }
 
     /// Records the observed per-task rewards of an allocation (proposed or not).

@@ -43,9 +43,7 @@ impl Application {
     where
         F: std::future::Future<Output = ()> + Send + 'static,
     {
-        let app = router(AppState {
-            store: self.store.clone(),
-        });
+        let app = router(AppState::new(self.store.clone()));
         axum::serve(self.listener, app)
             .with_graceful_shutdown(shutdown)
             .await?;

@@ -1,41 +1,154 @@
-//! The HTTP surface: the router and its handlers.
+//! The HTTP surface: the router, its middleware and its OpenAPI description.
 //!
+//! Routes are registered through `utoipa-axum`, so the router and `openapi.yaml` come from the
+//! same list and cannot drift (a test compares the committed file with [`openapi_yaml`]).
 //! Handlers translate requests into domain values and back; they never hold SQL or numerics.
 
-use axum::extract::State;
-use axum::http::StatusCode;
-use axum::routing::get;
-use axum::{Json, Router};
-use serde_json::json;
+mod dto;
+mod error;
+mod extract;
+mod metrics;
+mod routes;
 
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::extract::{DefaultBodyLimit, State};
+use axum::http::{StatusCode, header};
+use axum::response::IntoResponse;
+use axum::{Json, Router};
+use tower_http::timeout::TimeoutLayer;
+use tower_http::trace::TraceLayer;
+use utoipa::OpenApi;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+pub use dto::*;
+pub use error::{ApiError, Problem};
+pub use metrics::Metrics;
+
+use crate::service::Missions;
 use crate::store::Store;
+
+/// Largest request body accepted, in bytes.
+pub const BODY_LIMIT: usize = 1 << 20;
+/// Longest a request may take before the server answers 503.
+pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(120);
 
 /// Shared state of every handler.
 #[derive(Clone)]
 pub struct AppState {
     pub store: Store,
+    pub missions: Arc<Missions>,
+    pub metrics: Arc<Metrics>,
+}
+
+impl AppState {
+    pub fn new(store: Store) -> Self {
+        let metrics = Arc::new(Metrics::new());
+        let missions = Arc::new(Missions::new(store.clone(), Some(metrics.clone())));
+        AppState {
+            store,
+            missions,
+            metrics,
+        }
+    }
+}
+
+#[derive(OpenApi)]
+#[openapi(
+    info(
+        title = "cocoa",
+        description = "Online learning of multi-robot coalitions for concurrent tasks with unknown trait-reward maps.\nErrors are application/problem+json bodies with a stable `type`, the status, a `detail` naming the field, and the `field`.",
+        license(name = "Apache-2.0")
+    ),
+    tags(
+        (name = "missions", description = "Missions, their teams and their models"),
+        (name = "trials", description = "Ask for coalitions, post observed rewards"),
+        (name = "service", description = "Health, metrics, this document")
+    )
+)]
+struct ApiDoc;
+
+fn api() -> OpenApiRouter<AppState> {
+    OpenApiRouter::with_openapi(ApiDoc::openapi())
+        .routes(routes!(healthz))
+        .routes(routes!(metrics_text))
+        .routes(routes!(openapi_document))
+        .routes(routes!(routes::create_mission, routes::list_missions))
+        .routes(routes!(routes::get_mission, routes::delete_mission))
+        .routes(routes!(routes::post_trial, routes::list_trials))
+        .routes(routes!(routes::get_trial))
+        .routes(routes!(routes::observe))
+        .routes(routes!(routes::abandon))
+        .routes(routes!(routes::put_team))
+        .routes(routes!(routes::get_model))
+}
+
+/// The OpenAPI document of the service.
+pub fn openapi() -> utoipa::openapi::OpenApi {
+    api().split_for_parts().1
+}
+
+/// The OpenAPI document of the service, as YAML.
+pub fn openapi_yaml() -> String {
+    openapi().to_yaml().expect("the document serialises")
 }
 
 /// The whole router of the service.
 pub fn router(state: AppState) -> Router {
-    Router::new()
-        .route("/healthz", get(healthz))
+    let (router, _) = api().split_for_parts();
+    router
+        .fallback(|| async { ApiError::not_found("no such route") })
+        .layer(axum::middleware::from_fn_with_state(
+            state.clone(),
+            metrics::track,
+        ))
+        .layer(DefaultBodyLimit::max(BODY_LIMIT))
+        .layer(TimeoutLayer::with_status_code(
+            StatusCode::SERVICE_UNAVAILABLE,
+            REQUEST_TIMEOUT,
+        ))
+        .layer(TraceLayer::new_for_http())
         .with_state(state)
 }
 
 /// Liveness and database reachability.
-async fn healthz(State(state): State<AppState>) -> (StatusCode, Json<serde_json::Value>) {
+#[utoipa::path(get, path = "/healthz", tag = "service",
+    responses((status = 200, body = Health), (status = 503, body = Problem, content_type = "application/problem+json")))]
+async fn healthz(State(state): State<AppState>) -> Result<Json<Health>, ApiError> {
     match state.store.ping().await {
-        Ok(()) => (
-            StatusCode::OK,
-            Json(json!({"status": "ok", "version": env!("CARGO_PKG_VERSION")})),
-        ),
+        Ok(()) => Ok(Json(Health {
+            status: "ok".into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+        })),
         Err(err) => {
             tracing::error!(error = %err, "health check failed");
-            (
+            Err(ApiError::status(
                 StatusCode::SERVICE_UNAVAILABLE,
-                Json(json!({"status": "unavailable", "reason": "database unreachable"})),
-            )
+                "unavailable",
+                "the database does not answer",
+            ))
         }
     }
+}
+
+/// Prometheus metrics: requests, latencies, suggestion timings.
+#[utoipa::path(get, path = "/metrics", tag = "service",
+    responses((status = 200, description = "Prometheus text format", content_type = "text/plain")))]
+async fn metrics_text(State(state): State<AppState>) -> impl IntoResponse {
+    (
+        [(
+            header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
+        state.metrics.render(),
+    )
+}
+
+/// This document.
+#[utoipa::path(get, path = "/openapi.yaml", tag = "service",
+    responses((status = 200, description = "OpenAPI 3.1 document", content_type = "application/yaml")))]
+async fn openapi_document() -> impl IntoResponse {
+    ([(header::CONTENT_TYPE, "application/yaml")], openapi_yaml())
 }

@@ -21,6 +21,7 @@ use anyhow::{Context, bail, ensure};
 use serde::{Deserialize, Serialize};
 
 use crate::domain::{Allocation, Name, SpeciesSpec, Team, unique_names};
+use crate::solver::{best_allocation, box_rows, maxplus_cost};
 
 /// A ground-truth trait-reward map per task, on raw trait aggregates.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -234,115 +235,41 @@ pub fn load_problems(
     specs.into_iter().map(Problem::from_spec).collect()
 }
 
-/// The exact optimum of `sum_m f_m(x_m Q)` over all allocations, by max-plus convolution of
-/// per-task rewards over the species box: `g_k(u) = max_{r <= u} g_{k-1}(u - r) + f_k(r)`
-/// with `u` ranging over the mixed-radix box `prod_s (N_s + 1)`. Cost
-/// `M prod_s (N_s + 1)(N_s + 2) / 2`; refused above about 2e8 operations.
+/// The exact optimum of `sum_m f_m(x_m Q)` over all allocations (idle robots allowed), by
+/// max-plus convolution over the species box ([`crate::solver::best_allocation`]); refused for
+/// teams whose box makes that cost over about 2e8 operations.
 pub fn exact_optimum(
     team: &Team,
     n_tasks: usize,
     truth: &GroundTruth,
 ) -> anyhow::Result<(f64, Allocation)> {
     let counts = team.counts();
-    let radix: Vec<usize> = counts.iter().map(|&n| n as usize + 1).collect();
-    let size: usize = radix.iter().product();
-    let pairs: f64 = counts
-        .iter()
-        .map(|&n| (n as f64 + 1.0) * (n as f64 + 2.0) / 2.0)
-        .product();
-    ensure!(
-        pairs * (n_tasks as f64) < 2e8,
-        "the team is too large for the exact optimum ({pairs:.3e} pairs per task); give exhaustive_optimum in the file"
-    );
-    let decode = |mut idx: usize| -> Vec<u32> {
-        radix
-            .iter()
-            .map(|&r| {
-                let v = idx % r;
-                idx /= r;
-                v as u32
-            })
-            .collect()
-    };
     let q = team.q();
-    let reward_of = |m: usize, row: &[u32]| -> f64 {
-        let y: Vec<f64> = (0..team.n_traits())
-            .map(|u| {
-                row.iter()
-                    .enumerate()
-                    .map(|(s, &x)| f64::from(x) * q[(s, u)])
-                    .sum()
-            })
-            .collect();
-        truth.reward(m, &y)
-    };
-    let rows: Vec<Vec<u32>> = (0..size).map(decode).collect();
-    // g[u] = best total of tasks 0..k using exactly the robots u; choice[k][u] = row of task k.
-    let mut g: Vec<f64> = rows.iter().map(|r| reward_of(0, r)).collect();
-    let mut choice: Vec<Vec<usize>> = vec![(0..size).collect()];
-    for m in 1..n_tasks {
-        let f: Vec<f64> = rows.iter().map(|r| reward_of(m, r)).collect();
-        let mut next = vec![f64::NEG_INFINITY; size];
-        let mut arg = vec![0usize; size];
-        for u in 0..size {
-            // Enumerate sub-boxes r <= u in mixed radix.
-            let ru = &rows[u];
-            let mut r = vec![0u32; ru.len()];
-            loop {
-                let r_idx = encode(&r, &radix);
-                let rest = encode_diff(ru, &r, &radix);
-                let value = g[rest] + f[r_idx];
-                if value > next[u] {
-                    next[u] = value;
-                    arg[u] = r_idx;
-                }
-                // increment r within ru
-                let mut s = 0;
-                while s < r.len() {
-                    if r[s] < ru[s] {
-                        r[s] += 1;
-                        break;
-                    }
-                    r[s] = 0;
-                    s += 1;
-                }
-                if s == r.len() {
-                    break;
-                }
-            }
-        }
-        g = next;
-        choice.push(arg);
-    }
-    let (best_u, &best) = g
-        .iter()
-        .enumerate()
-        .max_by(|a, b| a.1.total_cmp(b.1))
-        .expect("non-empty box");
-    // Walk back: task k's row is choice[k][u]; the rest is u - row.
-    let mut allocation = vec![Vec::new(); n_tasks];
-    let mut u = best_u;
-    for m in (0..n_tasks).rev() {
-        let r = choice[m][u];
-        allocation[m] = rows[r].clone();
-        u = encode_diff(&rows[u], &rows[r], &radix);
-    }
-    Ok((best, Allocation::new(allocation, team, n_tasks)?))
-}
-
-fn encode(v: &[u32], radix: &[usize]) -> usize {
-    v.iter()
-        .zip(radix)
-        .rev()
-        .fold(0, |acc, (&x, &r)| acc * r + x as usize)
-}
-
-fn encode_diff(a: &[u32], b: &[u32], radix: &[usize]) -> usize {
-    a.iter()
-        .zip(b)
-        .zip(radix)
-        .rev()
-        .fold(0, |acc, ((&x, &y), &r)| acc * r + (x - y) as usize)
+    let rows = box_rows(&counts);
+    let reward: Vec<Vec<f64>> = (0..n_tasks)
+        .map(|m| {
+            rows.iter()
+                .map(|row| {
+                    let y: Vec<f64> = (0..team.n_traits())
+                        .map(|u| {
+                            row.iter()
+                                .enumerate()
+                                .map(|(s, &x)| f64::from(x) * q[(s, u)])
+                                .sum()
+                        })
+                        .collect();
+                    truth.reward(m, &y)
+                })
+                .collect()
+        })
+        .collect();
+    let (best, rows) = best_allocation(&counts, &reward, 2e8).with_context(|| {
+        format!(
+            "the team is too large for the exact optimum ({:.3e} pairs per task); give exhaustive_optimum in the file",
+            maxplus_cost(&counts)
+        )
+    })?;
+    Ok((best, Allocation::new(rows, team, n_tasks)?))
 }
 
 #[cfg(test)]

@@ -26,6 +26,7 @@ mod brute;
 mod budget;
 mod heuristic;
 mod lns;
+mod maxplus;
 mod relax;
 mod table;
 
@@ -34,6 +35,7 @@ use std::time::Duration;
 use nalgebra::DMatrix;
 
 pub use brute::{BRUTE_MAX, allocation_count, brute_force};
+pub use maxplus::{best_allocation, box_rows, maxplus_cost};
 
 /// Coverage tolerance in normalised units: `(XQ)_mu >= Y*_mu - COVER_TOL * T_u` counts as covered.
 pub const COVER_TOL: f64 = 1e-9;

@@ -11,11 +11,17 @@
 //!   per-trait sums stay `<= 1` (checked on integer lattice indices, so exactly).
 //! - Index: `I_b(P) = 2 r_b + sum_m mu'_m(p_m) + 0.1 beta_i sd'_m(p_m)`, `zeta_b = max_P I_b(P)`;
 //!   `mu'`, `sd'` are divided by their per-task maxima over the points scored this step (the
-//!   reference takes the maxima over its whole prediction grid; scoring only the candidate
-//!   points keeps a step in milliseconds — a deliberate replacement, see `CmtabOptions`).
-//! - Pull: strict projection of the selected target; on success `n += 1`, children at
-//!   `C +- (r_old + r(n))/2` (inside the margins and strictly projectable), `r = r(n)`; on
-//!   failure the ball is deactivated. `r(n) = sqrt(2 log10(T) / (100 (n+1)))`.
+//!   reference takes the maxima over its whole prediction grid, `21^U` points a task and a
+//!   step; `rescale_over = grid` does that, at about ten times the cost of a step).
+//! - Pull: projection of the selected target; `n += 1`, children at `C +- (r_old + r(n))/2`
+//!   (inside the margins and strictly projectable, i.e. some allocation covers them),
+//!   `r = r(n)`, with `r(n) = sqrt(2 log10(T) / (100 (n+1)))`. When no allocation covers the
+//!   target the paper drops the coverage constraint and takes the nearest allocation
+//!   (`projection = fallback`, the default, as the reference's other three copies effectively
+//!   do); the reference's numerical no-prior copy instead failed the pull and deactivated the
+//!   ball (`projection = strict`): with the reference's phantom-only GP its first choices are
+//!   the largest-trait targets, which an integer team almost never covers, and on several
+//!   paper teams every ball dies that way before the first sample.
 //! - Stop rule: a ball with `0 < r <= 0.035`, the horizon, or no active ball left, starts the
 //!   final phase: UCB over the allocations whose normalised aggregate lies within
 //!   `k * 0.035` of the best observed one (`k = 1.0, 1.1, ...` until non-empty).
@@ -103,7 +109,7 @@ impl Default for CmtabOptions {
             final_box_step: 0.1,
             final_max_candidates: 20_000,
             rescale: true,
-            rescale_over: RescaleOver::Grid,
+            rescale_over: RescaleOver::Candidates,
             projection: Projection::Fallback,
             maps: MapConfig::paper(),
         }

@@ -70,6 +70,14 @@ impl TestApp {
         format!("http://{}{}", self.addr, path)
     }
 
+    /// Kills the server without a graceful shutdown (as `kill -9` would).
+    pub fn kill(mut self) {
+        if let Some(handle) = self.handle.take() {
+            handle.abort();
+        }
+        self.shutdown.take();
+    }
+
     /// Stops the server gracefully and waits for it.
     pub async fn stop(mut self) {
         if let Some(tx) = self.shutdown.take() {
@@ -78,6 +86,85 @@ impl TestApp {
         if let Some(handle) = self.handle.take() {
             handle.await.unwrap().unwrap();
         }
+    }
+
+    /// POST a JSON body; returns status and the parsed body (Null if empty).
+    pub async fn post(&self, path: &str, body: &serde_json::Value) -> (u16, serde_json::Value) {
+        let response = self
+            .client
+            .post(self.url(path))
+            .json(body)
+            .send()
+            .await
+            .expect("request");
+        read(response).await
+    }
+
+    /// POST with no body.
+    pub async fn post_empty(&self, path: &str) -> (u16, serde_json::Value) {
+        let response = self
+            .client
+            .post(self.url(path))
+            .send()
+            .await
+            .expect("request");
+        read(response).await
+    }
+
+    pub async fn put(&self, path: &str, body: &serde_json::Value) -> (u16, serde_json::Value) {
+        let response = self
+            .client
+            .put(self.url(path))
+            .json(body)
+            .send()
+            .await
+            .expect("request");
+        read(response).await
+    }
+
+    pub async fn delete(&self, path: &str) -> u16 {
+        self.client
+            .delete(self.url(path))
+            .send()
+            .await
+            .expect("request")
+            .status()
+            .as_u16()
+    }
+
+    pub async fn get_json(&self, path: &str) -> (u16, serde_json::Value) {
+        let response = self
+            .client
+            .get(self.url(path))
+            .send()
+            .await
+            .expect("request");
+        read(response).await
+    }
+
+    /// Creates a mission from a body and returns its id.
+    pub async fn create_mission(&self, body: &serde_json::Value) -> i64 {
+        let (status, mission) = self.post("/v1/missions", body).await;
+        assert_eq!(status, 201, "{mission}");
+        mission["id"].as_i64().unwrap()
+    }
+
+    /// Asks for the next trial; returns (status, trial).
+    pub async fn ask(&self, id: i64) -> (u16, serde_json::Value) {
+        self.post_empty(&format!("/v1/missions/{id}/trials")).await
+    }
+
+    pub async fn observe(
+        &self,
+        id: i64,
+        number: i64,
+        rewards: &serde_json::Value,
+    ) -> (u16, serde_json::Value) {
+        self.post(
+            &format!("/v1/missions/{id}/trials/{number}/observations"),
+            &serde_json::json!({"rewards": rewards}),
+        )
+        .await
     }
 
     /// GET `path`; returns status and body text.
@@ -91,4 +178,43 @@ impl TestApp {
         let status = response.status().as_u16();
         (status, response.text().await.expect("body"))
     }
+}
+
+async fn read(response: reqwest::Response) -> (u16, serde_json::Value) {
+    let status = response.status().as_u16();
+    let text = response.text().await.expect("body");
+    let value = if text.is_empty() {
+        serde_json::Value::Null
+    } else {
+        serde_json::from_str(&text).unwrap_or(serde_json::Value::String(text))
+    };
+    (status, value)
+}
+
+/// The paper's team 1 as a mission body, with its ground truth for rewards.
+pub fn paper_problem() -> cocoa::sim::Problem {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/paper-problems.json");
+    cocoa::sim::load_problems(&path, Some(&["paper-team-1".to_string()]))
+        .unwrap()
+        .remove(0)
+}
+
+pub fn mission_body(problem: &cocoa::sim::Problem, strategy: &str, seed: u64) -> serde_json::Value {
+    serde_json::json!({
+        "name": format!("{} with {strategy}", problem.name),
+        "tasks": problem.tasks.iter().map(|t| t.to_string()).collect::<Vec<_>>(),
+        "traits": problem.team.traits().iter().map(|t| t.to_string()).collect::<Vec<_>>(),
+        "species": problem.team.species().iter().map(|s| serde_json::json!({"name": s.name.to_string(), "count": s.count, "traits": s.traits})).collect::<Vec<_>>(),
+        "strategy": strategy,
+        "horizon": 100,
+        "seed": seed,
+    })
+}
+
+/// The expected rewards of a trial's allocation under the problem's ground truth.
+pub fn rewards_of(problem: &cocoa::sim::Problem, trial: &serde_json::Value) -> Vec<f64> {
+    let rows: Vec<Vec<u32>> = serde_json::from_value(trial["allocation"].clone()).unwrap();
+    let allocation =
+        cocoa::domain::Allocation::new(rows, &problem.team, problem.n_tasks()).unwrap();
+    problem.expected_rewards(&allocation)
 }

@@ -2,3 +2,7 @@
 
 mod health;
 mod helpers;
+mod missions;
+mod openapi;
+mod restart;
+mod trials;

@@ -1,0 +1,254 @@
+//! Request and response bodies of the `/v1` API, with their OpenAPI schemas and examples.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+use utoipa::{IntoParams, ToSchema};
+
+/// A species of robot: how many, and each robot's trait values (in the mission's trait order).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SpeciesBody {
+    #[schema(example = "drone")]
+    pub name: String,
+    #[schema(example = 3)]
+    pub count: u32,
+    #[schema(example = json!([30.0, 400.0, 40.0]))]
+    pub traits: Vec<f64>,
+}
+
+/// `POST /v1/missions`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({
+    "name": "flood-response",
+    "tasks": ["search", "debris", "supply"],
+    "traits": ["speed", "payload", "battery"],
+    "species": [
+        {"name": "drone", "count": 4, "traits": [30.0, 40.0, 30.0]},
+        {"name": "rover", "count": 3, "traits": [10.0, 400.0, 50.0]}
+    ],
+    "strategy": "cmtab",
+    "horizon": 100,
+    "seed": 7
+}))]
+pub struct CreateMissionBody {
+    pub name: String,
+    /// Names of the concurrent tasks.
+    pub tasks: Vec<String>,
+    /// Names of the traits, in the order of every species' `traits`.
+    pub traits: Vec<String>,
+    pub species: Vec<SpeciesBody>,
+    /// `cmtab` (default), `fd`, `ia`, `us` or `random`.
+    #[serde(default)]
+    pub strategy: Option<String>,
+    /// The strategy's options (every constant of it; see the README). Omitted: defaults.
+    #[serde(default)]
+    #[schema(value_type = Option<Object>)]
+    pub strategy_options: Option<serde_json::Value>,
+    /// Planned number of trials (default 400); drives the strategy's schedules.
+    #[serde(default)]
+    pub horizon: Option<usize>,
+    /// Seed of every random choice (default: drawn once and stored).
+    #[serde(default)]
+    pub seed: Option<u64>,
+    /// Trials that may be pending at once (default 1); their robots are reserved.
+    #[serde(default)]
+    pub max_pending: Option<u32>,
+}
+
+/// A team composition.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct TeamView {
+    pub version: i64,
+    /// Number of the first trial run with this team.
+    pub first_trial: i64,
+    pub species: Vec<SpeciesBody>,
+    pub created_at: String,
+}
+
+/// A mission.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct MissionView {
+    pub id: i64,
+    pub name: String,
+    pub tasks: Vec<String>,
+    pub traits: Vec<String>,
+    pub strategy: String,
+    #[schema(value_type = Object)]
+    pub strategy_options: serde_json::Value,
+    pub horizon: i64,
+    pub max_pending: i64,
+    pub seed: u64,
+    pub team: TeamView,
+    /// Every team the mission has had, oldest first.
+    pub teams: Vec<TeamView>,
+    pub trials_completed: i64,
+    pub best_total: Option<f64>,
+    /// Bumped by every change to the mission; pass it as `since_revision` to poll cheaply.
+    pub revision: i64,
+    pub created_at: String,
+    pub updated_at: String,
+}
+
+/// One line of the mission list.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct MissionSummary {
+    pub id: i64,
+    pub name: String,
+    pub strategy: String,
+    pub robots: u64,
+    pub horizon: i64,
+    pub trials_completed: i64,
+    pub best_total: Option<f64>,
+    pub revision: i64,
+    pub updated_at: String,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct MissionList {
+    pub missions: Vec<MissionSummary>,
+}
+
+/// Robots of one task, by species name.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct TaskCoalition {
+    pub task: String,
+    #[schema(value_type = Object, example = json!({"drone": 2, "rover": 1}))]
+    pub robots: BTreeMap<String, u32>,
+    /// Trait aggregate of the coalition, by trait name (raw units).
+    #[schema(value_type = Object)]
+    pub traits: BTreeMap<String, f64>,
+    /// The model's prediction of this task's reward when the trial was proposed.
+    pub predicted_mean: f64,
+    pub predicted_std: f64,
+    /// The observed reward, once completed.
+    pub reward: Option<f64>,
+}
+
+/// A trial: a coalition deployed (or to deploy) and what it earned.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct TrialView {
+    pub number: i64,
+    /// `pending`, `completed` or `abandoned`.
+    pub status: String,
+    /// `suggested` by the service or `external` (chosen by the caller).
+    pub source: String,
+    pub team_version: i64,
+    pub coalition: Vec<TaskCoalition>,
+    /// The allocation as a matrix: rows = tasks, columns = species of the trial's team.
+    pub allocation: Vec<Vec<u32>>,
+    /// Trait aggregates: rows = tasks, columns = traits (raw units).
+    pub aggregate: Vec<Vec<f64>>,
+    /// The normalised target the strategy projected, if it had one.
+    pub target: Option<Vec<Vec<f64>>>,
+    pub reason: String,
+    pub rewards: Option<Vec<f64>>,
+    pub total: Option<f64>,
+    pub revision: i64,
+    pub created_at: String,
+    pub completed_at: Option<String>,
+}
+
+/// `POST /v1/missions/{id}/trials`: empty (or `{}`) to ask for the next coalition; with
+/// `allocation` and `rewards` to record a trial chosen outside the service.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({}))]
+pub struct TrialRequest {
+    /// Rows = tasks, columns = species.
+    #[serde(default)]
+    pub allocation: Option<Vec<Vec<u32>>>,
+    /// Per task, in task order or by task name.
+    #[serde(default)]
+    #[schema(value_type = Option<Object>)]
+    pub rewards: Option<serde_json::Value>,
+}
+
+/// `POST /v1/missions/{id}/trials/{number}/observations`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"rewards": {"search": 12.5, "debris": 8.0, "supply": 3.25}}))]
+pub struct ObservationBody {
+    /// The observed reward of every task: an array in task order, or an object by task name.
+    #[schema(value_type = Object)]
+    pub rewards: serde_json::Value,
+}
+
+/// `PUT /v1/missions/{id}/team`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"species": [
+    {"name": "drone", "count": 2, "traits": [30.0, 40.0, 30.0]},
+    {"name": "rover", "count": 5, "traits": [10.0, 400.0, 50.0]}
+]}))]
+pub struct TeamBody {
+    pub species: Vec<SpeciesBody>,
+}
+
+/// A page of trials.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct TrialPage {
+    pub trials: Vec<TrialView>,
+    /// Pass as `after` for the next page; absent on the last page.
+    pub next_after: Option<i64>,
+    /// The mission's revision when the page was read.
+    pub revision: i64,
+}
+
+#[derive(Debug, Clone, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct TrialQuery {
+    /// `pending`, `completed` or `abandoned`.
+    pub status: Option<String>,
+    /// Only trials numbered above this (a cursor).
+    pub after: Option<i64>,
+    /// Only trials changed after this mission revision (for polling).
+    pub since_revision: Option<i64>,
+    /// At most this many (default 100, at most 1000).
+    pub limit: Option<i64>,
+}
+
+#[derive(Debug, Clone, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct ModelQuery {
+    /// JSON array of trait points, e.g. `[[60,800,80]]`, in raw units (or normalised, see
+    /// `space`); each point is predicted for every task (or only `task`).
+    pub points: Option<String>,
+    /// `raw` (default) or `normalised`.
+    pub space: Option<String>,
+    pub task: Option<String>,
+}
+
+/// The posterior of one task's trait-reward map.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct TaskModel {
+    pub task: String,
+    pub observations: usize,
+    pub signal_variance: f64,
+    pub length_scales: Vec<f64>,
+    pub noise_variance: f64,
+    /// Mean and std at each requested point (normalised trait space underneath).
+    pub mean: Vec<f64>,
+    pub std: Vec<f64>,
+}
+
+/// What the model believes now.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct ModelView {
+    /// The traits the maps are over (those some robot has), in order.
+    pub traits: Vec<String>,
+    pub tasks: Vec<TaskModel>,
+    /// The allocation with the highest predicted total, if the team is small enough to search.
+    pub best_allocation: Option<Vec<Vec<u32>>>,
+    pub best_predicted_total: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct Health {
+    #[schema(example = "ok")]
+    pub status: String,
+    pub version: String,
+}

@@ -1,0 +1,134 @@
+//! One error type for every handler: an `application/problem+json` body with a stable `type`,
+//! the status, a message that names the offending field, and the field itself.
+
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde::Serialize;
+use utoipa::ToSchema;
+
+use crate::service::ServiceError;
+use crate::store::StoreError;
+
+/// The body of every error response (RFC 9457 problem details).
+#[derive(Debug, Serialize, ToSchema)]
+pub struct Problem {
+    /// Stable machine-readable kind, e.g. `/problems/invalid-request`.
+    #[serde(rename = "type")]
+    pub kind: String,
+    pub title: String,
+    pub status: u16,
+    /// What is wrong, naming the field.
+    pub detail: String,
+    /// The offending field (a path such as `species[1].traits[0]`), when there is one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub field: Option<String>,
+}
+
+#[derive(Debug)]
+pub struct ApiError {
+    status: StatusCode,
+    code: &'static str,
+    detail: String,
+    field: Option<String>,
+}
+
+impl ApiError {
+    pub fn invalid(field: impl Into<String>, detail: impl Into<String>) -> Self {
+        ApiError {
+            status: StatusCode::BAD_REQUEST,
+            code: "invalid-request",
+            detail: detail.into(),
+            field: Some(field.into()),
+        }
+    }
+
+    pub fn malformed(detail: impl Into<String>, field: Option<String>) -> Self {
+        ApiError {
+            status: StatusCode::BAD_REQUEST,
+            code: "malformed-body",
+            detail: detail.into(),
+            field,
+        }
+    }
+
+    pub fn not_found(detail: impl Into<String>) -> Self {
+        ApiError {
+            status: StatusCode::NOT_FOUND,
+            code: "not-found",
+            detail: detail.into(),
+            field: None,
+        }
+    }
+
+    pub fn status(status: StatusCode, code: &'static str, detail: impl Into<String>) -> Self {
+        ApiError {
+            status,
+            code,
+            detail: detail.into(),
+            field: None,
+        }
+    }
+
+    fn internal(detail: String) -> Self {
+        tracing::error!(error = %detail, "internal error");
+        ApiError {
+            status: StatusCode::INTERNAL_SERVER_ERROR,
+            code: "internal",
+            detail: "internal error; see the server log".into(),
+            field: None,
+        }
+    }
+}
+
+impl From<ServiceError> for ApiError {
+    fn from(err: ServiceError) -> Self {
+        match err {
+            ServiceError::NotFound { what } => ApiError::not_found(format!("{what} not found")),
+            ServiceError::Invalid { field, reason } => {
+                let detail = if reason.starts_with(&field) {
+                    reason
+                } else {
+                    format!("{field}: {reason}")
+                };
+                ApiError::invalid(field, detail)
+            }
+            ServiceError::Conflict(detail) => {
+                ApiError::status(StatusCode::CONFLICT, "conflict", detail)
+            }
+            ServiceError::Store(StoreError::Sql(e)) if is_busy(&e) => ApiError::status(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "busy",
+                "the database is busy; retry",
+            ),
+            other => ApiError::internal(other.to_string()),
+        }
+    }
+}
+
+fn is_busy(err: &sqlx::Error) -> bool {
+    err.as_database_error()
+        .is_some_and(|e| e.message().contains("database is locked"))
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let title = self
+            .status
+            .canonical_reason()
+            .unwrap_or("error")
+            .to_string();
+        let body = Problem {
+            kind: format!("/problems/{}", self.code),
+            title,
+            status: self.status.as_u16(),
+            detail: self.detail,
+            field: self.field,
+        };
+        let mut response = (self.status, axum::Json(body)).into_response();
+        response.headers_mut().insert(
+            header::CONTENT_TYPE,
+            HeaderValue::from_static("application/problem+json"),
+        );
+        response
+    }
+}

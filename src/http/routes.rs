@@ -1,0 +1,682 @@
+//! Handlers of the `/v1` API. Each parses its input into domain values, calls the service and
+//! shapes the answer; none holds SQL or numerics.
+
+use std::collections::BTreeMap;
+
+use axum::Json;
+use axum::extract::{Path, State};
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use nalgebra::DMatrix;
+
+use super::AppState;
+use super::dto::*;
+use super::error::{ApiError, Problem};
+use super::extract::{ApiJson, ApiQuery};
+use crate::domain::SpeciesSpec;
+use crate::service::{CreateMission, Predicted};
+use crate::store::{MissionRow, TeamRow, TrialFilter, TrialRow};
+use crate::strategy::StrategySpec;
+
+type ApiResult<T> = Result<T, ApiError>;
+
+fn internal(what: &str, e: impl std::fmt::Display) -> ApiError {
+    ApiError::from(crate::service::ServiceError::Internal(format!(
+        "{what}: {e}"
+    )))
+}
+
+fn species_specs(species: Vec<SpeciesBody>) -> Vec<SpeciesSpec> {
+    species
+        .into_iter()
+        .map(|s| SpeciesSpec {
+            name: s.name,
+            count: s.count,
+            traits: s.traits,
+        })
+        .collect()
+}
+
+fn team_view(row: &TeamRow) -> ApiResult<TeamView> {
+    let team: crate::domain::Team =
+        serde_json::from_str(&row.team).map_err(|e| internal("stored team", e))?;
+    Ok(TeamView {
+        version: row.version,
+        first_trial: row.first_trial,
+        species: team
+            .species()
+            .iter()
+            .map(|s| SpeciesBody {
+                name: s.name.to_string(),
+                count: s.count,
+                traits: s.traits.clone(),
+            })
+            .collect(),
+        created_at: row.created_at.clone(),
+    })
+}
+
+async fn mission_view(state: &AppState, row: MissionRow) -> ApiResult<MissionView> {
+    let spec: CreateMission =
+        serde_json::from_str(&row.spec).map_err(|e| internal("stored spec", e))?;
+    let teams = state
+        .missions
+        .store()
+        .teams(row.id)
+        .await
+        .map_err(|e| internal("teams", e))?;
+    let teams: Vec<TeamView> = teams.iter().map(team_view).collect::<ApiResult<_>>()?;
+    let options = serde_json::to_value(&spec.strategy)
+        .ok()
+        .and_then(|v| v.get("options").cloned())
+        .unwrap_or(serde_json::Value::Null);
+    Ok(MissionView {
+        id: row.id,
+        name: row.name,
+        tasks: spec.tasks,
+        traits: spec.traits,
+        strategy: row.strategy,
+        strategy_options: options,
+        horizon: row.horizon,
+        max_pending: row.max_pending,
+        seed: spec.seed,
+        team: teams
+            .last()
+            .cloned()
+            .ok_or_else(|| internal("teams", "no team"))?,
+        teams,
+        trials_completed: row.trials_completed,
+        best_total: row.best_total,
+        revision: row.revision,
+        created_at: row.created_at,
+        updated_at: row.updated_at,
+    })
+}
+
+/// Task, species and trait names a mission's trials are shown with.
+struct Names {
+    tasks: Vec<String>,
+    traits: Vec<String>,
+    /// Species names per team version.
+    species: BTreeMap<i64, Vec<String>>,
+}
+
+async fn names(state: &AppState, id: i64) -> ApiResult<Names> {
+    let row = state.missions.mission(id).await?;
+    let spec: CreateMission =
+        serde_json::from_str(&row.spec).map_err(|e| internal("stored spec", e))?;
+    let teams = state
+        .missions
+        .store()
+        .teams(id)
+        .await
+        .map_err(|e| internal("teams", e))?;
+    let species = teams
+        .iter()
+        .map(|t| {
+            Ok((
+                t.version,
+                team_view(t)?.species.into_iter().map(|s| s.name).collect(),
+            ))
+        })
+        .collect::<ApiResult<_>>()?;
+    Ok(Names {
+        tasks: spec.tasks,
+        traits: spec.traits,
+        species,
+    })
+}
+
+fn trial_view(names: &Names, row: TrialRow) -> ApiResult<TrialView> {
+    let allocation: Vec<Vec<u32>> =
+        serde_json::from_str(&row.allocation).map_err(|e| internal("allocation", e))?;
+    let aggregate: Vec<Vec<f64>> =
+        serde_json::from_str(&row.aggregate).map_err(|e| internal("aggregate", e))?;
+    let predicted: Vec<Predicted> =
+        serde_json::from_str(&row.prediction).map_err(|e| internal("prediction", e))?;
+    let target: Option<Vec<Vec<f64>>> = match &row.target {
+        Some(t) => Some(serde_json::from_str(t).map_err(|e| internal("target", e))?),
+        None => None,
+    };
+    let rewards: Option<Vec<f64>> = match &row.rewards {
+        Some(r) => Some(serde_json::from_str(r).map_err(|e| internal("rewards", e))?),
+        None => None,
+    };
+    let species = names
+        .species
+        .get(&row.team_version)
+        .cloned()
+        .unwrap_or_default();
+    let coalition = names
+        .tasks
+        .iter()
+        .enumerate()
+        .map(|(m, task)| TaskCoalition {
+            task: task.clone(),
+            robots: species
+                .iter()
+                .zip(&allocation[m])
+                .filter(|(_, n)| **n > 0)
+                .map(|(s, n)| (s.clone(), *n))
+                .collect(),
+            traits: names
+                .traits
+                .iter()
+                .cloned()
+                .zip(aggregate[m].iter().copied())
+                .collect(),
+            predicted_mean: predicted.get(m).map_or(f64::NAN, |p| p.mean),
+            predicted_std: predicted.get(m).map_or(f64::NAN, |p| p.std),
+            reward: rewards.as_ref().map(|r| r[m]),
+        })
+        .collect();
+    Ok(TrialView {
+        number: row.number,
+        status: row.status,
+        source: row.source,
+        team_version: row.team_version,
+        coalition,
+        allocation,
+        aggregate,
+        target,
+        reason: row.reason,
+        rewards,
+        total: row.total,
+        revision: row.revision,
+        created_at: row.created_at,
+        completed_at: row.completed_at,
+    })
+}
+
+/// Rewards given as an array in task order or an object by task name.
+fn parse_rewards(value: &serde_json::Value, tasks: &[String]) -> ApiResult<Vec<f64>> {
+    let number = |v: &serde_json::Value, field: String| -> ApiResult<f64> {
+        v.as_f64().filter(|x| x.is_finite()).ok_or_else(|| {
+            ApiError::invalid(field.clone(), format!("{field}: must be a finite number"))
+        })
+    };
+    match value {
+        serde_json::Value::Array(items) => {
+            if items.len() != tasks.len() {
+                return Err(ApiError::invalid(
+                    "rewards",
+                    format!(
+                        "rewards: expected {} values (one per task), found {}",
+                        tasks.len(),
+                        items.len()
+                    ),
+                ));
+            }
+            items
+                .iter()
+                .enumerate()
+                .map(|(m, v)| number(v, format!("rewards[{m}]")))
+                .collect()
+        }
+        serde_json::Value::Object(map) => {
+            if let Some(unknown) = map.keys().find(|k| !tasks.contains(k)) {
+                return Err(ApiError::invalid(
+                    format!("rewards.{unknown}"),
+                    format!(
+                        "rewards.{unknown}: no such task (tasks: {})",
+                        tasks.join(", ")
+                    ),
+                ));
+            }
+            tasks
+                .iter()
+                .map(|t| match map.get(t) {
+                    Some(v) => number(v, format!("rewards.{t}")),
+                    None => Err(ApiError::invalid(
+                        format!("rewards.{t}"),
+                        format!("rewards.{t}: missing"),
+                    )),
+                })
+                .collect()
+        }
+        _ => Err(ApiError::invalid(
+            "rewards",
+            "rewards: must be an array in task order or an object by task name",
+        )),
+    }
+}
+
+/// Creates a mission.
+#[utoipa::path(post, path = "/v1/missions", tag = "missions", request_body = CreateMissionBody,
+    responses((status = 201, description = "Created", body = MissionView),
+              (status = 400, description = "Invalid request", body = Problem, content_type = "application/problem+json")))]
+pub async fn create_mission(
+    State(state): State<AppState>,
+    ApiJson(body): ApiJson<CreateMissionBody>,
+) -> ApiResult<(StatusCode, Json<MissionView>)> {
+    let name = body.strategy.clone().unwrap_or_else(|| "cmtab".into());
+    if !StrategySpec::NAMES.contains(&name.as_str()) {
+        return Err(ApiError::invalid(
+            "strategy",
+            format!(
+                "strategy: unknown strategy {name:?} (known: {})",
+                StrategySpec::NAMES.join(", ")
+            ),
+        ));
+    }
+    let mut tagged = serde_json::json!({"name": name});
+    if let Some(options) = body.strategy_options {
+        if name == "random" && options != serde_json::json!({}) {
+            return Err(ApiError::invalid(
+                "strategy_options",
+                "strategy_options: random takes no options",
+            ));
+        }
+        if name != "random" {
+            tagged["options"] = options;
+        }
+    } else if name != "random" {
+        tagged["options"] = serde_json::json!({});
+    }
+    let strategy: StrategySpec = serde_path_to_error::deserialize(tagged).map_err(|e| {
+        let path = e.path().to_string();
+        let field = format!(
+            "strategy_options{}",
+            path.strip_prefix("options").unwrap_or("")
+        );
+        ApiError::invalid(field.clone(), format!("{field}: {}", e.into_inner()))
+    })?;
+    let horizon = body.horizon.unwrap_or(400);
+    if horizon == 0 || horizon > 1_000_000 {
+        return Err(ApiError::invalid(
+            "horizon",
+            "horizon: must be between 1 and 1000000",
+        ));
+    }
+    let request = CreateMission {
+        name: body.name,
+        tasks: body.tasks,
+        traits: body.traits,
+        species: species_specs(body.species),
+        strategy,
+        horizon,
+        // Drawn seeds stay below 2^53 so that every JSON client reads them exactly.
+        seed: body.seed.unwrap_or_else(|| rand::random::<u64>() >> 11),
+        max_pending: body.max_pending.unwrap_or(1),
+    };
+    let row = state.missions.create(request).await?;
+    Ok((StatusCode::CREATED, Json(mission_view(&state, row).await?)))
+}
+
+/// Lists missions.
+#[utoipa::path(get, path = "/v1/missions", tag = "missions", responses((status = 200, body = MissionList)))]
+pub async fn list_missions(State(state): State<AppState>) -> ApiResult<Json<MissionList>> {
+    let rows = state
+        .missions
+        .store()
+        .missions()
+        .await
+        .map_err(|e| internal("missions", e))?;
+    let mut missions = Vec::with_capacity(rows.len());
+    for row in rows {
+        let teams = state
+            .missions
+            .store()
+            .teams(row.id)
+            .await
+            .map_err(|e| internal("teams", e))?;
+        let robots = match teams.last() {
+            Some(t) => team_view(t)?
+                .species
+                .iter()
+                .map(|s| u64::from(s.count))
+                .sum(),
+            None => 0,
+        };
+        missions.push(MissionSummary {
+            id: row.id,
+            name: row.name,
+            strategy: row.strategy,
+            robots,
+            horizon: row.horizon,
+            trials_completed: row.trials_completed,
+            best_total: row.best_total,
+            revision: row.revision,
+            updated_at: row.updated_at,
+        });
+    }
+    Ok(Json(MissionList { missions }))
+}
+
+/// One mission.
+#[utoipa::path(get, path = "/v1/missions/{id}", tag = "missions", params(("id" = i64, Path)),
+    responses((status = 200, body = MissionView), (status = 404, body = Problem, content_type = "application/problem+json")))]
+pub async fn get_mission(
+    State(state): State<AppState>,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<MissionView>> {
+    let row = state.missions.mission(id).await?;
+    Ok(Json(mission_view(&state, row).await?))
+}
+
+/// Deletes a mission and everything it recorded.
+#[utoipa::path(delete, path = "/v1/missions/{id}", tag = "missions", params(("id" = i64, Path)),
+    responses((status = 204, description = "Deleted"), (status = 404, body = Problem, content_type = "application/problem+json")))]
+pub async fn delete_mission(
+    State(state): State<AppState>,
+    Path(id): Path<i64>,
+) -> ApiResult<StatusCode> {
+    state.missions.delete(id).await?;
+    Ok(StatusCode::NO_CONTENT)
+}
+
+/// Asks for the next coalition (empty body), or records an externally chosen trial
+/// (`allocation` and `rewards`). While `max_pending` trials are pending, asking returns the
+/// oldest of them (200) instead of a new one (201).
+#[utoipa::path(post, path = "/v1/missions/{id}/trials", tag = "trials", params(("id" = i64, Path)),
+    request_body(content = Option<TrialRequest>, description = "Empty to ask; allocation + rewards to record"),
+    responses((status = 201, description = "A new trial", body = TrialView),
+              (status = 200, description = "The pending trial, again", body = TrialView),
+              (status = 400, body = Problem, content_type = "application/problem+json"),
+              (status = 404, body = Problem, content_type = "application/problem+json"),
+              (status = 409, body = Problem, content_type = "application/problem+json")))]
+pub async fn post_trial(
+    State(state): State<AppState>,
+    Path(id): Path<i64>,
+    ApiJson(body): ApiJson<TrialRequest>,
+) -> ApiResult<(StatusCode, Json<TrialView>)> {
+    let names = names(&state, id).await?;
+    match (body.allocation, body.rewards) {
+        (None, None) => {
+            let (row, created) = state.missions.ask(id).await?;
+            let status = if created {
+                StatusCode::CREATED
+            } else {
+                StatusCode::OK
+            };
+            Ok((status, Json(trial_view(&names, row)?)))
+        }
+        (Some(allocation), Some(rewards)) => {
+            let rewards = parse_rewards(&rewards, &names.tasks)?;
+            let row = state.missions.external(id, allocation, rewards).await?;
+            Ok((StatusCode::CREATED, Json(trial_view(&names, row)?)))
+        }
+        (Some(_), None) => Err(ApiError::invalid(
+            "rewards",
+            "rewards: required with allocation",
+        )),
+        (None, Some(_)) => Err(ApiError::invalid(
+            "allocation",
+            "allocation: required with rewards",
+        )),
+    }
+}
+
+/// Lists trials (paged by `after`, filtered by `status` or `since_revision`); CSV with
+/// `Accept: text/csv`.
+#[utoipa::path(get, path = "/v1/missions/{id}/trials", tag = "trials", params(("id" = i64, Path), TrialQuery),
+    responses((status = 200, body = TrialPage, content_type = "application/json"),
+              (status = 200, description = "CSV export", content_type = "text/csv"),
+              (status = 400, body = Problem, content_type = "application/problem+json"),
+              (status = 404, body = Problem, content_type = "application/problem+json")))]
+pub async fn list_trials(
+    State(state): State<AppState>,
+    Path(id): Path<i64>,
+    headers: HeaderMap,
+    ApiQuery(query): ApiQuery<TrialQuery>,
+) -> ApiResult<Response> {
+    if let Some(status) = &query.status
+        && !["pending", "completed", "abandoned"].contains(&status.as_str())
+    {
+        return Err(ApiError::invalid(
+            "status",
+            "status: must be pending, completed or abandoned",
+        ));
+    }
+    let limit = query.limit.unwrap_or(100);
+    if !(1..=1000).contains(&limit) {
+        return Err(ApiError::invalid(
+            "limit",
+            "limit: must be between 1 and 1000",
+        ));
+    }
+    let csv = headers
+        .get(header::ACCEPT)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.contains("text/csv"));
+    let names = names(&state, id).await?;
+    let row = state.missions.mission(id).await?;
+    let filter = TrialFilter {
+        status: query.status,
+        after: query.after,
+        since_revision: query.since_revision,
+        limit: if csv { i64::MAX } else { limit + 1 },
+    };
+    let mut rows = state.missions.trials(id, &filter).await?;
+    if csv {
+        return csv_export(&names, rows);
+    }
+    let more = rows.len() as i64 > limit;
+    rows.truncate(limit as usize);
+    let next_after = if more {
+        rows.last().map(|r| r.number)
+    } else {
+        None
+    };
+    let trials = rows
+        .into_iter()
+        .map(|r| trial_view(&names, r))
+        .collect::<ApiResult<_>>()?;
+    Ok(Json(TrialPage {
+        trials,
+        next_after,
+        revision: row.revision,
+    })
+    .into_response())
+}
+
+fn csv_export(names: &Names, rows: Vec<TrialRow>) -> ApiResult<Response> {
+    let mut out = csv::Writer::from_writer(Vec::new());
+    let mut header_row = vec!["number", "status", "source", "team_version", "allocation"]
+        .into_iter()
+        .map(String::from)
+        .collect::<Vec<_>>();
+    header_row.extend(names.tasks.iter().map(|t| format!("reward_{t}")));
+    header_row.extend(["total", "created_at", "completed_at"].map(String::from));
+    out.write_record(&header_row)
+        .map_err(|e| internal("csv", e))?;
+    for row in rows {
+        let rewards: Option<Vec<f64>> = row
+            .rewards
+            .as_deref()
+            .and_then(|r| serde_json::from_str(r).ok());
+        let mut record = vec![
+            row.number.to_string(),
+            row.status,
+            row.source,
+            row.team_version.to_string(),
+            row.allocation,
+        ];
+        for m in 0..names.tasks.len() {
+            record.push(rewards.as_ref().map_or(String::new(), |r| r[m].to_string()));
+        }
+        record.push(row.total.map_or(String::new(), |t| t.to_string()));
+        record.push(row.created_at);
+        record.push(row.completed_at.unwrap_or_default());
+        out.write_record(&record).map_err(|e| internal("csv", e))?;
+    }
+    let body = out.into_inner().map_err(|e| internal("csv", e))?;
+    Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], body).into_response())
+}
+
+/// One trial.
+#[utoipa::path(get, path = "/v1/missions/{id}/trials/{number}", tag = "trials", params(("id" = i64, Path), ("number" = i64, Path)),
+    responses((status = 200, body = TrialView), (status = 404, body = Problem, content_type = "application/problem+json")))]
+pub async fn get_trial(
+    State(state): State<AppState>,
+    Path((id, number)): Path<(i64, i64)>,
+) -> ApiResult<Json<TrialView>> {
+    let names = names(&state, id).await?;
+    Ok(Json(trial_view(
+        &names,
+        state.missions.trial(id, number).await?,
+    )?))
+}
+
+/// Posts the observed reward of every task of a pending trial. The same rewards again are a
+/// no-op; other rewards for a completed trial are a conflict.
+#[utoipa::path(post, path = "/v1/missions/{id}/trials/{number}/observations", tag = "trials",
+    params(("id" = i64, Path), ("number" = i64, Path)), request_body = ObservationBody,
+    responses((status = 200, body = TrialView),
+              (status = 400, body = Problem, content_type = "application/problem+json"),
+              (status = 404, body = Problem, content_type = "application/problem+json"),
+              (status = 409, body = Problem, content_type = "application/problem+json")))]
+pub async fn observe(
+    State(state): State<AppState>,
+    Path((id, number)): Path<(i64, i64)>,
+    ApiJson(body): ApiJson<ObservationBody>,
+) -> ApiResult<Json<TrialView>> {
+    let names = names(&state, id).await?;
+    let rewards = parse_rewards(&body.rewards, &names.tasks)?;
+    let (row, _) = state.missions.observe(id, number, rewards).await?;
+    Ok(Json(trial_view(&names, row)?))
+}
+
+/// Abandons a pending trial: its robots are released and it will never be observed.
+#[utoipa::path(post, path = "/v1/missions/{id}/trials/{number}/abandon", tag = "trials",
+    params(("id" = i64, Path), ("number" = i64, Path)),
+    responses((status = 200, body = TrialView),
+              (status = 404, body = Problem, content_type = "application/problem+json"),
+              (status = 409, body = Problem, content_type = "application/problem+json")))]
+pub async fn abandon(
+    State(state): State<AppState>,
+    Path((id, number)): Path<(i64, i64)>,
+) -> ApiResult<Json<TrialView>> {
+    let names = names(&state, id).await?;
+    Ok(Json(trial_view(
+        &names,
+        state.missions.abandon(id, number).await?,
+    )?))
+}
+
+/// Replaces the team composition (counts, species added or removed; same traits). The
+/// trait-reward maps carry over.
+#[utoipa::path(put, path = "/v1/missions/{id}/team", tag = "missions", params(("id" = i64, Path)), request_body = TeamBody,
+    responses((status = 200, body = MissionView),
+              (status = 400, body = Problem, content_type = "application/problem+json"),
+              (status = 404, body = Problem, content_type = "application/problem+json"),
+              (status = 409, body = Problem, content_type = "application/problem+json")))]
+pub async fn put_team(
+    State(state): State<AppState>,
+    Path(id): Path<i64>,
+    ApiJson(body): ApiJson<TeamBody>,
+) -> ApiResult<Json<MissionView>> {
+    let row = state
+        .missions
+        .set_team(id, species_specs(body.species))
+        .await?;
+    Ok(Json(mission_view(&state, row).await?))
+}
+
+/// The trait-reward maps: posterior mean and std at given trait points, and the allocation the
+/// model believes best now.
+#[utoipa::path(get, path = "/v1/missions/{id}/model", tag = "missions", params(("id" = i64, Path), ModelQuery),
+    responses((status = 200, body = ModelView),
+              (status = 400, body = Problem, content_type = "application/problem+json"),
+              (status = 404, body = Problem, content_type = "application/problem+json")))]
+pub async fn get_model(
+    State(state): State<AppState>,
+    Path(id): Path<i64>,
+    ApiQuery(query): ApiQuery<ModelQuery>,
+) -> ApiResult<Json<ModelView>> {
+    state.missions.mission(id).await?;
+    let engine = state.missions.engine(id).await?;
+    let team = engine.team().clone();
+    let normalised = match query.space.as_deref() {
+        None | Some("raw") => false,
+        Some("normalised") => true,
+        Some(other) => {
+            return Err(ApiError::invalid(
+                "space",
+                format!("space: {other:?} is not raw or normalised"),
+            ));
+        }
+    };
+    let points: Vec<Vec<f64>> = match &query.points {
+        None => Vec::new(),
+        Some(text) => serde_json::from_str(text).map_err(|e| {
+            ApiError::invalid(
+                "points",
+                format!("points: not a JSON array of arrays of numbers: {e}"),
+            )
+        })?,
+    };
+    let active = team.active_traits().to_vec();
+    let width = if normalised {
+        active.len()
+    } else {
+        team.n_traits()
+    };
+    if let Some((i, p)) = points.iter().enumerate().find(|(_, p)| p.len() != width) {
+        return Err(ApiError::invalid(
+            format!("points[{i}]"),
+            format!("points[{i}]: expected {width} values, found {}", p.len()),
+        ));
+    }
+    let tasks: Vec<String> = engine
+        .config()
+        .tasks
+        .iter()
+        .map(|t| t.to_string())
+        .collect();
+    let selected: Vec<usize> = match &query.task {
+        None => (0..tasks.len()).collect(),
+        Some(t) => vec![
+            tasks
+                .iter()
+                .position(|x| x == t)
+                .ok_or_else(|| ApiError::invalid("task", format!("task: no task named {t:?}")))?,
+        ],
+    };
+    let view = tokio::task::spawn_blocking(move || -> Result<ModelView, ApiError> {
+        let x = DMatrix::from_fn(points.len(), active.len(), |i, k| {
+            if normalised {
+                points[i][k]
+            } else {
+                points[i][active[k]] / team.totals()[active[k]]
+            }
+        });
+        let mut out = Vec::new();
+        for &m in &selected {
+            let gp = engine.maps().gp(m);
+            let (mean, std) = if points.is_empty() {
+                (vec![], vec![])
+            } else {
+                engine
+                    .maps()
+                    .predict(m, &x)
+                    .map_err(|e| internal("model", e))?
+            };
+            let h = gp.hyperparameters();
+            out.push(TaskModel {
+                task: tasks[m].clone(),
+                observations: gp.n_observations(),
+                signal_variance: h.signal_variance,
+                length_scales: h.length_scales.clone(),
+                noise_variance: h.noise_variance,
+                mean,
+                std,
+            });
+        }
+        let best = engine
+            .best_believed(200_000)
+            .map_err(|e| internal("model", e))?;
+        Ok(ModelView {
+            traits: active
+                .iter()
+                .map(|&u| team.traits()[u].to_string())
+                .collect(),
+            tasks: out,
+            best_allocation: best.as_ref().map(|(_, a)| a.rows().to_vec()),
+            best_predicted_total: best.map(|(t, _)| t),
+        })
+    })
+    .await
+    .map_err(|e| internal("model task", e))??;
+    Ok(Json(view))
+}

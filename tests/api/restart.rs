@@ -1,0 +1,84 @@
+use serde_json::json;
+
+use crate::helpers::{TempDir, mission_body, paper_problem, rewards_of, spawn_app, spawn_on};
+
+/// Runs `n` ask/observe cycles and returns the allocations.
+async fn cycles(
+    app: &crate::helpers::TestApp,
+    id: i64,
+    problem: &cocoa::sim::Problem,
+    n: usize,
+) -> Vec<serde_json::Value> {
+    let mut out = Vec::new();
+    for _ in 0..n {
+        let (status, trial) = app.ask(id).await;
+        assert!(status == 201 || status == 200, "{trial}");
+        let number = trial["number"].as_i64().unwrap();
+        app.observe(id, number, &json!(rewards_of(problem, &trial)))
+            .await;
+        out.push(trial["allocation"].clone());
+    }
+    out
+}
+
+#[tokio::test]
+async fn a_restarted_daemon_continues_exactly_where_it_was() {
+    let problem = paper_problem();
+    // Uninterrupted reference run.
+    let reference = spawn_app().await;
+    let id = reference
+        .create_mission(&mission_body(&problem, "cmtab", 21))
+        .await;
+    let expected = cycles(&reference, id, &problem, 24).await;
+    reference.stop().await;
+
+    // The same mission, with the daemon stopped gracefully after 8 trials and killed (its task
+    // aborted, no shutdown) after 16, each time restarted on the same file.
+    let dir = TempDir::new("restart");
+    let db = dir.0.join("cocoa.db");
+    let app = spawn_on(db.clone(), TempDir::new("unused")).await;
+    let id = app
+        .create_mission(&mission_body(&problem, "cmtab", 21))
+        .await;
+    let mut got = cycles(&app, id, &problem, 8).await;
+    app.stop().await;
+    let app = spawn_on(db.clone(), TempDir::new("unused")).await;
+    got.extend(cycles(&app, id, &problem, 8).await);
+    // A pending trial survives the kill.
+    let (_, pending) = app.ask(id).await;
+    app.kill();
+    let app = spawn_on(db.clone(), TempDir::new("unused")).await;
+    let (status, again) = app.ask(id).await;
+    assert_eq!(status, 200);
+    assert_eq!(again["number"], pending["number"]);
+    let number = again["number"].as_i64().unwrap();
+    app.observe(id, number, &json!(rewards_of(&problem, &again)))
+        .await;
+    got.push(again["allocation"].clone());
+    got.extend(cycles(&app, id, &problem, 7).await);
+    assert_eq!(
+        got, expected,
+        "the interrupted mission made the same suggestions"
+    );
+    app.stop().await;
+    drop(dir);
+}
+
+#[tokio::test]
+async fn two_missions_proceed_in_parallel() {
+    let app = spawn_app().await;
+    let problem = paper_problem();
+    let a = app
+        .create_mission(&mission_body(&problem, "cmtab", 1))
+        .await;
+    let b = app
+        .create_mission(&mission_body(&problem, "random", 2))
+        .await;
+    let (ra, rb) = tokio::join!(cycles(&app, a, &problem, 10), cycles(&app, b, &problem, 10));
+    assert_eq!((ra.len(), rb.len()), (10, 10));
+    for id in [a, b] {
+        let (_, m) = app.get_json(&format!("/v1/missions/{id}")).await;
+        assert_eq!(m["trials_completed"], 10);
+    }
+    app.stop().await;
+}
