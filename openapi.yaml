@@ -16,11 +16,13 @@ paths:
       operationId: healthz
       responses:
         '200':
+          description: OK
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Health'
         '503':
+          description: Unavailable
           content:
             application/problem+json:
               schema:
@@ -55,6 +57,7 @@ paths:
       operationId: list_missions
       responses:
         '200':
+          description: OK
           content:
             application/json:
               schema:
@@ -98,11 +101,13 @@ paths:
           format: int64
       responses:
         '200':
+          description: OK
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/MissionView'
         '404':
+          description: No such mission or trial
           content:
             application/problem+json:
               schema:
@@ -123,6 +128,7 @@ paths:
         '204':
           description: Deleted
         '404':
+          description: No such mission or trial
           content:
             application/problem+json:
               schema:
@@ -163,16 +169,19 @@ paths:
           type: string
       responses:
         '200':
+          description: OK
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ModelView'
         '400':
+          description: 'Invalid request: the detail names the field'
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
+          description: No such mission or trial
           content:
             application/problem+json:
               schema:
@@ -200,21 +209,25 @@ paths:
         required: true
       responses:
         '200':
+          description: OK
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/MissionView'
         '400':
+          description: 'Invalid request: the detail names the field'
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
+          description: No such mission or trial
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '409':
+          description: Conflict with the current state
           content:
             application/problem+json:
               schema:
@@ -267,11 +280,13 @@ paths:
           content:
             text/csv: {}
         '400':
+          description: 'Invalid request: the detail names the field'
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
+          description: No such mission or trial
           content:
             application/problem+json:
               schema:
@@ -313,16 +328,19 @@ paths:
               schema:
                 $ref: '#/components/schemas/TrialView'
         '400':
+          description: 'Invalid request: the detail names the field'
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
+          description: No such mission or trial
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '409':
+          description: Conflict with the current state
           content:
             application/problem+json:
               schema:
@@ -348,11 +366,13 @@ paths:
           format: int64
       responses:
         '200':
+          description: OK
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/TrialView'
         '404':
+          description: No such mission or trial
           content:
             application/problem+json:
               schema:
@@ -378,16 +398,19 @@ paths:
           format: int64
       responses:
         '200':
+          description: OK
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/TrialView'
         '404':
+          description: No such mission or trial
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '409':
+          description: Conflict with the current state
           content:
             application/problem+json:
               schema:
@@ -421,21 +444,25 @@ paths:
         required: true
       responses:
         '200':
+          description: OK
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/TrialView'
         '400':
+          description: 'Invalid request: the detail names the field'
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
+          description: No such mission or trial
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '409':
+          description: Conflict with the current state
           content:
             application/problem+json:
               schema:

@@ -115,7 +115,7 @@ pub fn router(state: AppState) -> Router {
 
 /// Liveness and database reachability.
 #[utoipa::path(get, path = "/healthz", tag = "service",
-    responses((status = 200, body = Health), (status = 503, body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "OK", body = Health), (status = 503, description = "Unavailable", body = Problem, content_type = "application/problem+json")))]
 async fn healthz(State(state): State<AppState>) -> Result<Json<Health>, ApiError> {
     match state.store.ping().await {
         Ok(()) => Ok(Json(Health {

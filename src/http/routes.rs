@@ -304,7 +304,7 @@ pub async fn create_mission(
 }
 
 /// Lists missions.
-#[utoipa::path(get, path = "/v1/missions", tag = "missions", responses((status = 200, body = MissionList)))]
+#[utoipa::path(get, path = "/v1/missions", tag = "missions", responses((status = 200, description = "OK", body = MissionList)))]
 pub async fn list_missions(State(state): State<AppState>) -> ApiResult<Json<MissionList>> {
     let rows = state
         .missions
@@ -345,7 +345,7 @@ pub async fn list_missions(State(state): State<AppState>) -> ApiResult<Json<Miss
 
 /// One mission.
 #[utoipa::path(get, path = "/v1/missions/{id}", tag = "missions", params(("id" = i64, Path)),
-    responses((status = 200, body = MissionView), (status = 404, body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "OK", body = MissionView), (status = 404, description = "No such mission or trial", body = Problem, content_type = "application/problem+json")))]
 pub async fn get_mission(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -356,7 +356,7 @@ pub async fn get_mission(
 
 /// Deletes a mission and everything it recorded.
 #[utoipa::path(delete, path = "/v1/missions/{id}", tag = "missions", params(("id" = i64, Path)),
-    responses((status = 204, description = "Deleted"), (status = 404, body = Problem, content_type = "application/problem+json")))]
+    responses((status = 204, description = "Deleted"), (status = 404, description = "No such mission or trial", body = Problem, content_type = "application/problem+json")))]
 pub async fn delete_mission(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -372,9 +372,9 @@ pub async fn delete_mission(
     request_body(content = Option<TrialRequest>, description = "Empty to ask; allocation + rewards to record"),
     responses((status = 201, description = "A new trial", body = TrialView),
               (status = 200, description = "The pending trial, again", body = TrialView),
-              (status = 400, body = Problem, content_type = "application/problem+json"),
-              (status = 404, body = Problem, content_type = "application/problem+json"),
-              (status = 409, body = Problem, content_type = "application/problem+json")))]
+              (status = 400, description = "Invalid request: the detail names the field", body = Problem, content_type = "application/problem+json"),
+              (status = 404, description = "No such mission or trial", body = Problem, content_type = "application/problem+json"),
+              (status = 409, description = "Conflict with the current state", body = Problem, content_type = "application/problem+json")))]
 pub async fn post_trial(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -410,10 +410,10 @@ pub async fn post_trial(
 /// Lists trials (paged by `after`, filtered by `status` or `since_revision`); CSV with
 /// `Accept: text/csv`.
 #[utoipa::path(get, path = "/v1/missions/{id}/trials", tag = "trials", params(("id" = i64, Path), TrialQuery),
-    responses((status = 200, body = TrialPage, content_type = "application/json"),
+    responses((status = 200, description = "OK", body = TrialPage, content_type = "application/json"),
               (status = 200, description = "CSV export", content_type = "text/csv"),
-              (status = 400, body = Problem, content_type = "application/problem+json"),
-              (status = 404, body = Problem, content_type = "application/problem+json")))]
+              (status = 400, description = "Invalid request: the detail names the field", body = Problem, content_type = "application/problem+json"),
+              (status = 404, description = "No such mission or trial", body = Problem, content_type = "application/problem+json")))]
 pub async fn list_trials(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -506,7 +506,7 @@ fn csv_export(names: &Names, rows: Vec<TrialRow>) -> ApiResult<Response> {
 
 /// One trial.
 #[utoipa::path(get, path = "/v1/missions/{id}/trials/{number}", tag = "trials", params(("id" = i64, Path), ("number" = i64, Path)),
-    responses((status = 200, body = TrialView), (status = 404, body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "OK", body = TrialView), (status = 404, description = "No such mission or trial", body = Problem, content_type = "application/problem+json")))]
 pub async fn get_trial(
     State(state): State<AppState>,
     Path((id, number)): Path<(i64, i64)>,
@@ -522,10 +522,10 @@ pub async fn get_trial(
 /// no-op; other rewards for a completed trial are a conflict.
 #[utoipa::path(post, path = "/v1/missions/{id}/trials/{number}/observations", tag = "trials",
     params(("id" = i64, Path), ("number" = i64, Path)), request_body = ObservationBody,
-    responses((status = 200, body = TrialView),
-              (status = 400, body = Problem, content_type = "application/problem+json"),
-              (status = 404, body = Problem, content_type = "application/problem+json"),
-              (status = 409, body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "OK", body = TrialView),
+              (status = 400, description = "Invalid request: the detail names the field", body = Problem, content_type = "application/problem+json"),
+              (status = 404, description = "No such mission or trial", body = Problem, content_type = "application/problem+json"),
+              (status = 409, description = "Conflict with the current state", body = Problem, content_type = "application/problem+json")))]
 pub async fn observe(
     State(state): State<AppState>,
     Path((id, number)): Path<(i64, i64)>,
@@ -540,9 +540,9 @@ pub async fn observe(
 /// Abandons a pending trial: its robots are released and it will never be observed.
 #[utoipa::path(post, path = "/v1/missions/{id}/trials/{number}/abandon", tag = "trials",
     params(("id" = i64, Path), ("number" = i64, Path)),
-    responses((status = 200, body = TrialView),
-              (status = 404, body = Problem, content_type = "application/problem+json"),
-              (status = 409, body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "OK", body = TrialView),
+              (status = 404, description = "No such mission or trial", body = Problem, content_type = "application/problem+json"),
+              (status = 409, description = "Conflict with the current state", body = Problem, content_type = "application/problem+json")))]
 pub async fn abandon(
     State(state): State<AppState>,
     Path((id, number)): Path<(i64, i64)>,
@@ -557,10 +557,10 @@ pub async fn abandon(
 /// Replaces the team composition (counts, species added or removed; same traits). The
 /// trait-reward maps carry over.
 #[utoipa::path(put, path = "/v1/missions/{id}/team", tag = "missions", params(("id" = i64, Path)), request_body = TeamBody,
-    responses((status = 200, body = MissionView),
-              (status = 400, body = Problem, content_type = "application/problem+json"),
-              (status = 404, body = Problem, content_type = "application/problem+json"),
-              (status = 409, body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "OK", body = MissionView),
+              (status = 400, description = "Invalid request: the detail names the field", body = Problem, content_type = "application/problem+json"),
+              (status = 404, description = "No such mission or trial", body = Problem, content_type = "application/problem+json"),
+              (status = 409, description = "Conflict with the current state", body = Problem, content_type = "application/problem+json")))]
 pub async fn put_team(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -576,9 +576,9 @@ pub async fn put_team(
 /// The trait-reward maps: posterior mean and std at given trait points, and the allocation the
 /// model believes best now.
 #[utoipa::path(get, path = "/v1/missions/{id}/model", tag = "missions", params(("id" = i64, Path), ModelQuery),
-    responses((status = 200, body = ModelView),
-              (status = 400, body = Problem, content_type = "application/problem+json"),
-              (status = 404, body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "OK", body = ModelView),
+              (status = 400, description = "Invalid request: the detail names the field", body = Problem, content_type = "application/problem+json"),
+              (status = 404, description = "No such mission or trial", body = Problem, content_type = "application/problem+json")))]
 pub async fn get_model(
     State(state): State<AppState>,
     Path(id): Path<i64>,
