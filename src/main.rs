@@ -96,11 +96,18 @@ enum BenchTarget {
     Solver,
     /// Gaussian-process fit, update and prediction.
     Gp,
+    /// One strategy step (CMTAB and the baselines) at 400 observations.
+    Strategy,
+    /// The daemon over HTTP: suggest latency and ask/observe throughput.
+    Http,
 }
 
 fn init_tracing(format: LogFormat) {
     let filter = EnvFilter::try_from_env("COCOA_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
-    let builder = tracing_subscriber::fmt().with_env_filter(filter);
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()));
     match format {
         LogFormat::Text => builder.init(),
         LogFormat::Json => builder.json().init(),
@@ -187,6 +194,8 @@ fn main() -> ExitCode {
             let result = match target {
                 BenchTarget::Solver => cocoa::bench::solver::run(seed, instances),
                 BenchTarget::Gp => cocoa::bench::gp::run(seed, instances),
+                BenchTarget::Strategy => cocoa::bench::strategy::run(seed, instances),
+                BenchTarget::Http => cocoa::bench::http::run(seed, instances),
             };
             match result.and_then(|figures| {
                 if let Some(path) = json {

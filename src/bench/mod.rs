@@ -2,4 +2,6 @@
 //! measured in the same run, prints a table and returns the figures as JSON.
 
 pub mod gp;
+pub mod http;
 pub mod solver;
+pub mod strategy;

@@ -1,0 +1,959 @@
+//! `cocoa bench http`: the daemon as its clients see it, over real HTTP on the loopback.
+//!
+//! It starts the real daemon ([`Application`]) in-process on `127.0.0.1`, port 0, with a fresh
+//! SQLite file in a temporary directory that is removed at the end, on a two-worker tokio
+//! runtime built here (the clients share that runtime; engine work runs on the daemon's
+//! blocking threads). (A) Suggest latency at 400 observations: a paper-size mission
+//! (`paper-team-1`, `cmtab`, horizon 400) is driven through 400 ask/observe cycles with the
+//! ground truth's expected rewards, then 100 more cycles are measured: the client-side latency
+//! of the ask and of the observation, the server-side handler time of each (the change of
+//! `cocoa_http_request_duration_seconds_sum` of its route) and the engine time of the
+//! suggestion (the change of `cocoa_suggest_duration_seconds_sum`, with its `_count` checked to
+//! grow by exactly one), all read from `GET /metrics` between cycles, outside the timed
+//! requests; one client is active, so each difference is that one request's. The same is
+//! measured for a `random` mission in the same run as the baseline (ratios cmtab / random of
+//! the medians). (B) Throughput: `k = clamp(instances, 1, 50)` fresh `cmtab` missions over
+//! `paper-team-1..6` run concurrently, one client and one connection per mission, 40
+//! ask/observe cycles each (clients stop early at a 60 s deadline): total cycles per second and
+//! percentiles of the per-cycle latency, with every non-2xx answer counted and the first ones
+//! kept. The HTTP client is a minimal HTTP/1.1 keep-alive client over
+//! `tokio::net::TcpStream` (neither `hyper` nor `reqwest` is a dependency of the library): one
+//! write per request with `Content-Length`, answers read by `Content-Length` or chunked
+//! encoding, a stale keep-alive connection reopened and the request retried once (asking and
+//! observing the same rewards again are idempotent in this API). It only ever talks to the
+//! daemon it started on 127.0.0.1, writes only inside its own temporary directory, and must
+//! never report a figure it did not measure in this run.
+
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail, ensure};
+use serde_json::{Value, json};
+use tokio::io::{AsyncBufReadExt, AsyncReadExt, AsyncWriteExt, BufReader};
+use tokio::net::TcpStream;
+
+use crate::domain::Allocation;
+use crate::sim::{Problem, load_problems};
+use crate::startup::{Application, Settings};
+
+/// The paper's problems, relative to the crate root (the benchmark runs from there).
+const PROBLEM_FILE: &str = "data/paper-problems.json";
+/// Observations before the measured cycles of part A.
+const WARMUP: usize = 400;
+/// Measured cycles of part A.
+const MEASURED: usize = 100;
+const HORIZON: usize = 400;
+/// Most concurrent missions of part B.
+const MAX_MISSIONS: usize = 50;
+/// Ask/observe cycles per mission in part B.
+const CYCLES_PER_MISSION: usize = 40;
+/// Part B clients start no new cycle after this.
+const DEADLINE: Duration = Duration::from_secs(60);
+/// Error answers kept verbatim (the rest are only counted).
+const KEPT_ERRORS: usize = 10;
+
+const TRIALS_ROUTE: &str = "/v1/missions/{id}/trials";
+const OBSERVE_ROUTE: &str = "/v1/missions/{id}/trials/{number}/observations";
+
+// ---------------------------------------------------------------------------------------------
+// A minimal HTTP/1.1 client.
+
+struct Answer {
+    status: u16,
+    body: Vec<u8>,
+}
+
+impl Answer {
+    fn json(&self) -> anyhow::Result<Value> {
+        serde_json::from_slice(&self.body).with_context(|| {
+            format!(
+                "status {}: body is not JSON: {}",
+                self.status,
+                String::from_utf8_lossy(&self.body)
+            )
+        })
+    }
+
+    fn ok(&self) -> bool {
+        (200..300).contains(&self.status)
+    }
+
+    fn text(&self) -> String {
+        let text = String::from_utf8_lossy(&self.body);
+        text.chars().take(300).collect()
+    }
+}
+
+/// Why a request failed: `stale` when nothing of an answer arrived (a keep-alive connection
+/// the server had closed), so that sending it again on a new connection is safe.
+struct Failure {
+    stale: bool,
+    error: anyhow::Error,
+}
+
+fn fail(stale: bool) -> impl FnOnce(std::io::Error) -> Failure {
+    move |e| Failure {
+        stale,
+        error: e.into(),
+    }
+}
+
+fn broken(error: anyhow::Error) -> Failure {
+    Failure {
+        stale: false,
+        error,
+    }
+}
+
+/// One keep-alive connection to the daemon, reopened when the server closes it.
+struct Client {
+    addr: SocketAddr,
+    conn: Option<BufReader<TcpStream>>,
+    /// Connections opened after the first one.
+    reconnects: usize,
+    opened: usize,
+}
+
+impl Client {
+    fn new(addr: SocketAddr) -> Self {
+        Client {
+            addr,
+            conn: None,
+            reconnects: 0,
+            opened: 0,
+        }
+    }
+
+    async fn post(&mut self, path: &str, body: &Value) -> anyhow::Result<Answer> {
+        let body = serde_json::to_vec(body)?;
+        self.request("POST", path, Some(&body)).await
+    }
+
+    async fn get(&mut self, path: &str) -> anyhow::Result<Answer> {
+        self.request("GET", path, None).await
+    }
+
+    async fn request(
+        &mut self,
+        method: &str,
+        path: &str,
+        body: Option<&[u8]>,
+    ) -> anyhow::Result<Answer> {
+        let mut head = format!("{method} {path} HTTP/1.1\r\nHost: {}\r\n", self.addr);
+        if let Some(body) = body {
+            head.push_str("Content-Type: application/json\r\n");
+            head.push_str(&format!("Content-Length: {}\r\n", body.len()));
+        }
+        head.push_str("\r\n");
+        let mut wire = head.into_bytes();
+        if let Some(body) = body {
+            wire.extend_from_slice(body);
+        }
+        let reused = self.conn.is_some();
+        match self.exchange(&wire).await {
+            Ok(answer) => Ok(answer),
+            Err(failure) => {
+                self.conn = None;
+                if reused && failure.stale {
+                    self.reconnects += 1;
+                    self.exchange(&wire).await.map_err(|f| f.error)
+                } else {
+                    Err(failure.error)
+                }
+            }
+        }
+        .with_context(|| format!("{method} {path}"))
+    }
+
+    async fn exchange(&mut self, wire: &[u8]) -> Result<Answer, Failure> {
+        if self.conn.is_none() {
+            let stream = TcpStream::connect(self.addr).await.map_err(fail(false))?;
+            stream.set_nodelay(true).map_err(fail(false))?;
+            self.opened += 1;
+            self.conn = Some(BufReader::new(stream));
+        }
+        let conn = self.conn.as_mut().expect("connected");
+        conn.get_mut().write_all(wire).await.map_err(fail(true))?;
+        let (answer, keep) = read_answer(conn).await?;
+        if !keep {
+            self.conn = None;
+        }
+        Ok(answer)
+    }
+}
+
+/// Reads one answer; returns it and whether the connection stays open.
+async fn read_answer(conn: &mut BufReader<TcpStream>) -> Result<(Answer, bool), Failure> {
+    let mut line = String::new();
+    let n = conn.read_line(&mut line).await.map_err(fail(true))?;
+    if n == 0 {
+        return Err(Failure {
+            stale: true,
+            error: anyhow::anyhow!("connection closed before the answer"),
+        });
+    }
+    let mut parts = line.split_whitespace();
+    let version = parts.next().unwrap_or("");
+    let status: u16 = parts
+        .next()
+        .and_then(|s| s.parse().ok())
+        .ok_or_else(|| broken(anyhow::anyhow!("bad status line {line:?}")))?;
+    if !version.starts_with("HTTP/1.") {
+        return Err(broken(anyhow::anyhow!("bad status line {line:?}")));
+    }
+    let mut length: Option<usize> = None;
+    let mut chunked = false;
+    let mut keep = version == "HTTP/1.1";
+    loop {
+        line.clear();
+        let n = conn.read_line(&mut line).await.map_err(fail(false))?;
+        if n == 0 {
+            return Err(broken(anyhow::anyhow!("connection closed in the headers")));
+        }
+        let header = line.trim_end();
+        if header.is_empty() {
+            break;
+        }
+        let Some((name, value)) = header.split_once(':') else {
+            return Err(broken(anyhow::anyhow!("bad header {header:?}")));
+        };
+        let value = value.trim();
+        match name.trim().to_ascii_lowercase().as_str() {
+            "content-length" => {
+                length = Some(
+                    value
+                        .parse()
+                        .map_err(|_| broken(anyhow::anyhow!("bad content-length {value:?}")))?,
+                );
+            }
+            "transfer-encoding" => chunked = value.to_ascii_lowercase().contains("chunked"),
+            "connection" => {
+                let value = value.to_ascii_lowercase();
+                if value.contains("close") {
+                    keep = false;
+                } else if value.contains("keep-alive") {
+                    keep = true;
+                }
+            }
+            _ => {}
+        }
+    }
+    let mut body = Vec::new();
+    if status == 204 || status == 304 || (100..200).contains(&status) {
+        // No body.
+    } else if chunked {
+        loop {
+            line.clear();
+            conn.read_line(&mut line).await.map_err(fail(false))?;
+            let size = line.trim_end().split(';').next().unwrap_or("").trim();
+            let size = usize::from_str_radix(size, 16)
+                .map_err(|_| broken(anyhow::anyhow!("bad chunk size {line:?}")))?;
+            if size == 0 {
+                // Trailers, up to the empty line.
+                loop {
+                    line.clear();
+                    let n = conn.read_line(&mut line).await.map_err(fail(false))?;
+                    if n == 0 || line.trim_end().is_empty() {
+                        break;
+                    }
+                }
+                break;
+            }
+            let start = body.len();
+            body.resize(start + size, 0);
+            conn.read_exact(&mut body[start..])
+                .await
+                .map_err(fail(false))?;
+            let mut crlf = [0u8; 2];
+            conn.read_exact(&mut crlf).await.map_err(fail(false))?;
+        }
+    } else if let Some(length) = length {
+        body.resize(length, 0);
+        conn.read_exact(&mut body).await.map_err(fail(false))?;
+    } else {
+        conn.read_to_end(&mut body).await.map_err(fail(false))?;
+        keep = false;
+    }
+    Ok((Answer { status, body }, keep))
+}
+
+// ---------------------------------------------------------------------------------------------
+// Metrics and statistics.
+
+/// The samples of a Prometheus text page, by their full key (name and labels).
+fn samples(text: &str) -> BTreeMap<String, f64> {
+    text.lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .filter_map(|l| {
+            let (key, value) = l.rsplit_once(' ')?;
+            Some((key.trim().to_string(), value.trim().parse().ok()?))
+        })
+        .collect()
+}
+
+/// What part A reads from `/metrics` between cycles.
+#[derive(Debug, Clone, Copy)]
+struct Reading {
+    suggest_sum: f64,
+    suggest_count: f64,
+    ask_sum: f64,
+    observe_sum: f64,
+}
+
+async fn read_metrics(client: &mut Client) -> anyhow::Result<(Reading, BTreeMap<String, f64>)> {
+    let answer = client.get("/metrics").await?;
+    ensure!(answer.ok(), "GET /metrics: status {}", answer.status);
+    let all = samples(&String::from_utf8_lossy(&answer.body));
+    let get = |key: &str| all.get(key).copied();
+    let route = |route: &str| {
+        get(&format!(
+            "cocoa_http_request_duration_seconds_sum{{route=\"{route}\"}}"
+        ))
+        .unwrap_or(0.0)
+    };
+    let reading = Reading {
+        suggest_sum: get("cocoa_suggest_duration_seconds_sum")
+            .context("/metrics has no cocoa_suggest_duration_seconds_sum")?,
+        suggest_count: get("cocoa_suggest_duration_seconds_count")
+            .context("/metrics has no cocoa_suggest_duration_seconds_count")?,
+        ask_sum: route(TRIALS_ROUTE),
+        observe_sum: route(OBSERVE_ROUTE),
+    };
+    Ok((reading, all))
+}
+
+/// Nearest-rank percentile of durations in seconds, returned in milliseconds.
+fn percentile(samples: &[f64], p: f64) -> f64 {
+    if samples.is_empty() {
+        return f64::NAN;
+    }
+    let mut sorted = samples.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let rank = ((p * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len());
+    sorted[rank - 1] * 1e3
+}
+
+fn stats(samples: &[f64]) -> Value {
+    let mean = samples.iter().sum::<f64>() / samples.len().max(1) as f64;
+    json!({
+        "n": samples.len(),
+        "p50_ms": percentile(samples, 0.50),
+        "p99_ms": percentile(samples, 0.99),
+        "max_ms": percentile(samples, 1.0),
+        "mean_ms": mean * 1e3,
+    })
+}
+
+fn ms(v: &Value, key: &str) -> f64 {
+    v[key].as_f64().unwrap_or(f64::NAN)
+}
+
+// ---------------------------------------------------------------------------------------------
+// The API calls.
+
+fn mission_body(problem: &Problem, strategy: &str, seed: u64, name: &str) -> Value {
+    json!({
+        "name": name,
+        "tasks": problem.tasks.iter().map(|t| t.to_string()).collect::<Vec<_>>(),
+        "traits": problem.team.traits().iter().map(|t| t.to_string()).collect::<Vec<_>>(),
+        "species": problem.team.species().iter().map(|s| json!({
+            "name": s.name.to_string(),
+            "count": s.count,
+            "traits": s.traits,
+        })).collect::<Vec<_>>(),
+        "strategy": strategy,
+        "horizon": HORIZON,
+        // Seeds stay below 2^53 like the daemon's own.
+        "seed": seed >> 11,
+    })
+}
+
+async fn create_mission(client: &mut Client, body: &Value) -> anyhow::Result<i64> {
+    let answer = client.post("/v1/missions", body).await?;
+    ensure!(
+        answer.status == 201,
+        "creating a mission: status {}: {}",
+        answer.status,
+        answer.text()
+    );
+    answer.json()?["id"]
+        .as_i64()
+        .context("the created mission has no id")
+}
+
+/// The expected rewards of a trial's allocation under the problem's ground truth.
+fn rewards_of(problem: &Problem, trial: &Value) -> anyhow::Result<Vec<f64>> {
+    let rows: Vec<Vec<u32>> = serde_json::from_value(trial["allocation"].clone())
+        .context("the trial has no allocation matrix")?;
+    let allocation = Allocation::new(rows, &problem.team, problem.n_tasks())?;
+    Ok(problem.expected_rewards(&allocation))
+}
+
+/// One ask, timed; the answer is checked to be a trial.
+async fn ask(client: &mut Client, id: i64) -> anyhow::Result<(Answer, f64)> {
+    let start = Instant::now();
+    let answer = client
+        .post_empty(&format!("/v1/missions/{id}/trials"))
+        .await?;
+    Ok((answer, start.elapsed().as_secs_f64()))
+}
+
+async fn observe(
+    client: &mut Client,
+    id: i64,
+    number: i64,
+    rewards: &[f64],
+) -> anyhow::Result<(Answer, f64)> {
+    let path = format!("/v1/missions/{id}/trials/{number}/observations");
+    let body = json!({ "rewards": rewards });
+    let start = Instant::now();
+    let answer = client.post(&path, &body).await?;
+    Ok((answer, start.elapsed().as_secs_f64()))
+}
+
+impl Client {
+    async fn post_empty(&mut self, path: &str) -> anyhow::Result<Answer> {
+        self.request("POST", path, Some(b"")).await
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Part A.
+
+#[derive(Default)]
+struct Series {
+    ask: Vec<f64>,
+    observe: Vec<f64>,
+    ask_handler: Vec<f64>,
+    observe_handler: Vec<f64>,
+    suggest: Vec<f64>,
+}
+
+/// One strict cycle (ask must create a trial, observe must succeed); returns the latencies.
+async fn strict_cycle(
+    client: &mut Client,
+    problem: &Problem,
+    id: i64,
+    expect: i64,
+) -> anyhow::Result<(f64, f64)> {
+    let (answer, t_ask) = ask(client, id).await?;
+    ensure!(
+        answer.status == 201,
+        "ask {expect} of mission {id}: status {}: {}",
+        answer.status,
+        answer.text()
+    );
+    let trial = answer.json()?;
+    let number = trial["number"]
+        .as_i64()
+        .context("the trial has no number")?;
+    ensure!(
+        number == expect,
+        "mission {id}: trial {number}, expected {expect}"
+    );
+    let rewards = rewards_of(problem, &trial)?;
+    let (answer, t_obs) = observe(client, id, number, &rewards).await?;
+    ensure!(
+        answer.status == 200,
+        "observe {number} of mission {id}: status {}: {}",
+        answer.status,
+        answer.text()
+    );
+    Ok((t_ask, t_obs))
+}
+
+struct PartA {
+    warmup_seconds: f64,
+    /// p50 of (ask, observe) client latency per block of 100 warm-up cycles.
+    warmup_blocks: Vec<(f64, f64)>,
+    measured: Series,
+}
+
+async fn part_a(
+    client: &mut Client,
+    metrics: &mut Client,
+    problem: &Problem,
+    strategy: &str,
+    seed: u64,
+) -> anyhow::Result<PartA> {
+    let body = mission_body(problem, strategy, seed, &format!("bench-http {strategy}"));
+    let id = create_mission(client, &body).await?;
+    let start = Instant::now();
+    let mut warm = (Vec::new(), Vec::new());
+    for n in 1..=WARMUP {
+        let (a, o) = strict_cycle(client, problem, id, n as i64).await?;
+        warm.0.push(a);
+        warm.1.push(o);
+    }
+    let warmup_seconds = start.elapsed().as_secs_f64();
+    let warmup_blocks = warm
+        .0
+        .chunks(100)
+        .zip(warm.1.chunks(100))
+        .map(|(a, o)| (percentile(a, 0.5), percentile(o, 0.5)))
+        .collect();
+    let mut series = Series::default();
+    let (mut before, _) = read_metrics(metrics).await?;
+    for n in WARMUP + 1..=WARMUP + MEASURED {
+        let (a, o) = strict_cycle(client, problem, id, n as i64).await?;
+        let (after, _) = read_metrics(metrics).await?;
+        ensure!(
+            after.suggest_count - before.suggest_count == 1.0,
+            "cocoa_suggest_duration_seconds_count grew by {} over one ask",
+            after.suggest_count - before.suggest_count
+        );
+        series.ask.push(a);
+        series.observe.push(o);
+        series.suggest.push(after.suggest_sum - before.suggest_sum);
+        series.ask_handler.push(after.ask_sum - before.ask_sum);
+        series
+            .observe_handler
+            .push(after.observe_sum - before.observe_sum);
+        before = after;
+    }
+    Ok(PartA {
+        warmup_seconds,
+        warmup_blocks,
+        measured: series,
+    })
+}
+
+fn part_a_json(a: &PartA) -> Value {
+    let s = &a.measured;
+    let transport: Vec<f64> = s
+        .ask
+        .iter()
+        .zip(&s.ask_handler)
+        .map(|(c, h)| c - h)
+        .collect();
+    json!({
+        "warmup_cycles": WARMUP,
+        "warmup_seconds": a.warmup_seconds,
+        "warmup_p50_ms_per_100": a.warmup_blocks.iter().map(|(x, y)| json!({"ask": x, "observe": y})).collect::<Vec<_>>(),
+        "ask_client": stats(&s.ask),
+        "observe_client": stats(&s.observe),
+        "ask_server_handler": stats(&s.ask_handler),
+        "observe_server_handler": stats(&s.observe_handler),
+        "suggest_engine": stats(&s.suggest),
+        "ask_client_minus_handler": stats(&transport),
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// Part B.
+
+#[derive(Default)]
+struct Load {
+    cycles: Vec<f64>,
+    ask: Vec<f64>,
+    observe: Vec<f64>,
+    /// Non-2xx answers and transport errors by "route status".
+    errors: BTreeMap<String, usize>,
+    kept: Vec<String>,
+    /// Asks answered 200 (a pending trial handed out again).
+    repeats: usize,
+    reconnects: usize,
+    connections: usize,
+}
+
+impl Load {
+    fn error(&mut self, what: String, detail: String) {
+        *self.errors.entry(what.clone()).or_default() += 1;
+        if self.kept.len() < KEPT_ERRORS {
+            self.kept.push(format!("{what}: {detail}"));
+        }
+    }
+
+    fn merge(&mut self, other: Load) {
+        self.cycles.extend(other.cycles);
+        self.ask.extend(other.ask);
+        self.observe.extend(other.observe);
+        for (k, v) in other.errors {
+            *self.errors.entry(k).or_default() += v;
+        }
+        for k in other.kept {
+            if self.kept.len() < KEPT_ERRORS {
+                self.kept.push(k);
+            }
+        }
+        self.repeats += other.repeats;
+        self.reconnects += other.reconnects;
+        self.connections += other.connections;
+    }
+}
+
+/// One client driving one mission until it has done its cycles or the deadline passed.
+async fn drive(
+    addr: SocketAddr,
+    problem: Arc<Problem>,
+    id: i64,
+    start: Arc<tokio::sync::Barrier>,
+    deadline: Instant,
+) -> Load {
+    let mut client = Client::new(addr);
+    let mut load = Load::default();
+    start.wait().await;
+    let mut done = 0;
+    let mut attempts = 0;
+    while done < CYCLES_PER_MISSION
+        && Instant::now() < deadline
+        && attempts < 4 * CYCLES_PER_MISSION
+    {
+        attempts += 1;
+        let began = Instant::now();
+        let (answer, t_ask) = match ask(&mut client, id).await {
+            Ok(x) => x,
+            Err(e) => {
+                load.error("ask transport".into(), format!("{e:#}"));
+                continue;
+            }
+        };
+        if !answer.ok() {
+            load.error(format!("ask {}", answer.status), answer.text());
+            continue;
+        }
+        if answer.status == 200 {
+            load.repeats += 1;
+        }
+        let outcome = answer.json().and_then(|trial| {
+            let number = trial["number"].as_i64().context("no trial number")?;
+            Ok((number, rewards_of(&problem, &trial)?))
+        });
+        let (number, rewards) = match outcome {
+            Ok(x) => x,
+            Err(e) => {
+                load.error("ask body".into(), format!("{e:#}"));
+                continue;
+            }
+        };
+        let (answer, t_obs) = match observe(&mut client, id, number, &rewards).await {
+            Ok(x) => x,
+            Err(e) => {
+                load.error("observe transport".into(), format!("{e:#}"));
+                continue;
+            }
+        };
+        if !answer.ok() {
+            load.error(format!("observe {}", answer.status), answer.text());
+            continue;
+        }
+        load.ask.push(t_ask);
+        load.observe.push(t_obs);
+        load.cycles.push(began.elapsed().as_secs_f64());
+        done += 1;
+    }
+    load.reconnects = client.reconnects;
+    load.connections = client.opened;
+    load
+}
+
+struct PartB {
+    missions: usize,
+    create: Vec<f64>,
+    seconds: f64,
+    load: Load,
+    suggest_seconds: f64,
+    suggestions: f64,
+    server_errors: BTreeMap<String, f64>,
+}
+
+async fn part_b(
+    addr: SocketAddr,
+    client: &mut Client,
+    problems: &[Arc<Problem>],
+    k: usize,
+    seed: u64,
+) -> anyhow::Result<PartB> {
+    let mut ids = Vec::with_capacity(k);
+    let mut create = Vec::with_capacity(k);
+    for i in 0..k {
+        let problem = &problems[i % problems.len()];
+        let body = mission_body(
+            problem,
+            "cmtab",
+            seed.wrapping_add(1000 + i as u64),
+            &format!("bench-http load {i} {}", problem.name),
+        );
+        let start = Instant::now();
+        ids.push((create_mission(client, &body).await?, problem.clone()));
+        create.push(start.elapsed().as_secs_f64());
+    }
+    let (before, _) = read_metrics(client).await?;
+    let barrier = Arc::new(tokio::sync::Barrier::new(k + 1));
+    let deadline = Instant::now() + DEADLINE;
+    let handles: Vec<_> = ids
+        .into_iter()
+        .map(|(id, problem)| tokio::spawn(drive(addr, problem, id, barrier.clone(), deadline)))
+        .collect();
+    barrier.wait().await;
+    let start = Instant::now();
+    let mut load = Load::default();
+    for handle in handles {
+        load.merge(handle.await.context("a load client panicked")?);
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    let (after, all) = read_metrics(client).await?;
+    let server_errors = all
+        .iter()
+        .filter(|(key, _)| {
+            key.starts_with("cocoa_http_requests")
+                && !key.contains("status=\"2")
+                && key.contains("status=")
+        })
+        .map(|(k, v)| (k.clone(), *v))
+        .collect();
+    Ok(PartB {
+        missions: k,
+        create,
+        seconds,
+        load,
+        suggest_seconds: after.suggest_sum - before.suggest_sum,
+        suggestions: after.suggest_count - before.suggest_count,
+        server_errors,
+    })
+}
+
+fn part_b_json(b: &PartB) -> Value {
+    let completed = b.load.cycles.len();
+    json!({
+        "missions": b.missions,
+        "cycles_per_mission": CYCLES_PER_MISSION,
+        "deadline_seconds": DEADLINE.as_secs_f64(),
+        "create_client": stats(&b.create),
+        "cycles_completed": completed,
+        "cycles_planned": b.missions * CYCLES_PER_MISSION,
+        "seconds": b.seconds,
+        "cycles_per_second": completed as f64 / b.seconds,
+        "cycle_client": stats(&b.load.cycles),
+        "ask_client": stats(&b.load.ask),
+        "observe_client": stats(&b.load.observe),
+        "suggestions": b.suggestions,
+        "suggest_engine_seconds": b.suggest_seconds,
+        "suggest_engine_mean_ms": 1e3 * b.suggest_seconds / b.suggestions.max(1.0),
+        "errors": b.load.errors,
+        "first_errors": b.load.kept,
+        "server_non_2xx": b.server_errors,
+        "pending_handed_out_again": b.load.repeats,
+        "connections_opened": b.load.connections,
+        "reconnects": b.load.reconnects,
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// The run.
+
+/// A temporary directory removed on drop.
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new() -> anyhow::Result<Self> {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.subsec_nanos());
+        let dir =
+            std::env::temp_dir().join(format!("cocoa-bench-http-{}-{nanos}", std::process::id()));
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create {}", dir.display()))?;
+        Ok(TempDir(dir))
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn file_sizes(dir: &std::path::Path) -> u64 {
+    std::fs::read_dir(dir)
+        .map(|entries| {
+            entries
+                .filter_map(Result::ok)
+                .filter_map(|e| e.metadata().ok())
+                .map(|m| m.len())
+                .sum()
+        })
+        .unwrap_or(0)
+}
+
+fn print_row(label: &str, v: &Value) {
+    println!(
+        "  {label:<34} {:>9.2} {:>9.2} {:>9.2}",
+        ms(v, "p50_ms"),
+        ms(v, "p99_ms"),
+        ms(v, "max_ms")
+    );
+}
+
+/// Runs the benchmark; `instances` is the number of concurrent missions of part B (at most 50).
+pub fn run(seed: u64, instances: usize) -> anyhow::Result<Value> {
+    let k = instances.clamp(1, MAX_MISSIONS);
+    let names: Vec<String> = (1..=6).map(|i| format!("paper-team-{i}")).collect();
+    let problems: Vec<Arc<Problem>> =
+        load_problems(std::path::Path::new(PROBLEM_FILE), Some(&names))
+            .context("the benchmark runs from the crate root")?
+            .into_iter()
+            .map(Arc::new)
+            .collect();
+    let dir = TempDir::new()?;
+    let db = dir.0.join("bench.db");
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    let cores = std::thread::available_parallelism().map_or(0, std::num::NonZeroUsize::get);
+    let total = Instant::now();
+    let figures = runtime.block_on(async {
+        let settings = Settings {
+            addr: "127.0.0.1:0".parse().expect("a socket address"),
+            db: db.clone(),
+        };
+        let app = Application::build(&settings).await?;
+        let addr = app.local_addr()?;
+        ensure!(addr.ip().is_loopback(), "the daemon must listen on the loopback");
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let server = tokio::spawn(app.run_until(async move {
+            let _ = stopped.await;
+        }));
+        let result = async {
+            let mut client = Client::new(addr);
+            let mut metrics = Client::new(addr);
+            let health = client.get("/healthz").await?;
+            ensure!(health.ok(), "GET /healthz: status {}", health.status);
+            let team1 = &problems[0];
+            println!(
+                "HTTP benchmark: daemon on {addr} (loopback), {cores} cores, runtime with 2 workers"
+            );
+            println!(
+                "A. {} ask/observe cycles, then {MEASURED} measured, on {} ({} strategy vs random)",
+                WARMUP, team1.name, "cmtab"
+            );
+            let cmtab = part_a(&mut client, &mut metrics, team1, "cmtab", seed).await?;
+            let random =
+                part_a(&mut client, &mut metrics, team1, "random", seed.wrapping_add(1)).await?;
+            println!(
+                "B. {k} concurrent cmtab missions, {CYCLES_PER_MISSION} cycles each (deadline {} s)",
+                DEADLINE.as_secs()
+            );
+            let b = part_b(addr, &mut client, &problems, k, seed).await?;
+            let connections = client.opened + metrics.opened;
+            drop((client, metrics));
+            Ok::<_, anyhow::Error>((cmtab, random, b, connections))
+        }
+        .await;
+        let _ = stop.send(());
+        server.await.context("the daemon task failed")??;
+        result
+    });
+    let (cmtab, random, b, connections) = figures?;
+    let db_bytes = file_sizes(&dir.0);
+    drop(dir);
+    let a_cmtab = part_a_json(&cmtab);
+    let a_random = part_a_json(&random);
+    let ratio = |key: &str| ms(&a_cmtab[key], "p50_ms") / ms(&a_random[key], "p50_ms");
+    let ratios = json!({
+        "ask_client_p50": ratio("ask_client"),
+        "observe_client_p50": ratio("observe_client"),
+        "suggest_engine_p50": ratio("suggest_engine"),
+        "ask_server_handler_p50": ratio("ask_server_handler"),
+    });
+    let b_json = part_b_json(&b);
+
+    println!();
+    println!(
+        "A. latency at {WARMUP}-{} observations, ms     {:>9} {:>9} {:>9}",
+        WARMUP + MEASURED,
+        "p50",
+        "p99",
+        "max"
+    );
+    for (name, a) in [("cmtab", &a_cmtab), ("random", &a_random)] {
+        println!(
+            " {name} (warm-up {:.1} s)",
+            a["warmup_seconds"].as_f64().unwrap_or(0.0)
+        );
+        print_row("ask, client", &a["ask_client"]);
+        print_row("  ask handler, server", &a["ask_server_handler"]);
+        print_row("  suggest, engine", &a["suggest_engine"]);
+        print_row("  ask client - handler", &a["ask_client_minus_handler"]);
+        print_row("observe, client", &a["observe_client"]);
+        print_row("  observe handler, server", &a["observe_server_handler"]);
+    }
+    let blocks: Vec<String> = cmtab
+        .warmup_blocks
+        .iter()
+        .map(|(a, o)| format!("{a:.1}/{o:.1}"))
+        .collect();
+    println!(
+        " cmtab warm-up p50 ask/observe per 100 cycles, ms: {}",
+        blocks.join("  ")
+    );
+    println!(
+        " ratio cmtab / random of p50: ask {:.1}x, suggest {:.1}x, observe {:.1}x",
+        ratios["ask_client_p50"].as_f64().unwrap_or(f64::NAN),
+        ratios["suggest_engine_p50"].as_f64().unwrap_or(f64::NAN),
+        ratios["observe_client_p50"].as_f64().unwrap_or(f64::NAN),
+    );
+    println!();
+    println!(
+        "B. throughput: {} missions, {} of {} cycles in {:.1} s = {:.1} cycles/s",
+        b.missions,
+        b.load.cycles.len(),
+        b.missions * CYCLES_PER_MISSION,
+        b.seconds,
+        b_json["cycles_per_second"].as_f64().unwrap_or(f64::NAN)
+    );
+    println!("  {:<34} {:>9} {:>9} {:>9}", "ms", "p50", "p99", "max");
+    print_row("create mission, client", &b_json["create_client"]);
+    print_row("cycle (ask + observe), client", &b_json["cycle_client"]);
+    print_row("ask, client", &b_json["ask_client"]);
+    print_row("observe, client", &b_json["observe_client"]);
+    println!(
+        "  engine: {} suggestions, {:.1} s in total ({:.1} ms mean)",
+        b.suggestions,
+        b.suggest_seconds,
+        b_json["suggest_engine_mean_ms"]
+            .as_f64()
+            .unwrap_or(f64::NAN)
+    );
+    if b.load.errors.is_empty() && b.server_errors.is_empty() {
+        println!("  errors: none");
+    } else {
+        println!("  errors (client): {:?}", b.load.errors);
+        for e in &b.load.kept {
+            println!("    {e}");
+        }
+        println!("  non-2xx (server metrics): {:?}", b.server_errors);
+    }
+    println!(
+        "  connections: {} opened, {} reopened after the server closed them; pending trials handed out again: {}",
+        b.load.connections + connections,
+        b.load.reconnects,
+        b.load.repeats
+    );
+    let seconds = total.elapsed().as_secs_f64();
+    println!(
+        "database at the end: {:.1} MB; whole benchmark {seconds:.1} s",
+        db_bytes as f64 / 1e6
+    );
+    if b.load.cycles.is_empty() {
+        bail!("part B completed no cycle");
+    }
+    Ok(json!({
+        "machine": {"available_parallelism": cores, "runtime_workers": 2},
+        "seed": seed,
+        "http_client": "minimal HTTP/1.1 keep-alive over tokio TcpStream, 127.0.0.1",
+        "part_a": {
+            "problem": problems[0].name,
+            "cmtab": a_cmtab,
+            "random": a_random,
+            "ratio_cmtab_over_random": ratios,
+        },
+        "part_b": b_json,
+        "database_bytes": db_bytes,
+        "seconds": seconds,
+    }))
+}

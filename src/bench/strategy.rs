@@ -1,0 +1,78 @@
+//! `cocoa bench strategy`: the time of one strategy step on a paper team once 400 observations
+//! are in — the proposal (`ask`) and the model update (`tell`) separately — for CMTAB and each
+//! baseline, with the uniform random allocation as the baseline measured in the same run.
+//!
+//! Each strategy runs 400 trials against the noise-free ground truth of `paper-team-1`, then
+//! `samples` more trials are timed. Wall-clock medians on a shared machine: repeat the run.
+
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::Context;
+use serde_json::json;
+
+use crate::mission::Mission;
+use crate::sim::load_problems;
+use crate::strategy::StrategySpec;
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+pub fn run(seed: u64, samples: usize) -> anyhow::Result<serde_json::Value> {
+    let samples = samples.clamp(5, 200);
+    let problems = load_problems(
+        Path::new("data/paper-problems.json"),
+        Some(&["paper-team-1".to_string()]),
+    )
+    .context("run from the crate root (data/paper-problems.json)")?;
+    let problem = &problems[0];
+    let mut rows = Vec::new();
+    println!(
+        "strategy step at 400 observations, paper-team-1, {samples} timed steps, {} cores",
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    );
+    println!(
+        "{:<8} {:>12} {:>12} {:>12} {:>10}",
+        "strategy", "ask p50 ms", "tell p50 ms", "ask max ms", "ask/random"
+    );
+    let mut random_ask = f64::NAN;
+    for name in ["random", "cmtab", "us", "ia", "fd"] {
+        let spec = StrategySpec::by_name(name).expect("known strategy");
+        let mut mission = Mission::new(&problem.tasks, problem.team.clone(), 400, seed, spec)?;
+        let start = Instant::now();
+        for _ in 0..400 {
+            let s = mission.ask()?;
+            let rewards = problem.expected_rewards(&s.proposal.allocation);
+            mission.tell(s.proposal.allocation.rows().to_vec(), &rewards)?;
+        }
+        let warmup = start.elapsed().as_secs_f64();
+        let (mut asks, mut tells) = (Vec::new(), Vec::new());
+        for _ in 0..samples {
+            let t0 = Instant::now();
+            let s = mission.ask()?;
+            asks.push(t0.elapsed().as_secs_f64() * 1e3);
+            let rewards = problem.expected_rewards(&s.proposal.allocation);
+            let t1 = Instant::now();
+            mission.tell(s.proposal.allocation.rows().to_vec(), &rewards)?;
+            tells.push(t1.elapsed().as_secs_f64() * 1e3);
+        }
+        let worst = asks.iter().copied().fold(0.0, f64::max);
+        let (ask, tell) = (median(&mut asks), median(&mut tells));
+        if name == "random" {
+            random_ask = ask;
+        }
+        println!(
+            "{name:<8} {ask:>12.3} {tell:>12.3} {worst:>12.3} {:>10.1}",
+            ask / random_ask
+        );
+        rows.push(
+            json!({"strategy": name, "ask_p50_ms": ask, "tell_p50_ms": tell, "ask_max_ms": worst,
+                         "ask_ratio_to_random": ask / random_ask, "first_400_trials_s": warmup}),
+        );
+    }
+    Ok(
+        json!({"problem": problem.name, "observations": 400, "samples": samples, "strategies": rows}),
+    )
+}
