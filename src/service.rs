@@ -260,16 +260,14 @@ impl Missions {
             return Ok((pending[0].clone(), false));
         }
         let engine = self.engine(id).await?;
-        let mut available = engine.team().counts();
-        for trial in &pending {
-            let rows: Vec<Vec<u32>> = serde_json::from_str(&trial.allocation)
-                .map_err(|e| ServiceError::Internal(format!("stored allocation: {e}")))?;
-            for r in rows {
-                for (a, x) in available.iter_mut().zip(r) {
-                    *a = a.saturating_sub(x);
-                }
-            }
-        }
+        let reserved = reserved(&pending)?;
+        let available: Vec<u32> = engine
+            .team()
+            .counts()
+            .iter()
+            .zip(reserved.iter().chain(std::iter::repeat(&0)))
+            .map(|(&n, &r)| n.saturating_sub(u32::try_from(r).unwrap_or(u32::MAX)))
+            .collect();
         let mut engine = (*engine).clone();
         let start = Instant::now();
         let (engine, suggestion, state) = blocking(move || {
@@ -397,14 +395,8 @@ impl Missions {
         let pending = self.pending(id).await?;
         if !pending.is_empty() {
             let mut used = checked.used();
-            for trial in &pending {
-                let rows: Vec<Vec<u32>> = serde_json::from_str(&trial.allocation)
-                    .map_err(|e| ServiceError::Internal(format!("stored allocation: {e}")))?;
-                for r in rows {
-                    for (u, x) in used.iter_mut().zip(r) {
-                        *u += u64::from(x);
-                    }
-                }
+            for (u, r) in used.iter_mut().zip(reserved(&pending)?) {
+                *u += r;
             }
             if let Some(s) =
                 (0..used.len()).find(|&s| used[s] > u64::from(engine.team().species()[s].count))
@@ -495,6 +487,24 @@ impl Missions {
         self.publish(id, engine);
         self.mission(id).await
     }
+}
+
+/// Robots of each species held by pending trials.
+fn reserved(pending: &[TrialRow]) -> Result<Vec<u64>, ServiceError> {
+    let mut held: Vec<u64> = Vec::new();
+    for trial in pending {
+        let rows: Vec<Vec<u32>> = serde_json::from_str(&trial.allocation)
+            .map_err(|e| ServiceError::Internal(format!("stored allocation: {e}")))?;
+        for row in rows {
+            if held.len() < row.len() {
+                held.resize(row.len(), 0);
+            }
+            for (h, x) in held.iter_mut().zip(row) {
+                *h += u64::from(x);
+            }
+        }
+    }
+    Ok(held)
 }
 
 fn check_rewards(rewards: &[f64], n_tasks: usize) -> Result<(), ServiceError> {

@@ -220,6 +220,19 @@ impl Team {
         raw
     }
 
+    /// The raw trait aggregate `x Q` of one task's row of robots per species.
+    pub fn aggregate_row(&self, row: &[u32]) -> Vec<f64> {
+        (0..self.traits.len())
+            .map(|u| {
+                self.species
+                    .iter()
+                    .zip(row)
+                    .map(|(s, &x)| f64::from(x) * s.traits[u])
+                    .sum()
+            })
+            .collect()
+    }
+
     /// Same species and traits but other counts (a new composition of the same kinds of robot).
     pub fn with_counts(&self, counts: &[u32]) -> Result<Team, DomainError> {
         if counts.len() != self.species.len() {

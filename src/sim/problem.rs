@@ -244,22 +244,11 @@ pub fn exact_optimum(
     truth: &GroundTruth,
 ) -> anyhow::Result<(f64, Allocation)> {
     let counts = team.counts();
-    let q = team.q();
     let rows = box_rows(&counts);
     let reward: Vec<Vec<f64>> = (0..n_tasks)
         .map(|m| {
             rows.iter()
-                .map(|row| {
-                    let y: Vec<f64> = (0..team.n_traits())
-                        .map(|u| {
-                            row.iter()
-                                .enumerate()
-                                .map(|(s, &x)| f64::from(x) * q[(s, u)])
-                                .sum()
-                        })
-                        .collect();
-                    truth.reward(m, &y)
-                })
+                .map(|row| truth.reward(m, &team.aggregate_row(row)))
                 .collect()
         })
         .collect();

@@ -41,7 +41,7 @@ use super::common::{beta_schedule, project, zooming_radius};
 use super::{Context, Observation, Proposal, Strategy, StrategyError};
 use crate::domain::Allocation;
 use crate::model::MapConfig;
-use crate::solver::CoverPolicy;
+use crate::solver::{CoverPolicy, box_rows};
 
 /// Every constant of CMTAB; the defaults are the reference code's (`paper` preset).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -470,20 +470,14 @@ impl Cmtab {
                 }
             }
         };
-        let q = ctx.team.active_q();
-        let totals = ctx.team.active_totals();
-        let rows = species_box(ctx.available);
+        let rows = box_rows(ctx.available);
         let norm: Vec<Vec<f64>> = rows
             .iter()
             .map(|r| {
-                (0..dim)
-                    .map(|k| {
-                        r.iter()
-                            .enumerate()
-                            .map(|(s, &x)| f64::from(x) * q[(s, k)])
-                            .sum::<f64>()
-                            / totals[k]
-                    })
+                ctx.team
+                    .normalise(&ctx.team.aggregate_row(r))
+                    .iter()
+                    .copied()
                     .collect()
             })
             .collect();
@@ -525,19 +519,11 @@ impl Cmtab {
         // Distinct rows per task, predicted once each.
         let mut ids: Vec<HashMap<Vec<u32>, usize>> = vec![HashMap::new(); m];
         let mut inputs: Vec<Vec<Vec<f64>>> = vec![Vec::new(); m];
-        let q = ctx.team.q();
         for allocation in candidates {
             for (task, row) in allocation.rows().iter().enumerate() {
                 if !ids[task].contains_key(row) {
                     ids[task].insert(row.clone(), inputs[task].len());
-                    let raw: Vec<f64> = (0..ctx.team.n_traits())
-                        .map(|u| {
-                            row.iter()
-                                .enumerate()
-                                .map(|(s, &x)| f64::from(x) * q[(s, u)])
-                                .sum()
-                        })
-                        .collect();
+                    let raw = ctx.team.aggregate_row(row);
                     inputs[task].push(ctx.team.normalise(&raw).iter().copied().collect());
                 }
             }
@@ -771,27 +757,6 @@ fn rows(values: &[f64], m: usize, dim: usize) -> Vec<Vec<f64>> {
         .collect()
 }
 
-/// Every row `0 <= x <= available` (mixed radix, species 0 fastest).
-pub(crate) fn species_box(available: &[u32]) -> Vec<Vec<u32>> {
-    let mut out = Vec::new();
-    let mut row = vec![0u32; available.len()];
-    loop {
-        out.push(row.clone());
-        let mut s = 0;
-        while s < row.len() {
-            if row[s] < available[s] {
-                row[s] += 1;
-                break;
-            }
-            row[s] = 0;
-            s += 1;
-        }
-        if s == row.len() {
-            return out;
-        }
-    }
-}
-
 /// Allocations taking row `per_task[m][i]` for each task, within `available`, up to `cap`.
 fn combine_rows(
     rows: &[Vec<u32>],
@@ -917,7 +882,7 @@ mod tests {
 
     #[test]
     fn species_box_and_row_combination() {
-        let rows = species_box(&[1, 2]);
+        let rows = box_rows(&[1, 2]);
         assert_eq!(rows.len(), 6);
         let all: Vec<usize> = (0..rows.len()).collect();
         let found = combine_rows(&rows, &[all.clone(), all], &[1, 2], usize::MAX);
