@@ -83,6 +83,9 @@ impl Mission {
                 reason: "must be at least 1".into(),
             });
         }
+        strategy
+            .check(tasks.len(), team.active_traits().len())
+            .map_err(|(field, reason)| MissionError::Invalid { field, reason })?;
         let state = strategy.build();
         let maps =
             TraitRewardMaps::new(state.map_config(), tasks.len(), team.active_traits().len())?;

@@ -9,6 +9,8 @@ mod baselines;
 pub mod cmtab;
 mod common;
 
+use std::ops::Add;
+
 use nalgebra::DMatrix;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -129,6 +131,66 @@ impl StrategySpec {
             StrategySpec::Ia(_) => "ia",
             StrategySpec::Us(_) => "us",
             StrategySpec::Random => "random",
+        }
+    }
+
+    /// Checks that the strategy can run on `n_tasks` tasks over `n_traits` active traits;
+    /// the error names the option and says why.
+    pub fn check(&self, n_tasks: usize, n_traits: usize) -> Result<(), (String, String)> {
+        const MAX_POINTS: f64 = 2e6;
+        let too_many = |field: &str, what: &str, n: f64| {
+            Err((
+                format!("strategy_options.{field}"),
+                format!(
+                    "{what} would have {n:.3e} points for {n_tasks} tasks and {n_traits} traits (at most {MAX_POINTS:.0e}); change {field}"
+                ),
+            ))
+        };
+        let coarse = |d: u32, field: &str| -> Result<(), (String, String)> {
+            let tuples = cmtab::coarse_tuples(n_tasks, i64::from(d)).len();
+            if tuples == 0 {
+                return Err((
+                    format!("strategy_options.{field}"),
+                    format!(
+                        "{n_tasks} tasks cannot each get at least 1/{d} of a trait: {field} must exceed the number of tasks"
+                    ),
+                ));
+            }
+            let size = (tuples as f64).powi(n_traits as i32);
+            if size > MAX_POINTS {
+                return too_many(field, "the coarse set", size);
+            }
+            Ok(())
+        };
+        match self {
+            StrategySpec::Cmtab(o) => coarse(o.coarse_intervals, "coarse_intervals"),
+            StrategySpec::Us(o) => coarse(o.coarse_intervals, "coarse_intervals"),
+            StrategySpec::Fd(o) => {
+                if !(o.step > 0.0 && o.step < 1.0) {
+                    return Err((
+                        "strategy_options.step".into(),
+                        "must be between 0 and 1".into(),
+                    ));
+                }
+                let size = ((1.0 - 1e-9) / o.step)
+                    .floor()
+                    .add(1.0)
+                    .powi(n_traits as i32);
+                if size > MAX_POINTS {
+                    too_many("step", "the fixed lattice", size)
+                } else {
+                    Ok(())
+                }
+            }
+            StrategySpec::Ia(o) => {
+                let size = f64::from(o.coarse_intervals.max(1)).powi(n_traits as i32);
+                if size > MAX_POINTS {
+                    too_many("coarse_intervals", "the initial balls", size)
+                } else {
+                    Ok(())
+                }
+            }
+            StrategySpec::Random => Ok(()),
         }
     }
 

@@ -85,6 +85,14 @@ async fn every_bad_mission_is_a_4xx_naming_the_field_and_creates_nothing() {
             "strategy_options",
         ),
         (with(json!({"horizon": 0})), "horizon"),
+        (
+            with(json!({"tasks": ["a", "b", "c", "d", "e", "f"]})),
+            "strategy_options.coarse_intervals",
+        ),
+        (
+            with(json!({"strategy": "fd", "strategy_options": {"step": 0.0001}})),
+            "strategy_options.step",
+        ),
         (with(json!({"max_pending": 0})), "max_pending"),
         (with(json!({"name": "  "})), "name"),
         (with(json!({"surprise": true})), "surprise"),
