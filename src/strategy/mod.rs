@@ -5,6 +5,7 @@
 //! and learn from each observation. Strategies are pure and deterministic given the RNG they are
 //! handed; all their state is serialisable. They call the coalition solver, never storage.
 
+mod allocation_ucb;
 mod baselines;
 pub mod cmtab;
 mod common;
@@ -16,6 +17,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+pub use allocation_ucb::{AllocationUcb, AllocationUcbOptions};
 pub use baselines::{Fd, FdOptions, Ia, IaOptions, RandomAllocation, Us, UsOptions};
 pub use cmtab::{Cmtab, CmtabOptions, Projection, RescaleOver};
 pub use common::{beta_schedule, project, zooming_radius};
@@ -102,6 +104,8 @@ pub trait Strategy {
 #[serde(tag = "name", content = "options", rename_all = "lowercase")]
 pub enum StrategySpec {
     Cmtab(CmtabOptions),
+    #[serde(rename = "allocation-ucb")]
+    AllocationUcb(AllocationUcbOptions),
     Fd(FdOptions),
     Ia(IaOptions),
     Us(UsOptions),
@@ -110,12 +114,13 @@ pub enum StrategySpec {
 
 impl StrategySpec {
     /// Names accepted by [`StrategySpec::by_name`].
-    pub const NAMES: [&'static str; 5] = ["cmtab", "fd", "ia", "us", "random"];
+    pub const NAMES: [&'static str; 6] = ["cmtab", "allocation-ucb", "fd", "ia", "us", "random"];
 
     /// The strategy of that name with its default options.
     pub fn by_name(name: &str) -> Option<Self> {
         Some(match name {
             "cmtab" => StrategySpec::Cmtab(CmtabOptions::default()),
+            "allocation-ucb" => StrategySpec::AllocationUcb(AllocationUcbOptions::default()),
             "fd" => StrategySpec::Fd(FdOptions::default()),
             "ia" => StrategySpec::Ia(IaOptions::default()),
             "us" => StrategySpec::Us(UsOptions::default()),
@@ -127,6 +132,7 @@ impl StrategySpec {
     pub fn name(&self) -> &'static str {
         match self {
             StrategySpec::Cmtab(_) => "cmtab",
+            StrategySpec::AllocationUcb(_) => "allocation-ucb",
             StrategySpec::Fd(_) => "fd",
             StrategySpec::Ia(_) => "ia",
             StrategySpec::Us(_) => "us",
@@ -190,6 +196,20 @@ impl StrategySpec {
                     Ok(())
                 }
             }
+            StrategySpec::AllocationUcb(o) => {
+                let _ = (n_tasks, n_traits);
+                if o.delta <= 0.0
+                    || o.delta >= 1.0
+                    || o.beta_scale < 0.0
+                    || !o.beta_scale.is_finite()
+                {
+                    return Err((
+                        "strategy_options".into(),
+                        "delta must be in (0, 1) and beta_scale non-negative".into(),
+                    ));
+                }
+                Ok(())
+            }
             StrategySpec::Random => Ok(()),
         }
     }
@@ -197,6 +217,9 @@ impl StrategySpec {
     pub fn build(&self) -> StrategyState {
         match self {
             StrategySpec::Cmtab(o) => StrategyState::Cmtab(Cmtab::new(o.clone())),
+            StrategySpec::AllocationUcb(o) => {
+                StrategyState::AllocationUcb(AllocationUcb::new(o.clone()))
+            }
             StrategySpec::Fd(o) => StrategyState::Fd(Fd::new(o.clone())),
             StrategySpec::Ia(o) => StrategyState::Ia(Ia::new(o.clone())),
             StrategySpec::Us(o) => StrategyState::Us(Us::new(o.clone())),
@@ -210,6 +233,8 @@ impl StrategySpec {
 #[serde(tag = "name", content = "state", rename_all = "lowercase")]
 pub enum StrategyState {
     Cmtab(Cmtab),
+    #[serde(rename = "allocation-ucb")]
+    AllocationUcb(AllocationUcb),
     Fd(Fd),
     Ia(Ia),
     Us(Us),
@@ -220,6 +245,7 @@ impl StrategyState {
     fn inner(&self) -> &dyn Strategy {
         match self {
             StrategyState::Cmtab(s) => s,
+            StrategyState::AllocationUcb(s) => s,
             StrategyState::Fd(s) => s,
             StrategyState::Ia(s) => s,
             StrategyState::Us(s) => s,
@@ -230,6 +256,7 @@ impl StrategyState {
     fn inner_mut(&mut self) -> &mut dyn Strategy {
         match self {
             StrategyState::Cmtab(s) => s,
+            StrategyState::AllocationUcb(s) => s,
             StrategyState::Fd(s) => s,
             StrategyState::Ia(s) => s,
             StrategyState::Us(s) => s,
