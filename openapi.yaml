@@ -508,7 +508,7 @@ components:
           type:
           - string
           - 'null'
-          description: '`cmtab` (default), `fd`, `ia`, `us` or `random`.'
+          description: '`cmtab` (default), `allocation-ucb`, `fd`, `ia`, `us` or `random`.'
         strategy_options:
           type:
           - object
