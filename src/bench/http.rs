@@ -1,28 +1,38 @@
 //! `cocoa bench http`: the daemon as its clients see it, over real HTTP on the loopback.
 //!
 //! It starts the real daemon ([`Application`]) in-process on `127.0.0.1`, port 0, with a fresh
-//! SQLite file in a temporary directory that is removed at the end, on a two-worker tokio
-//! runtime built here (the clients share that runtime; engine work runs on the daemon's
-//! blocking threads). (A) Suggest latency at 400 observations: a paper-size mission
-//! (`paper-team-1`, `cmtab`, horizon 400) is driven through 400 ask/observe cycles with the
-//! ground truth's expected rewards, then 100 more cycles are measured: the client-side latency
-//! of the ask and of the observation, the server-side handler time of each (the change of
-//! `cocoa_http_request_duration_seconds_sum` of its route) and the engine time of the
-//! suggestion (the change of `cocoa_suggest_duration_seconds_sum`, with its `_count` checked to
-//! grow by exactly one), all read from `GET /metrics` between cycles, outside the timed
-//! requests; one client is active, so each difference is that one request's. The same is
-//! measured for a `random` mission in the same run as the baseline (ratios cmtab / random of
-//! the medians). (B) Throughput: `k = clamp(instances, 1, 50)` fresh `cmtab` missions over
-//! `paper-team-1..6` run concurrently, one client and one connection per mission, 40
-//! ask/observe cycles each (clients stop early at a 60 s deadline): total cycles per second and
-//! percentiles of the per-cycle latency, with every non-2xx answer counted and the first ones
-//! kept. The HTTP client is a minimal HTTP/1.1 keep-alive client over
-//! `tokio::net::TcpStream` (neither `hyper` nor `reqwest` is a dependency of the library): one
-//! write per request with `Content-Length`, answers read by `Content-Length` or chunked
-//! encoding, a stale keep-alive connection reopened and the request retried once (asking and
-//! observing the same rewards again are idempotent in this API). It only ever talks to the
-//! daemon it started on 127.0.0.1, writes only inside its own temporary directory, and must
-//! never report a figure it did not measure in this run.
+//! SQLite file in a temporary directory removed at the end, on a two-worker tokio runtime built
+//! here; the clients share that runtime, the engine work runs on the daemon's blocking threads.
+//!
+//! (A) Suggest latency at 400 observations. A paper-size mission (`paper-team-1`, `cmtab`,
+//! horizon 400) is driven through 400 ask/observe cycles with the ground truth's expected
+//! rewards, then 100 more cycles are measured: the client-side latency of the ask and of the
+//! observation; the server-side handler time of each (the change of
+//! `cocoa_http_request_duration_seconds_sum` of its route); and the engine time of the
+//! suggestion (the change of `cocoa_suggest_duration_seconds_sum`, its `_count` checked to grow
+//! by exactly one). The metrics are read with `GET /metrics` on a second connection after every
+//! cycle, outside the timed requests; only one client is active, so each difference is that one
+//! request's. The same is measured in the same run for a `random` mission, the baseline, its
+//! cycles interleaved with CMTAB's so that both see the same machine: ratios cmtab / random of
+//! the medians. Medians per 100 cycles show how the costs grow with the data.
+//!
+//! (B) Throughput. `k = clamp(instances, 1, 50)` fresh `cmtab` missions over
+//! `paper-team-1..6` run concurrently, one client task and one connection per mission, 40
+//! ask/observe cycles each (no new cycle after a 60 s deadline). It reports cycles per second
+//! over the whole run and over the steady window (every mission past its first cycle, where
+//! CMTAB sets itself up, and none finished), against the baseline of one more such mission
+//! driven alone just before (its cycles 2 to 40); percentiles of the client latency of the
+//! first ask and of later cycles; the server's summed handler and engine times; and every
+//! non-2xx answer (counted, the first ones kept; the server's own counts by status beside them).
+//!
+//! The client is a minimal HTTP/1.1 keep-alive client over `tokio::net::TcpStream` (neither
+//! `hyper` nor `reqwest` is a dependency of the library, and the point is to go through the
+//! daemon's real listener): one write per request with `Content-Length`, answers read by
+//! `Content-Length` (what the daemon sends) or chunked encoding; a keep-alive connection the
+//! server closed is reopened and the request sent again once (asking again and observing the
+//! same rewards again are idempotent in this API). The benchmark only ever talks to the daemon
+//! it started, on 127.0.0.1; it writes only inside its own temporary directory; it must never
+//! report a figure it did not measure in this run.
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
@@ -112,7 +122,7 @@ fn broken(error: anyhow::Error) -> Failure {
 struct Client {
     addr: SocketAddr,
     conn: Option<BufReader<TcpStream>>,
-    /// Connections opened after the first one.
+    /// Requests sent again on a new connection after the server had closed the old one.
     reconnects: usize,
     opened: usize,
 }
@@ -341,6 +351,7 @@ fn stats(samples: &[f64]) -> Value {
     json!({
         "n": samples.len(),
         "p50_ms": percentile(samples, 0.50),
+        "p90_ms": percentile(samples, 0.90),
         "p99_ms": percentile(samples, 0.99),
         "max_ms": percentile(samples, 1.0),
         "mean_ms": mean * 1e3,
@@ -423,6 +434,7 @@ impl Client {
 // ---------------------------------------------------------------------------------------------
 // Part A.
 
+/// Per-cycle figures of one mission, in seconds, in cycle order.
 #[derive(Default)]
 struct Series {
     ask: Vec<f64>,
@@ -432,7 +444,20 @@ struct Series {
     suggest: Vec<f64>,
 }
 
-/// One strict cycle (ask must create a trial, observe must succeed); returns the latencies.
+impl Series {
+    fn tail(&self, from: usize) -> Series {
+        Series {
+            ask: self.ask[from..].to_vec(),
+            observe: self.observe[from..].to_vec(),
+            ask_handler: self.ask_handler[from..].to_vec(),
+            observe_handler: self.observe_handler[from..].to_vec(),
+            suggest: self.suggest[from..].to_vec(),
+        }
+    }
+}
+
+/// One strict cycle (ask must create the expected trial, observe must succeed); returns the
+/// client latencies of both.
 async fn strict_cycle(
     client: &mut Client,
     problem: &Problem,
@@ -466,79 +491,114 @@ async fn strict_cycle(
 }
 
 struct PartA {
+    /// Time this mission's warm-up cycles took (client side, ask + observe).
     warmup_seconds: f64,
-    /// p50 of (ask, observe) client latency per block of 100 warm-up cycles.
-    warmup_blocks: Vec<(f64, f64)>,
-    measured: Series,
+    /// Every cycle, warm-up included.
+    all: Series,
 }
 
+/// Drives one mission per `(strategy, seed)` through the warm-up and the measured cycles, the
+/// missions' cycles interleaved (one cycle of each in turn) so that the baseline sees the same
+/// machine as CMTAB. `/metrics` is read (on its own connection) after every cycle; only this
+/// client is active, so each difference of the sums is that cycle's.
 async fn part_a(
     client: &mut Client,
     metrics: &mut Client,
     problem: &Problem,
-    strategy: &str,
-    seed: u64,
-) -> anyhow::Result<PartA> {
-    let body = mission_body(problem, strategy, seed, &format!("bench-http {strategy}"));
-    let id = create_mission(client, &body).await?;
-    let start = Instant::now();
-    let mut warm = (Vec::new(), Vec::new());
-    for n in 1..=WARMUP {
-        let (a, o) = strict_cycle(client, problem, id, n as i64).await?;
-        warm.0.push(a);
-        warm.1.push(o);
+    strategies: &[(&str, u64)],
+) -> anyhow::Result<Vec<PartA>> {
+    let mut ids = Vec::new();
+    for &(strategy, seed) in strategies {
+        let body = mission_body(problem, strategy, seed, &format!("bench-http {strategy}"));
+        ids.push(create_mission(client, &body).await?);
     }
-    let warmup_seconds = start.elapsed().as_secs_f64();
-    let warmup_blocks = warm
-        .0
-        .chunks(100)
-        .zip(warm.1.chunks(100))
-        .map(|(a, o)| (percentile(a, 0.5), percentile(o, 0.5)))
+    let mut out: Vec<PartA> = ids
+        .iter()
+        .map(|_| PartA {
+            warmup_seconds: 0.0,
+            all: Series::default(),
+        })
         .collect();
-    let mut series = Series::default();
     let (mut before, _) = read_metrics(metrics).await?;
-    for n in WARMUP + 1..=WARMUP + MEASURED {
-        let (a, o) = strict_cycle(client, problem, id, n as i64).await?;
-        let (after, _) = read_metrics(metrics).await?;
-        ensure!(
-            after.suggest_count - before.suggest_count == 1.0,
-            "cocoa_suggest_duration_seconds_count grew by {} over one ask",
-            after.suggest_count - before.suggest_count
-        );
-        series.ask.push(a);
-        series.observe.push(o);
-        series.suggest.push(after.suggest_sum - before.suggest_sum);
-        series.ask_handler.push(after.ask_sum - before.ask_sum);
-        series
-            .observe_handler
-            .push(after.observe_sum - before.observe_sum);
-        before = after;
+    for n in 1..=WARMUP + MEASURED {
+        for (&id, part) in ids.iter().zip(out.iter_mut()) {
+            let (a, o) = strict_cycle(client, problem, id, n as i64).await?;
+            let (after, _) = read_metrics(metrics).await?;
+            ensure!(
+                after.suggest_count - before.suggest_count == 1.0,
+                "cocoa_suggest_duration_seconds_count grew by {} over one ask",
+                after.suggest_count - before.suggest_count
+            );
+            let series = &mut part.all;
+            series.ask.push(a);
+            series.observe.push(o);
+            series.suggest.push(after.suggest_sum - before.suggest_sum);
+            series.ask_handler.push(after.ask_sum - before.ask_sum);
+            series
+                .observe_handler
+                .push(after.observe_sum - before.observe_sum);
+            before = after;
+            if n <= WARMUP {
+                part.warmup_seconds += a + o;
+            }
+        }
     }
-    Ok(PartA {
-        warmup_seconds,
-        warmup_blocks,
-        measured: series,
-    })
+    for part in &out {
+        ensure!(
+            part.all.ask_handler.iter().all(|&t| t > 0.0)
+                && part.all.observe_handler.iter().all(|&t| t > 0.0),
+            "/metrics has no request duration for the trial routes"
+        );
+    }
+    Ok(out)
 }
 
 fn part_a_json(a: &PartA) -> Value {
-    let s = &a.measured;
+    let s = a.all.tail(WARMUP);
     let transport: Vec<f64> = s
         .ask
         .iter()
         .zip(&s.ask_handler)
         .map(|(c, h)| c - h)
         .collect();
+    let p50 = |v: &[f64]| percentile(v, 0.5);
+    let blocks: Vec<Value> = (0..WARMUP + MEASURED)
+        .step_by(100)
+        .map(|from| {
+            let to = (from + 100).min(WARMUP + MEASURED);
+            json!({
+                "cycles": [from + 1, to],
+                "ask_client_p50_ms": p50(&a.all.ask[from..to]),
+                "ask_client_max_ms": percentile(&a.all.ask[from..to], 1.0),
+                "suggest_engine_p50_ms": p50(&a.all.suggest[from..to]),
+                "observe_client_p50_ms": p50(&a.all.observe[from..to]),
+                "observe_client_max_ms": percentile(&a.all.observe[from..to], 1.0),
+            })
+        })
+        .collect();
+    // Observations far above the median (the maps' scheduled hyper-parameter refits).
+    let slow = 5.0 * percentile(&s.observe_handler, 0.5) / 1e3;
+    let slow_cycles: Vec<usize> = s
+        .observe_handler
+        .iter()
+        .enumerate()
+        .filter(|&(_, &t)| t > slow)
+        .map(|(i, _)| WARMUP + i + 1)
+        .collect();
     json!({
         "warmup_cycles": WARMUP,
         "warmup_seconds": a.warmup_seconds,
-        "warmup_p50_ms_per_100": a.warmup_blocks.iter().map(|(x, y)| json!({"ask": x, "observe": y})).collect::<Vec<_>>(),
+        "first_ask_client_ms": a.all.ask[0] * 1e3,
+        "first_suggest_engine_ms": a.all.suggest[0] * 1e3,
+        "by_100_cycles": blocks,
+        "measured_cycles": MEASURED,
         "ask_client": stats(&s.ask),
         "observe_client": stats(&s.observe),
         "ask_server_handler": stats(&s.ask_handler),
         "observe_server_handler": stats(&s.observe_handler),
         "suggest_engine": stats(&s.suggest),
         "ask_client_minus_handler": stats(&transport),
+        "observe_over_5x_median_at_cycles": slow_cycles,
     })
 }
 
@@ -547,10 +607,21 @@ fn part_a_json(a: &PartA) -> Value {
 
 #[derive(Default)]
 struct Load {
+    /// Client latency of whole cycles (ask + observe), of cycles 2.. of each mission.
     cycles: Vec<f64>,
+    /// Client latency of the first ask of each mission (CMTAB sets its balls up there).
+    first_ask: Vec<f64>,
+    /// Client latency of the first cycle of each mission.
+    first_cycle: Vec<f64>,
+    /// Client latency of asks and observations of cycles 2..
     ask: Vec<f64>,
     observe: Vec<f64>,
-    /// Non-2xx answers and transport errors by "route status".
+    /// Sums over every request, for the comparison with the server's sums.
+    ask_total: f64,
+    observe_total: f64,
+    /// When each client completed each of its cycles, one list per client.
+    completions: Vec<Vec<Instant>>,
+    /// Non-2xx answers and transport errors by "request status".
     errors: BTreeMap<String, usize>,
     kept: Vec<String>,
     /// Asks answered 200 (a pending trial handed out again).
@@ -560,6 +631,10 @@ struct Load {
 }
 
 impl Load {
+    fn completed(&self) -> usize {
+        self.cycles.len() + self.first_cycle.len()
+    }
+
     fn error(&mut self, what: String, detail: String) {
         *self.errors.entry(what.clone()).or_default() += 1;
         if self.kept.len() < KEPT_ERRORS {
@@ -569,8 +644,13 @@ impl Load {
 
     fn merge(&mut self, other: Load) {
         self.cycles.extend(other.cycles);
+        self.first_ask.extend(other.first_ask);
+        self.first_cycle.extend(other.first_cycle);
         self.ask.extend(other.ask);
         self.observe.extend(other.observe);
+        self.ask_total += other.ask_total;
+        self.observe_total += other.observe_total;
+        self.completions.extend(other.completions);
         for (k, v) in other.errors {
             *self.errors.entry(k).or_default() += v;
         }
@@ -585,7 +665,9 @@ impl Load {
     }
 }
 
-/// One client driving one mission until it has done its cycles or the deadline passed.
+/// One client driving one mission until it has done its cycles or the deadline passed. Errors
+/// are counted, never fatal: a failed observation leaves the trial pending, and the next ask
+/// hands it out again.
 async fn drive(
     addr: SocketAddr,
     problem: Arc<Problem>,
@@ -598,6 +680,7 @@ async fn drive(
     start.wait().await;
     let mut done = 0;
     let mut attempts = 0;
+    let mut completions = Vec::with_capacity(CYCLES_PER_MISSION);
     while done < CYCLES_PER_MISSION
         && Instant::now() < deadline
         && attempts < 4 * CYCLES_PER_MISSION
@@ -611,6 +694,7 @@ async fn drive(
                 continue;
             }
         };
+        load.ask_total += t_ask;
         if !answer.ok() {
             load.error(format!("ask {}", answer.status), answer.text());
             continue;
@@ -636,18 +720,53 @@ async fn drive(
                 continue;
             }
         };
+        load.observe_total += t_obs;
         if !answer.ok() {
             load.error(format!("observe {}", answer.status), answer.text());
             continue;
         }
-        load.ask.push(t_ask);
-        load.observe.push(t_obs);
-        load.cycles.push(began.elapsed().as_secs_f64());
+        let cycle = began.elapsed().as_secs_f64();
+        completions.push(Instant::now());
+        if done == 0 {
+            load.first_ask.push(t_ask);
+            load.first_cycle.push(cycle);
+        } else {
+            load.ask.push(t_ask);
+            load.observe.push(t_obs);
+            load.cycles.push(cycle);
+        }
         done += 1;
     }
+    load.completions.push(completions);
     load.reconnects = client.reconnects;
     load.connections = client.opened;
     load
+}
+
+/// Throughput while every mission is past its first cycle and none has finished: cycles
+/// completed between the last first cycle and the first client's last cycle, per second.
+/// `None` when that window is empty.
+fn steady_window(completions: &[Vec<Instant>]) -> Option<(f64, usize, f64)> {
+    let lo = completions
+        .iter()
+        .map(|c| c.first().copied())
+        .collect::<Option<Vec<_>>>()?;
+    let hi = completions
+        .iter()
+        .map(|c| c.last().copied())
+        .collect::<Option<Vec<_>>>()?;
+    let lo = lo.into_iter().max()?;
+    let hi = hi.into_iter().min()?;
+    if hi <= lo {
+        return None;
+    }
+    let n = completions
+        .iter()
+        .flatten()
+        .filter(|&&t| t > lo && t <= hi)
+        .count();
+    let seconds = (hi - lo).as_secs_f64();
+    Some((n as f64 / seconds, n, seconds))
 }
 
 struct PartB {
@@ -655,9 +774,17 @@ struct PartB {
     create: Vec<f64>,
     seconds: f64,
     load: Load,
+    /// Differences of the server's sums over the run: engine, ask handler, observe handler.
     suggest_seconds: f64,
     suggestions: f64,
+    ask_handler_seconds: f64,
+    observe_handler_seconds: f64,
     server_errors: BTreeMap<String, f64>,
+    /// Cycles per second, cycles and seconds of the steady window ([`steady_window`]).
+    steady: Option<(f64, usize, f64)>,
+    /// The baseline: one more mission driven alone, before the others, and its steady window.
+    alone: Load,
+    alone_steady: Option<(f64, usize, f64)>,
 }
 
 async fn part_b(
@@ -681,6 +808,25 @@ async fn part_b(
         ids.push((create_mission(client, &body).await?, problem.clone()));
         create.push(start.elapsed().as_secs_f64());
     }
+    // The baseline: one mission like the first, driven alone.
+    let body = mission_body(
+        &problems[0],
+        "cmtab",
+        seed.wrapping_add(999),
+        &format!("bench-http alone {}", problems[0].name),
+    );
+    let lone = create_mission(client, &body).await?;
+    let barrier = Arc::new(tokio::sync::Barrier::new(2));
+    let handle = tokio::spawn(drive(
+        addr,
+        problems[0].clone(),
+        lone,
+        barrier.clone(),
+        Instant::now() + DEADLINE,
+    ));
+    barrier.wait().await;
+    let alone = handle.await.context("the baseline client panicked")?;
+    let alone_steady = steady_window(&alone.completions);
     let (before, _) = read_metrics(client).await?;
     let barrier = Arc::new(tokio::sync::Barrier::new(k + 1));
     let deadline = Instant::now() + DEADLINE;
@@ -700,8 +846,8 @@ async fn part_b(
         .iter()
         .filter(|(key, _)| {
             key.starts_with("cocoa_http_requests")
-                && !key.contains("status=\"2")
                 && key.contains("status=")
+                && !key.contains("status=\"2")
         })
         .map(|(k, v)| (k.clone(), *v))
         .collect();
@@ -709,15 +855,21 @@ async fn part_b(
         missions: k,
         create,
         seconds,
-        load,
         suggest_seconds: after.suggest_sum - before.suggest_sum,
         suggestions: after.suggest_count - before.suggest_count,
+        ask_handler_seconds: after.ask_sum - before.ask_sum,
+        observe_handler_seconds: after.observe_sum - before.observe_sum,
         server_errors,
+        steady: steady_window(&load.completions),
+        load,
+        alone,
+        alone_steady,
     })
 }
 
 fn part_b_json(b: &PartB) -> Value {
-    let completed = b.load.cycles.len();
+    let completed = b.load.completed();
+    let per = |total: f64, n: f64| 1e3 * total / n.max(1.0);
     json!({
         "missions": b.missions,
         "cycles_per_mission": CYCLES_PER_MISSION,
@@ -727,12 +879,35 @@ fn part_b_json(b: &PartB) -> Value {
         "cycles_planned": b.missions * CYCLES_PER_MISSION,
         "seconds": b.seconds,
         "cycles_per_second": completed as f64 / b.seconds,
+        "steady": b.steady.map(|(rate, n, seconds)| json!({
+            "cycles_per_second": rate,
+            "cycles": n,
+            "seconds": seconds,
+        })),
+        "alone": {
+            "cycles_completed": b.alone.completed(),
+            "steady_cycles_per_second": b.alone_steady.map(|(rate, _, _)| rate),
+            "first_ask_client": stats(&b.alone.first_ask),
+            "cycle_client": stats(&b.alone.cycles),
+            "errors": b.alone.errors,
+        },
+        "steady_over_alone": match (b.steady, b.alone_steady) {
+            (Some((many, _, _)), Some((one, _, _))) => Some(many / one),
+            _ => None,
+        },
+        "first_ask_client": stats(&b.load.first_ask),
+        "first_cycle_client": stats(&b.load.first_cycle),
         "cycle_client": stats(&b.load.cycles),
         "ask_client": stats(&b.load.ask),
         "observe_client": stats(&b.load.observe),
         "suggestions": b.suggestions,
         "suggest_engine_seconds": b.suggest_seconds,
-        "suggest_engine_mean_ms": 1e3 * b.suggest_seconds / b.suggestions.max(1.0),
+        "suggest_engine_mean_ms": per(b.suggest_seconds, b.suggestions),
+        "engine_busy_per_wall_second": b.suggest_seconds / b.seconds,
+        "ask_handler_mean_ms": per(b.ask_handler_seconds, b.suggestions),
+        "ask_client_mean_ms": per(b.load.ask_total, b.suggestions),
+        "observe_handler_mean_ms": per(b.observe_handler_seconds, completed as f64),
+        "observe_client_mean_ms": per(b.load.observe_total, completed as f64),
         "errors": b.load.errors,
         "first_errors": b.load.kept,
         "server_non_2xx": b.server_errors,
@@ -781,8 +956,9 @@ fn file_sizes(dir: &std::path::Path) -> u64 {
 
 fn print_row(label: &str, v: &Value) {
     println!(
-        "  {label:<34} {:>9.2} {:>9.2} {:>9.2}",
+        "  {label:<34} {:>9.2} {:>9.2} {:>9.2} {:>9.2}",
         ms(v, "p50_ms"),
+        ms(v, "p90_ms"),
         ms(v, "p99_ms"),
         ms(v, "max_ms")
     );
@@ -828,12 +1004,18 @@ pub fn run(seed: u64, instances: usize) -> anyhow::Result<Value> {
                 "HTTP benchmark: daemon on {addr} (loopback), {cores} cores, runtime with 2 workers"
             );
             println!(
-                "A. {} ask/observe cycles, then {MEASURED} measured, on {} ({} strategy vs random)",
-                WARMUP, team1.name, "cmtab"
+                "A. {WARMUP} ask/observe cycles, then {MEASURED} measured, on {}: cmtab and, interleaved with it, random as the baseline",
+                team1.name
             );
-            let cmtab = part_a(&mut client, &mut metrics, team1, "cmtab", seed).await?;
-            let random =
-                part_a(&mut client, &mut metrics, team1, "random", seed.wrapping_add(1)).await?;
+            let mut a = part_a(
+                &mut client,
+                &mut metrics,
+                team1,
+                &[("cmtab", seed), ("random", seed.wrapping_add(1))],
+            )
+            .await?;
+            let random = a.pop().context("the random mission")?;
+            let cmtab = a.pop().context("the cmtab mission")?;
             println!(
                 "B. {k} concurrent cmtab missions, {CYCLES_PER_MISSION} cycles each (deadline {} s)",
                 DEADLINE.as_secs()
@@ -864,16 +1046,20 @@ pub fn run(seed: u64, instances: usize) -> anyhow::Result<Value> {
 
     println!();
     println!(
-        "A. latency at {WARMUP}-{} observations, ms     {:>9} {:>9} {:>9}",
+        "A. latency at {}-{} observations, ms  {:>9} {:>9} {:>9} {:>9}",
+        WARMUP + 1,
         WARMUP + MEASURED,
         "p50",
+        "p90",
         "p99",
         "max"
     );
     for (name, a) in [("cmtab", &a_cmtab), ("random", &a_random)] {
         println!(
-            " {name} (warm-up {:.1} s)",
-            a["warmup_seconds"].as_f64().unwrap_or(0.0)
+            " {name} (warm-up {:.1} s; first ask {:.1} ms, of which engine {:.1} ms)",
+            a["warmup_seconds"].as_f64().unwrap_or(f64::NAN),
+            a["first_ask_client_ms"].as_f64().unwrap_or(f64::NAN),
+            a["first_suggest_engine_ms"].as_f64().unwrap_or(f64::NAN),
         );
         print_row("ask, client", &a["ask_client"]);
         print_row("  ask handler, server", &a["ask_server_handler"]);
@@ -881,18 +1067,36 @@ pub fn run(seed: u64, instances: usize) -> anyhow::Result<Value> {
         print_row("  ask client - handler", &a["ask_client_minus_handler"]);
         print_row("observe, client", &a["observe_client"]);
         print_row("  observe handler, server", &a["observe_server_handler"]);
+        let slow: Vec<String> = a["observe_over_5x_median_at_cycles"]
+            .as_array()
+            .map(|v| v.iter().map(ToString::to_string).collect())
+            .unwrap_or_default();
+        println!(
+            "  observations over 5x the median at cycles: {}",
+            slow.join(" ")
+        );
     }
-    let blocks: Vec<String> = cmtab
-        .warmup_blocks
-        .iter()
-        .map(|(a, o)| format!("{a:.1}/{o:.1}"))
-        .collect();
+    println!(" p50 by 100 cycles, ms (ask / suggest / observe):");
+    for (name, a) in [("cmtab", &a_cmtab), ("random", &a_random)] {
+        let blocks: Vec<String> = a["by_100_cycles"]
+            .as_array()
+            .map(|b| {
+                b.iter()
+                    .map(|x| {
+                        format!(
+                            "{:.1}/{:.1}/{:.1}",
+                            ms(x, "ask_client_p50_ms"),
+                            ms(x, "suggest_engine_p50_ms"),
+                            ms(x, "observe_client_p50_ms")
+                        )
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        println!("  {name:<7} {}", blocks.join("  "));
+    }
     println!(
-        " cmtab warm-up p50 ask/observe per 100 cycles, ms: {}",
-        blocks.join("  ")
-    );
-    println!(
-        " ratio cmtab / random of p50: ask {:.1}x, suggest {:.1}x, observe {:.1}x",
+        " ratio cmtab / random of the p50s: ask {:.2}x, suggest {:.2}x, observe {:.2}x",
         ratios["ask_client_p50"].as_f64().unwrap_or(f64::NAN),
         ratios["suggest_engine_p50"].as_f64().unwrap_or(f64::NAN),
         ratios["observe_client_p50"].as_f64().unwrap_or(f64::NAN),
@@ -901,24 +1105,57 @@ pub fn run(seed: u64, instances: usize) -> anyhow::Result<Value> {
     println!(
         "B. throughput: {} missions, {} of {} cycles in {:.1} s = {:.1} cycles/s",
         b.missions,
-        b.load.cycles.len(),
+        b.load.completed(),
         b.missions * CYCLES_PER_MISSION,
         b.seconds,
         b_json["cycles_per_second"].as_f64().unwrap_or(f64::NAN)
     );
-    println!("  {:<34} {:>9} {:>9} {:>9}", "ms", "p50", "p99", "max");
-    print_row("create mission, client", &b_json["create_client"]);
-    print_row("cycle (ask + observe), client", &b_json["cycle_client"]);
-    print_row("ask, client", &b_json["ask_client"]);
-    print_row("observe, client", &b_json["observe_client"]);
+    match b.steady {
+        Some((rate, n, seconds)) => println!(
+            "  with all {} past their first cycle and none done: {n} cycles in {seconds:.1} s = {rate:.1} cycles/s",
+            b.missions
+        ),
+        None => println!("  no window with every mission past its first cycle and none done"),
+    }
+    if let Some((rate, n, seconds)) = b.alone_steady {
+        println!(
+            "  baseline, one more mission alone before them: cycles 2-{}: {n} in {seconds:.2} s = {rate:.1} cycles/s (concurrent / alone: {:.2}x)",
+            n + 1,
+            b.steady.map_or(f64::NAN, |(many, _, _)| many / rate)
+        );
+    }
     println!(
-        "  engine: {} suggestions, {:.1} s in total ({:.1} ms mean)",
+        "  {:<34} {:>9} {:>9} {:>9} {:>9}",
+        "client latency, ms", "p50", "p90", "p99", "max"
+    );
+    print_row("create mission (sequential)", &b_json["create_client"]);
+    print_row("first ask of a mission", &b_json["first_ask_client"]);
+    print_row("first cycle of a mission", &b_json["first_cycle_client"]);
+    print_row("cycle (ask + observe), 2nd on", &b_json["cycle_client"]);
+    print_row(
+        "  the same, mission alone",
+        &b_json["alone"]["cycle_client"],
+    );
+    print_row("  ask, 2nd on", &b_json["ask_client"]);
+    print_row("  observe, 2nd on", &b_json["observe_client"]);
+    println!(
+        "  server means, ms: ask {:.1} client / {:.1} handler / {:.1} engine; observe {:.1} client / {:.1} handler",
+        ms(&b_json, "ask_client_mean_ms"),
+        ms(&b_json, "ask_handler_mean_ms"),
+        ms(&b_json, "suggest_engine_mean_ms"),
+        ms(&b_json, "observe_client_mean_ms"),
+        ms(&b_json, "observe_handler_mean_ms"),
+    );
+    println!(
+        "  engine: {} suggestions, {:.1} s of suggest time in {:.1} s (on average {:.1} at once)",
         b.suggestions,
         b.suggest_seconds,
-        b_json["suggest_engine_mean_ms"]
-            .as_f64()
-            .unwrap_or(f64::NAN)
+        b.seconds,
+        ms(&b_json, "engine_busy_per_wall_second"),
     );
+    if !b.alone.errors.is_empty() {
+        println!("  errors of the mission alone: {:?}", b.alone.errors);
+    }
     if b.load.errors.is_empty() && b.server_errors.is_empty() {
         println!("  errors: none");
     } else {
@@ -930,8 +1167,8 @@ pub fn run(seed: u64, instances: usize) -> anyhow::Result<Value> {
     }
     println!(
         "  connections: {} opened, {} reopened after the server closed them; pending trials handed out again: {}",
-        b.load.connections + connections,
-        b.load.reconnects,
+        b.load.connections + b.alone.connections + connections,
+        b.load.reconnects + b.alone.reconnects,
         b.load.repeats
     );
     let seconds = total.elapsed().as_secs_f64();
@@ -939,7 +1176,7 @@ pub fn run(seed: u64, instances: usize) -> anyhow::Result<Value> {
         "database at the end: {:.1} MB; whole benchmark {seconds:.1} s",
         db_bytes as f64 / 1e6
     );
-    if b.load.cycles.is_empty() {
+    if b.load.completed() == 0 {
         bail!("part B completed no cycle");
     }
     Ok(json!({
