@@ -87,6 +87,7 @@ pub struct Missions {
     store: Store,
     slots: Mutex<HashMap<i64, Arc<Slot>>>,
     timer: Option<Arc<dyn SuggestTimer>>,
+    permits: tokio::sync::Semaphore,
 }
 
 fn not_found(id: i64) -> ServiceError {
@@ -99,9 +100,16 @@ fn json<T: Serialize>(value: &T) -> String {
     serde_json::to_string(value).expect("plain data serialises")
 }
 
+/// Runs engine work off the async executor, at most `permits` jobs at once (one per core):
+/// a burst of suggestions queues instead of sharing the cores until all of them are slow.
 async fn blocking<T: Send + 'static>(
+    permits: &tokio::sync::Semaphore,
     f: impl FnOnce() -> Result<T, ServiceError> + Send + 'static,
 ) -> Result<T, ServiceError> {
+    let _permit = permits
+        .acquire()
+        .await
+        .map_err(|e| ServiceError::Internal(format!("engine pool closed: {e}")))?;
     tokio::task::spawn_blocking(f)
         .await
         .map_err(|e| ServiceError::Internal(format!("engine task failed: {e}")))?
@@ -113,6 +121,9 @@ impl Missions {
             store,
             slots: Mutex::new(HashMap::new()),
             timer,
+            permits: tokio::sync::Semaphore::new(
+                std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get),
+            ),
         }
     }
 
@@ -140,7 +151,7 @@ impl Missions {
             return Ok(engine);
         }
         let (state, _) = self.store.state(id).await?.ok_or_else(|| not_found(id))?;
-        let engine: Mission = blocking(move || {
+        let engine: Mission = blocking(&self.permits, move || {
             serde_json::from_str(&state).map_err(|e| {
                 ServiceError::Internal(format!("stored engine state is unreadable: {e}"))
             })
@@ -175,7 +186,7 @@ impl Missions {
         let spec = json(&request);
         let team_json = json(&team);
         let req = request.clone();
-        let state = blocking(move || {
+        let state = blocking(&self.permits, move || {
             let engine = Mission::new(
                 &req.tasks,
                 team,
@@ -268,16 +279,17 @@ impl Missions {
             .zip(reserved.iter().chain(std::iter::repeat(&0)))
             .map(|(&n, &r)| n.saturating_sub(u32::try_from(r).unwrap_or(u32::MAX)))
             .collect();
-        let mut engine = (*engine).clone();
-        let start = Instant::now();
-        let (engine, suggestion, state) = blocking(move || {
+        let (engine, suggestion, state, seconds) = blocking(&self.permits, move || {
+            let mut engine = (*engine).clone();
+            let start = Instant::now();
             let suggestion = engine.ask_within(&available)?;
+            let seconds = start.elapsed().as_secs_f64();
             let state = json(&engine);
-            Ok((engine, suggestion, state))
+            Ok((engine, suggestion, state, seconds))
         })
         .await?;
         if let Some(timer) = &self.timer {
-            timer.observe(start.elapsed().as_secs_f64());
+            timer.observe(seconds);
         }
         let predicted: Vec<Predicted> = suggestion
             .predicted
@@ -347,9 +359,9 @@ impl Missions {
             .iter()
             .map(|t| t.to_string())
             .collect();
-        let mut engine = (*engine).clone();
         let r = rewards.clone();
-        let (engine, state) = blocking(move || {
+        let (engine, state) = blocking(&self.permits, move || {
+            let mut engine = (*engine).clone();
             engine.tell(rows, &r)?;
             let state = json(&engine);
             Ok((engine, state))
@@ -413,9 +425,9 @@ impl Missions {
             .iter()
             .map(|t| t.to_string())
             .collect();
-        let mut engine = (*engine).clone();
         let r = rewards.clone();
-        let (engine, predicted, aggregate, state) = blocking(move || {
+        let (engine, predicted, aggregate, state) = blocking(&self.permits, move || {
+            let mut engine = (*engine).clone();
             let predicted: Vec<Predicted> = engine
                 .predict_allocation(&checked)?
                 .into_iter()
@@ -474,8 +486,8 @@ impl Missions {
             .collect();
         let team = Team::new(&traits, &species)?;
         let team_json = json(&team);
-        let mut engine = (*engine).clone();
-        let (engine, state) = blocking(move || {
+        let (engine, state) = blocking(&self.permits, move || {
+            let mut engine = (*engine).clone();
             engine.set_team(team)?;
             let state = json(&engine);
             Ok((engine, state))

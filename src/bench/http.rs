@@ -320,7 +320,7 @@ async fn read_metrics(client: &mut Client) -> anyhow::Result<(Reading, BTreeMap<
     let get = |key: &str| all.get(key).copied();
     let route = |route: &str| {
         get(&format!(
-            "cocoa_http_request_duration_seconds_sum{{route=\"{route}\"}}"
+            "cocoa_http_request_duration_seconds_sum{{method=\"POST\",route=\"{route}\"}}"
         ))
         .unwrap_or(0.0)
     };

@@ -49,12 +49,12 @@ impl Metrics {
         );
         registry.register(
             "cocoa_http_request_duration_seconds",
-            "HTTP request latency by route",
+            "HTTP request latency by method and route",
             latency.clone(),
         );
         registry.register(
             "cocoa_suggest_duration_seconds",
-            "Time to compute one suggestion (engine only)",
+            "Time the engine spends computing one suggestion (excluding queueing and persistence)",
             suggest.clone(),
         );
         Metrics {
@@ -85,6 +85,7 @@ pub async fn track(State(state): State<AppState>, request: Request, next: Next) 
         .get::<MatchedPath>()
         .map_or_else(|| "unmatched".to_string(), |p| p.as_str().to_string());
     let method = request.method().to_string();
+    let method_label = method.clone();
     let start = Instant::now();
     let response = next.run(request).await;
     let status = response.status().as_u16().to_string();
@@ -100,7 +101,10 @@ pub async fn track(State(state): State<AppState>, request: Request, next: Next) 
     state
         .metrics
         .latency
-        .get_or_create(&vec![("route".into(), route)])
+        .get_or_create(&vec![
+            ("method".into(), method_label),
+            ("route".into(), route),
+        ])
         .observe(start.elapsed().as_secs_f64());
     response
 }

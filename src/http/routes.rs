@@ -380,7 +380,6 @@ pub async fn post_trial(
     Path(id): Path<i64>,
     ApiJson(body): ApiJson<TrialRequest>,
 ) -> ApiResult<(StatusCode, Json<TrialView>)> {
-    let names = names(&state, id).await?;
     match (body.allocation, body.rewards) {
         (None, None) => {
             let (row, created) = state.missions.ask(id).await?;
@@ -389,11 +388,15 @@ pub async fn post_trial(
             } else {
                 StatusCode::OK
             };
+            // Names are read after the write, so a team change cannot slip in between.
+            let names = names(&state, id).await?;
             Ok((status, Json(trial_view(&names, row)?)))
         }
         (Some(allocation), Some(rewards)) => {
-            let rewards = parse_rewards(&rewards, &names.tasks)?;
+            let tasks = names(&state, id).await?.tasks;
+            let rewards = parse_rewards(&rewards, &tasks)?;
             let row = state.missions.external(id, allocation, rewards).await?;
+            let names = names(&state, id).await?;
             Ok((StatusCode::CREATED, Json(trial_view(&names, row)?)))
         }
         (Some(_), None) => Err(ApiError::invalid(
@@ -439,7 +442,6 @@ pub async fn list_trials(
         .get(header::ACCEPT)
         .and_then(|v| v.to_str().ok())
         .is_some_and(|v| v.contains("text/csv"));
-    let names = names(&state, id).await?;
     let row = state.missions.mission(id).await?;
     let filter = TrialFilter {
         status: query.status,
@@ -448,6 +450,8 @@ pub async fn list_trials(
         limit: if csv { i64::MAX } else { limit + 1 },
     };
     let mut rows = state.missions.trials(id, &filter).await?;
+    // Names after the rows: every team version a listed trial names is then known.
+    let names = names(&state, id).await?;
     if csv {
         return csv_export(&names, rows);
     }
