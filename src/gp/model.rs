@@ -399,18 +399,7 @@ impl GaussianProcess {
         prior: PriorMean,
         hyper: Hyperparameters,
     ) -> Result<Self, GpError> {
-        config.validate()?;
-        let flat = flatten(x, "inputs")?;
-        Self::check_targets(x.nrows(), y)?;
-        Self::build(
-            config.clone(),
-            x.ncols(),
-            flat,
-            y.to_vec(),
-            prior,
-            hyper,
-            Jitter::Search,
-        )
+        Self::checked_build(config, x, y, prior, hyper, Jitter::Search)
     }
 
     /// Rebuild a persisted model from its data, hyper-parameters and the recorded `jitter`
@@ -423,6 +412,18 @@ impl GaussianProcess {
         hyper: Hyperparameters,
         jitter: f64,
     ) -> Result<Self, GpError> {
+        Self::checked_build(config, x, y, prior, hyper, Jitter::Exactly(jitter))
+    }
+
+    /// Validates the inputs, then builds the model with the given jitter rule.
+    fn checked_build(
+        config: &GpConfig,
+        x: &DMatrix<f64>,
+        y: &[f64],
+        prior: PriorMean,
+        hyper: Hyperparameters,
+        jitter: Jitter,
+    ) -> Result<Self, GpError> {
         config.validate()?;
         let flat = flatten(x, "inputs")?;
         Self::check_targets(x.nrows(), y)?;
@@ -433,7 +434,7 @@ impl GaussianProcess {
             y.to_vec(),
             prior,
             hyper,
-            Jitter::Exactly(jitter),
+            jitter,
         )
     }
 

@@ -263,22 +263,9 @@ fn plot_bur(path: &Path, results: &[RunResult], summary: &Summary) -> anyhow::Re
                 outline,
                 colour.mix(0.15).filled(),
             )))?;
-            chart
-                .draw_series(LineSeries::new(
-                    band.iter().enumerate().map(|(t, b)| (t + 1, b.0)),
-                    colour.stroke_width(2),
-                ))?
-                .label(s.as_str())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2))
-                });
+            mean_line(&mut chart, &band, colour, s)?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()?;
+        legend(&mut chart, SeriesLabelPosition::LowerRight)?;
     }
     root.present()?;
     Ok(())
@@ -312,23 +299,45 @@ fn plot_cmr(path: &Path, results: &[RunResult], summary: &Summary) -> anyhow::Re
         .y_desc("CMR")
         .draw()?;
     for (k, (s, curve)) in strategies.iter().zip(&curves).enumerate() {
-        let colour = COLOURS[k % COLOURS.len()];
-        chart
-            .draw_series(LineSeries::new(
-                curve.iter().enumerate().map(|(t, b)| (t + 1, b.0)),
-                colour.stroke_width(2),
-            ))?
-            .label(s.as_str())
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2))
-            });
+        mean_line(&mut chart, curve, COLOURS[k % COLOURS.len()], s)?;
     }
+    legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
+    root.present()?;
+    Ok(())
+}
+
+type Chart<'a, 'b> = ChartContext<
+    'a,
+    SVGBackend<'b>,
+    Cartesian2d<plotters::coord::types::RangedCoordusize, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// The mean of a band as a labelled line.
+fn mean_line(
+    chart: &mut Chart,
+    band: &[(f64, f64, f64)],
+    colour: RGBColor,
+    label: &str,
+) -> anyhow::Result<()> {
+    chart
+        .draw_series(LineSeries::new(
+            band.iter().enumerate().map(|(t, b)| (t + 1, b.0)),
+            colour.stroke_width(2),
+        ))?
+        .label(label)
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2)));
+    Ok(())
+}
+
+fn legend<'a, 'b: 'a>(
+    chart: &mut Chart<'a, 'b>,
+    position: SeriesLabelPosition,
+) -> anyhow::Result<()> {
     chart
         .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
+        .position(position)
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()?;
-    root.present()?;
     Ok(())
 }
