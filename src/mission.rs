@@ -84,7 +84,7 @@ impl Mission {
             });
         }
         strategy
-            .check(tasks.len(), team.active_traits().len())
+            .check(tasks.len(), team.active_traits().len(), &team.counts())
             .map_err(|(field, reason)| MissionError::Invalid { field, reason })?;
         let state = strategy.build();
         let maps =
@@ -270,6 +270,10 @@ impl Mission {
     /// past observation is re-expressed in the new team's normalised coordinates and the maps
     /// are refit; strategy state tied to the old team is reset.
     pub fn set_team(&mut self, team: Team) -> Result<(), MissionError> {
+        self.config
+            .strategy
+            .check(self.n_tasks(), team.active_traits().len(), &team.counts())
+            .map_err(|(field, reason)| MissionError::Invalid { field, reason })?;
         if team.traits() != self.team.traits() {
             return Err(MissionError::Invalid {
                 field: "traits".into(),

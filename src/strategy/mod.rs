@@ -140,9 +140,14 @@ impl StrategySpec {
         }
     }
 
-    /// Checks that the strategy can run on `n_tasks` tasks over `n_traits` active traits;
-    /// the error names the option and says why.
-    pub fn check(&self, n_tasks: usize, n_traits: usize) -> Result<(), (String, String)> {
+    /// Checks that the strategy can run on `n_tasks` tasks over `n_traits` active traits with
+    /// a team of `counts` robots per species; the error names the option and says why.
+    pub fn check(
+        &self,
+        n_tasks: usize,
+        n_traits: usize,
+        counts: &[u32],
+    ) -> Result<(), (String, String)> {
         const MAX_POINTS: f64 = 2e6;
         let too_many = |field: &str, what: &str, n: f64| {
             Err((
@@ -197,7 +202,6 @@ impl StrategySpec {
                 }
             }
             StrategySpec::AllocationUcb(o) => {
-                let _ = (n_tasks, n_traits);
                 if o.delta <= 0.0
                     || o.delta >= 1.0
                     || o.beta_scale < 0.0
@@ -206,6 +210,16 @@ impl StrategySpec {
                     return Err((
                         "strategy_options".into(),
                         "delta must be in (0, 1) and beta_scale non-negative".into(),
+                    ));
+                }
+                let rows: f64 = counts.iter().map(|&n| f64::from(n) + 1.0).product();
+                if rows > o.max_rows as f64 {
+                    return Err((
+                        "strategy_options.max_rows".into(),
+                        format!(
+                            "the team's species box has {rows:.3e} rows per task, more than max_rows = {}; allocation-ucb searches it exactly",
+                            o.max_rows
+                        ),
                     ));
                 }
                 Ok(())
