@@ -67,6 +67,34 @@ enum Command {
         /// Hide the progress bar.
         #[arg(long)]
         quiet: bool,
+        /// Demonstrations given to every mission before its first trial.
+        #[arg(long, default_value_t = 0)]
+        demonstrations: usize,
+        /// Quality band of the demonstrations, in standard deviations of random allocations'
+        /// totals above their mean: LO,HI.
+        #[arg(long, value_delimiter = ',', num_args = 2, default_values_t = [1.0, 2.0])]
+        demo_band: Vec<f64>,
+    },
+    /// Write demonstration logs for a benchmark problem (JSON, or CSV in the reference layout).
+    Demos {
+        #[arg(long, default_value = "data/paper-problems.json")]
+        problems: PathBuf,
+        /// The problem whose team runs the demonstrations.
+        #[arg(long, default_value = "paper-team-0")]
+        team: String,
+        #[arg(long, default_value_t = 100)]
+        count: usize,
+        /// Quality band in standard deviations of random allocations' totals above their mean.
+        #[arg(long, value_delimiter = ',', num_args = 2, default_values_t = [1.0, 2.0])]
+        band: Vec<f64>,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Write CSV (the reference code's column layout) instead of JSON.
+        #[arg(long)]
+        csv: bool,
+        /// Output file (default: stdout).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Run a benchmark and print its figures.
     Bench {
@@ -162,6 +190,8 @@ fn main() -> ExitCode {
             jobs,
             out,
             quiet,
+            demonstrations,
+            demo_band,
         } => {
             let options = cocoa::cli::simulate::SimulateOptions {
                 problems,
@@ -176,8 +206,36 @@ fn main() -> ExitCode {
                 }),
                 out,
                 progress: !quiet,
+                demonstrations,
+                demo_band: (demo_band[0], demo_band[1]),
             };
             match cocoa::cli::simulate::run(&options) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(err) => {
+                    eprintln!("error: {err:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Demos {
+            problems,
+            team,
+            count,
+            band,
+            seed,
+            csv,
+            out,
+        } => {
+            let options = cocoa::cli::demos::DemosOptions {
+                problems,
+                team,
+                count,
+                band: (band[0], band[1]),
+                seed,
+                csv,
+                out,
+            };
+            match cocoa::cli::demos::run(&options) {
                 Ok(()) => ExitCode::SUCCESS,
                 Err(err) => {
                     eprintln!("error: {err:#}");

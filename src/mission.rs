@@ -12,8 +12,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::domain::{Allocation, DomainError, Name, Team, unique_names};
-use crate::gp::GpError;
+use crate::domain::{Allocation, Demonstration, DomainError, Name, Team, unique_names};
+use crate::gp::{GaussianProcess, GpError, PriorMean};
 use crate::model::TraitRewardMaps;
 use crate::solver::{best_allocation, box_rows};
 use crate::strategy::{
@@ -66,6 +66,9 @@ pub struct Mission {
     strategy: StrategyState,
     proposals: u64,
     updates: u64,
+    /// Demonstrations warm-starting the maps (see [`Mission::add_demonstrations`]).
+    #[serde(default)]
+    demonstrations: Vec<Demonstration>,
 }
 
 impl Mission {
@@ -103,6 +106,7 @@ impl Mission {
             strategy: state,
             proposals: 0,
             updates: 0,
+            demonstrations: Vec::new(),
         })
     }
 
@@ -126,6 +130,87 @@ impl Mission {
     }
     pub fn n_tasks(&self) -> usize {
         self.config.tasks.len()
+    }
+    pub fn demonstrations(&self) -> &[Demonstration] {
+        &self.demonstrations
+    }
+
+    /// Adds demonstrations and rebuilds the maps on them.
+    ///
+    /// How they are weighed: per task, a separate GP (its own hyper-parameters, hence its own
+    /// noise level) is fitted on the demonstrations' normalised aggregates and becomes the
+    /// *prior mean* of the online map, which then models the residuals of online observations
+    /// from it. Demonstrations thus shape where the model expects reward before and between
+    /// online trials, while online data — the current team, the current environment — override
+    /// them wherever they exist; a poor or outdated demonstration cannot pin the posterior.
+    pub fn add_demonstrations(&mut self, demos: Vec<Demonstration>) -> Result<(), MissionError> {
+        for (i, d) in demos.iter().enumerate() {
+            if d.aggregate.len() != self.n_tasks()
+                || d.rewards.len() != self.n_tasks()
+                || d.aggregate
+                    .iter()
+                    .any(|row| row.len() != self.team.n_traits())
+            {
+                return Err(MissionError::Invalid {
+                    field: format!("demonstrations[{i}]"),
+                    reason: "does not match the mission's tasks and traits".into(),
+                });
+            }
+        }
+        let mut all = self.demonstrations.clone();
+        all.extend(demos);
+        let mut rng = self.rng(UPDATE_STREAM + self.updates);
+        let maps = self.rebuilt_maps(&self.team, &all, &mut rng)?;
+        self.maps = maps;
+        self.demonstrations = all;
+        self.updates += 1;
+        Ok(())
+    }
+
+    /// Maps for `team` from every observation, on top of priors from `demos`.
+    fn rebuilt_maps(
+        &self,
+        team: &Team,
+        demos: &[Demonstration],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<TraitRewardMaps, MissionError> {
+        let active = team.active_traits();
+        let totals = team.totals();
+        let inputs = |rows: &[&Vec<f64>]| {
+            DMatrix::from_fn(rows.len(), active.len(), |i, k| {
+                rows[i][active[k]] / totals[active[k]]
+            })
+        };
+        let mut priors = Vec::new();
+        if !demos.is_empty() {
+            let config = self.maps.config().gp.clone();
+            for m in 0..self.n_tasks() {
+                let x = inputs(&demos.iter().map(|d| &d.aggregate[m]).collect::<Vec<_>>());
+                let y: Vec<f64> = demos.iter().map(|d| d.rewards[m]).collect();
+                let gp = GaussianProcess::fit(&config, &x, &y, PriorMean::Zero, None, rng)?;
+                priors.push(PriorMean::Gp(Box::new(gp)));
+            }
+        }
+        let data: Vec<(DMatrix<f64>, Vec<f64>)> = (0..self.n_tasks())
+            .map(|m| {
+                let x = inputs(
+                    &self
+                        .history
+                        .iter()
+                        .map(|o| &o.aggregate[m])
+                        .collect::<Vec<_>>(),
+                );
+                let y = self.history.iter().map(|o| o.rewards[m]).collect();
+                (x, y)
+            })
+            .collect();
+        Ok(TraitRewardMaps::rebuild(
+            self.maps.config().clone(),
+            active.len(),
+            &data,
+            priors,
+            rng,
+        )?)
     }
 
     fn rng(&self, stream: u64) -> ChaCha8Rng {
@@ -280,20 +365,8 @@ impl Mission {
                 reason: "a new team must have the mission's traits, in the same order".into(),
             });
         }
-        let active = team.active_traits();
-        let totals = team.totals();
-        let data: Vec<(DMatrix<f64>, Vec<f64>)> = (0..self.n_tasks())
-            .map(|m| {
-                let x = DMatrix::from_fn(self.history.len(), active.len(), |i, k| {
-                    self.history[i].aggregate[m][active[k]] / totals[active[k]]
-                });
-                let y = self.history.iter().map(|o| o.rewards[m]).collect();
-                (x, y)
-            })
-            .collect();
         let mut rng = self.rng(UPDATE_STREAM + self.updates);
-        let maps =
-            TraitRewardMaps::rebuild(self.maps.config().clone(), active.len(), &data, &mut rng)?;
+        let maps = self.rebuilt_maps(&team, &self.demonstrations, &mut rng)?;
         self.updates += 1;
         self.maps = maps;
         self.team = team;

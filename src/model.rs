@@ -81,6 +81,9 @@ pub struct TraitRewardMaps {
     gps: Vec<GaussianProcess>,
     /// Observations (phantom included) at each task's last hyper-parameter fit.
     fitted_at: Vec<usize>,
+    /// Per-task prior mean (from demonstrations); empty means zero for every task.
+    #[serde(default)]
+    priors: Vec<PriorMean>,
 }
 
 impl TraitRewardMaps {
@@ -114,6 +117,7 @@ impl TraitRewardMaps {
             dim,
             gps: vec![gp; n_tasks],
             fitted_at: vec![y.len(); n_tasks],
+            priors: Vec::new(),
         })
     }
 
@@ -126,19 +130,32 @@ impl TraitRewardMaps {
     }
 
     /// Rebuilds every map from `data[m] = (inputs, rewards)` (e.g. after a team change moved the
-    /// normalised coordinates), re-optimising hyper-parameters.
+    /// normalised coordinates) on top of the per-task `priors` (empty: zero), re-optimising
+    /// hyper-parameters.
     pub fn rebuild<R: Rng>(
         config: MapConfig,
         dim: usize,
         data: &[(DMatrix<f64>, Vec<f64>)],
+        priors: Vec<PriorMean>,
         rng: &mut R,
     ) -> Result<Self, GpError> {
         let mut maps = TraitRewardMaps::new(config, data.len(), dim)?;
+        maps.priors = priors;
         for (m, (x, y)) in data.iter().enumerate() {
             let (x0, y0) = Self::initial_data(&maps.config, dim);
             let x_all = stack(&x0, x);
             let y_all: Vec<f64> = y0.iter().chain(y).copied().collect();
-            maps.gps[m] = maps.fit(&x_all, &y_all, None, rng)?;
+            maps.gps[m] = if y_all.is_empty() {
+                GaussianProcess::with_hyperparameters(
+                    &maps.config.gp,
+                    &x_all,
+                    &y_all,
+                    maps.prior(m),
+                    maps.config.gp.initial_hyperparameters(dim),
+                )?
+            } else {
+                maps.fit(m, &x_all, &y_all, None, rng)?
+            };
             maps.fitted_at[m] = y_all.len();
         }
         Ok(maps)
@@ -177,15 +194,21 @@ impl TraitRewardMaps {
                 let warm = schedule
                     .warm_start
                     .then(|| self.gps[m].hyperparameters().clone());
-                self.gps[m] = self.fit(&x_all, &y_all, warm.as_ref(), rng)?;
+                self.gps[m] = self.fit(m, &x_all, &y_all, warm.as_ref(), rng)?;
                 self.fitted_at[m] = n;
             }
         }
         Ok(())
     }
 
+    /// The prior mean of task `m`.
+    pub fn prior(&self, m: usize) -> PriorMean {
+        self.priors.get(m).cloned().unwrap_or(PriorMean::Zero)
+    }
+
     fn fit<R: Rng>(
         &self,
+        m: usize,
         x: &DMatrix<f64>,
         y: &[f64],
         warm: Option<&Hyperparameters>,
@@ -194,7 +217,7 @@ impl TraitRewardMaps {
         let n = y.len();
         let cap = self.config.refit.max_fit_points.max(2);
         if n <= cap {
-            return GaussianProcess::fit(&self.config.gp, x, y, PriorMean::Zero, warm, rng);
+            return GaussianProcess::fit(&self.config.gp, x, y, self.prior(m), warm, rng);
         }
         // An even stride through the data that always includes the newest observation.
         let picks: Vec<usize> = (0..cap)
@@ -202,12 +225,12 @@ impl TraitRewardMaps {
             .collect();
         let xs = DMatrix::from_fn(cap, x.ncols(), |i, j| x[(picks[i], j)]);
         let ys: Vec<f64> = picks.iter().map(|&i| y[i]).collect();
-        let sub = GaussianProcess::fit(&self.config.gp, &xs, &ys, PriorMean::Zero, warm, rng)?;
+        let sub = GaussianProcess::fit(&self.config.gp, &xs, &ys, self.prior(m), warm, rng)?;
         GaussianProcess::with_hyperparameters(
             &self.config.gp,
             x,
             y,
-            PriorMean::Zero,
+            self.prior(m),
             sub.hyperparameters().clone(),
         )
     }

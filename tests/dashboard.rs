@@ -73,7 +73,11 @@ async fn the_dashboard_is_served_with_its_assets() {
         index.content_type
     );
     assert!(index.body.contains("/dashboard/app.js"), "{}", index.body);
-    assert!(index.body.contains("/dashboard/style.css"), "{}", index.body);
+    assert!(
+        index.body.contains("/dashboard/style.css"),
+        "{}",
+        index.body
+    );
     for id in [
         "missions-table",
         "trial-count",

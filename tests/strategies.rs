@@ -170,3 +170,71 @@ fn cmtab_moves_to_its_final_phase_and_keeps_learning() {
         "the final phase still feeds the maps"
     );
 }
+
+#[test]
+fn demonstrations_that_point_to_the_optimum_pull_the_first_suggestion_towards_it() {
+    use cocoa::domain::{Demonstration, DemonstrationSpec, SpeciesSpec};
+    use cocoa::strategy::AllocationUcbOptions;
+    let problems = paper(&["paper-team-2"]);
+    let problem = &problems[0];
+    let species: Vec<SpeciesSpec> = problem
+        .team
+        .species()
+        .iter()
+        .map(|s| SpeciesSpec {
+            name: s.name.to_string(),
+            count: s.count,
+            traits: s.traits.clone(),
+        })
+        .collect();
+    let traits: Vec<String> = problem
+        .team
+        .traits()
+        .iter()
+        .map(|t| t.to_string())
+        .collect();
+    // Demonstrations: the optimum and poorer allocations, with their true rewards.
+    let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(9);
+    let mut specs = cocoa::sim::demos::generate(problem, 40, (0.0, 2.0), &mut rng);
+    specs.push(DemonstrationSpec {
+        traits: traits.clone(),
+        species: species.clone(),
+        allocation: problem.optimum_allocation.rows().to_vec(),
+        rewards: problem.expected_rewards(&problem.optimum_allocation),
+    });
+    let demos: Vec<Demonstration> = specs
+        .iter()
+        .map(|d| Demonstration::from_spec(d, problem.team.traits(), 3).unwrap())
+        .collect();
+    let spec = StrategySpec::AllocationUcb(AllocationUcbOptions {
+        initial_random: 0,
+        ..AllocationUcbOptions::default()
+    });
+    let first = |warm: bool| {
+        let mut m =
+            Mission::new(&problem.tasks, problem.team.clone(), 400, 1, spec.clone()).unwrap();
+        if warm {
+            m.add_demonstrations(demos.clone()).unwrap();
+        }
+        let s = m.ask().unwrap();
+        (
+            problem.expected_total(&s.proposal.allocation),
+            s.predicted.iter().map(|p| p.0).sum::<f64>(),
+        )
+    };
+    let (cold, cold_predicted) = first(false);
+    let (warm, warm_predicted) = first(true);
+    assert!(
+        warm > 0.85 * problem.optimum,
+        "warm first suggestion {warm} of optimum {}",
+        problem.optimum
+    );
+    assert!(
+        warm > cold + 0.2 * problem.optimum,
+        "warm {warm} vs cold {cold}"
+    );
+    assert!(
+        warm_predicted > cold_predicted,
+        "the warm model expects reward where the demonstrations found it"
+    );
+}

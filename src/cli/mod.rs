@@ -3,4 +3,5 @@
 //! testable without a process.
 
 pub mod allocate;
+pub mod demos;
 pub mod simulate;

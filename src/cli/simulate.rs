@@ -24,6 +24,9 @@ pub struct SimulateOptions {
     pub jobs: usize,
     pub out: PathBuf,
     pub progress: bool,
+    /// Demonstrations per mission (0: none) and their quality band.
+    pub demonstrations: usize,
+    pub demo_band: (f64, f64),
 }
 
 pub fn run(options: &SimulateOptions) -> anyhow::Result<()> {
@@ -58,6 +61,8 @@ pub fn run(options: &SimulateOptions) -> anyhow::Result<()> {
         seed: options.seed,
         jobs: options.jobs,
         progress: options.progress,
+        demonstrations: options.demonstrations,
+        demo_band: options.demo_band,
     };
     let start = Instant::now();
     let results = run_experiment(&problems, &config)?;

@@ -12,11 +12,13 @@
 //! does no I/O and knows nothing of models, strategies or storage.
 
 mod allocation;
+mod demonstration;
 mod error;
 mod name;
 mod team;
 
 pub use allocation::Allocation;
+pub use demonstration::{Demonstration, DemonstrationSpec};
 pub use error::DomainError;
 pub use name::{Name, unique_names};
 pub use team::{Species, SpeciesSpec, Team};

@@ -7,6 +7,7 @@
 //! noisy running maximum of observed totals (what the paper's code plotted) is reported beside
 //! it; CMR (cumulative multi-task regret) is `sum_j (1 - r_total^(j) / r*)` on expected totals.
 
+pub mod demos;
 pub mod problem;
 pub mod report;
 pub mod runner;

@@ -29,6 +29,9 @@ pub struct RunConfig {
     pub seed: u64,
     pub jobs: usize,
     pub progress: bool,
+    /// Demonstrations given to every mission before its first trial, and their quality band.
+    pub demonstrations: usize,
+    pub demo_band: (f64, f64),
 }
 
 /// One trial of one run.
@@ -81,9 +84,10 @@ pub fn run_one(
     label: &str,
     strategy: &StrategySpec,
     round: usize,
-    iterations: usize,
-    seed: u64,
+    config: &RunConfig,
 ) -> anyhow::Result<RunResult> {
+    let (iterations, seed) = (config.iterations, config.seed);
+    let demonstrations = (config.demonstrations, config.demo_band);
     let start = Instant::now();
     let mission_seed = mix(seed, problem_index as u64, round as u64);
     let mut noise_rng = ChaCha8Rng::seed_from_u64(mission_seed);
@@ -95,6 +99,20 @@ pub fn run_one(
         mission_seed,
         strategy.clone(),
     )?;
+    if demonstrations.0 > 0 {
+        // The same demonstrations for every strategy of a round (their own stream).
+        let mut demo_rng = ChaCha8Rng::seed_from_u64(mission_seed);
+        demo_rng.set_stream(u64::MAX - 1);
+        let specs =
+            super::demos::generate(problem, demonstrations.0, demonstrations.1, &mut demo_rng);
+        let demos = specs
+            .iter()
+            .map(|d| {
+                crate::domain::Demonstration::from_spec(d, problem.team.traits(), problem.n_tasks())
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        mission.add_demonstrations(demos)?;
+    }
     let published = problem.published_optimum.unwrap_or(problem.optimum);
     let mut trials = Vec::with_capacity(iterations);
     let (mut best, mut best_noisy, mut cmr, mut cmr_pub) =
@@ -182,15 +200,7 @@ pub fn run_experiment(problems: &[Problem], config: &RunConfig) -> anyhow::Resul
         work.par_iter()
             .map(|&(p, s, round)| {
                 let (label, spec) = &config.strategies[s];
-                let result = run_one(
-                    &problems[p],
-                    p,
-                    label,
-                    spec,
-                    round,
-                    config.iterations,
-                    config.seed,
-                );
+                let result = run_one(&problems[p], p, label, spec, round, config);
                 bar.set_message(format!("{} {label}", problems[p].name));
                 bar.inc(1);
                 result

@@ -113,6 +113,7 @@ try {
   const problems = [];
   page.on("pageerror", (err) => problems.push(`page error: ${err.message}`));
   page.on("console", (msg) => { if (msg.type() === "error") problems.push(`console: ${msg.text()}`); });
+  page.on("response", (res) => { if (res.status() >= 400) problems.push(`${res.status()} from ${res.url()}`); });
   page.on("request", (req) => {
     if (!req.url().startsWith(base)) problems.push(`request outside the daemon: ${req.url()}`);
   });

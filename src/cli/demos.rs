@@ -1,0 +1,91 @@
+//! `cocoa demos`: writes demonstration logs for a benchmark problem, as JSON (an array of
+//! `{"traits", "species", "allocation", "rewards"}`) or as CSV in the reference code's layout
+//! (`X_sp{s}_task{m}`, `Q_trait{u}_sp{s}`, `score{m}`, `total_score`; 1-based indices).
+
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::domain::DemonstrationSpec;
+use crate::sim::{demos::generate, load_problems};
+
+#[derive(Debug, Clone)]
+pub struct DemosOptions {
+    pub problems: PathBuf,
+    pub team: String,
+    pub count: usize,
+    pub band: (f64, f64),
+    pub seed: u64,
+    pub csv: bool,
+    pub out: Option<PathBuf>,
+}
+
+pub fn run(options: &DemosOptions) -> anyhow::Result<()> {
+    if options.band.0 >= options.band.1 {
+        bail!("--band: LO must be below HI");
+    }
+    let problem =
+        load_problems(&options.problems, Some(std::slice::from_ref(&options.team)))?.remove(0);
+    let demos = generate(
+        &problem,
+        options.count,
+        options.band,
+        &mut ChaCha8Rng::seed_from_u64(options.seed),
+    );
+    let text = if options.csv {
+        reference_csv(&demos)?
+    } else {
+        serde_json::to_string_pretty(&demos)?
+    };
+    match &options.out {
+        Some(path) => std::fs::write(path, text)
+            .with_context(|| format!("cannot write {}", path.display()))?,
+        None => print!("{text}"),
+    }
+    eprintln!("{} demonstrations of {}", demos.len(), problem.name);
+    Ok(())
+}
+
+/// The reference code's CSV layout.
+pub fn reference_csv(demos: &[DemonstrationSpec]) -> anyhow::Result<String> {
+    let mut out = csv::Writer::from_writer(Vec::new());
+    let Some(first) = demos.first() else {
+        return Ok(String::new());
+    };
+    let (n_tasks, n_species, n_traits) = (
+        first.allocation.len(),
+        first.species.len(),
+        first.traits.len(),
+    );
+    let mut header = Vec::new();
+    for s in 1..=n_species {
+        for m in 1..=n_tasks {
+            header.push(format!("X_sp{s}_task{m}"));
+        }
+    }
+    for s in 1..=n_species {
+        for u in 1..=n_traits {
+            header.push(format!("Q_trait{u}_sp{s}"));
+        }
+    }
+    header.extend((1..=n_tasks).map(|m| format!("score{m}")));
+    header.push("total_score".into());
+    out.write_record(&header)?;
+    for d in demos {
+        let mut row = Vec::new();
+        for s in 0..n_species {
+            for m in 0..n_tasks {
+                row.push(d.allocation[m][s].to_string());
+            }
+        }
+        for sp in &d.species {
+            row.extend(sp.traits.iter().map(f64::to_string));
+        }
+        row.extend(d.rewards.iter().map(f64::to_string));
+        row.push(d.rewards.iter().sum::<f64>().to_string());
+        out.write_record(&row)?;
+    }
+    Ok(String::from_utf8(out.into_inner()?)?)
+}
