@@ -133,6 +133,135 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+  /v1/missions/{id}/demonstrations:
+    get:
+      tags:
+      - demonstrations
+      summary: Lists a mission's demonstrations.
+      operationId: list_demonstrations
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: integer
+          format: int64
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/DemonstrationList'
+        '404':
+          description: No such mission
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+    post:
+      tags:
+      - demonstrations
+      summary: |-
+        Uploads demonstrations: one JSON object, a JSON array of them, or CSV (`text/csv`; named
+        columns `x.<task>.<species>`, `q.<species>.<trait>`, `reward.<task>`, or the reference
+        layout `X_sp{s}_task{m}`, `Q_trait{u}_sp{s}`, `score{m}`). A bad row or item rejects the whole
+        upload; demonstrations already stored are recognised and not counted twice.
+      operationId: upload_demonstrations
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: integer
+          format: int64
+      requestBody:
+        description: A demonstration, an array of them, or a CSV body with Content-Type text/csv
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/DemonstrationBody'
+        required: true
+      responses:
+        '201':
+          description: Stored
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/DemonstrationUploadResult'
+        '400':
+          description: 'Invalid request: the detail names the item or the row and column'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: No such mission
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: Body over the limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '415':
+          description: Neither JSON nor CSV
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+    delete:
+      tags:
+      - demonstrations
+      summary: Deletes every demonstration of a mission; the maps are rebuilt without them.
+      operationId: delete_demonstrations
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: integer
+          format: int64
+      responses:
+        '204':
+          description: Deleted
+        '404':
+          description: No such mission
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /v1/missions/{id}/demonstrations/{demonstration}:
+    delete:
+      tags:
+      - demonstrations
+      summary: Deletes one demonstration; the maps are rebuilt without it.
+      operationId: delete_demonstration
+      parameters:
+      - name: id
+        in: path
+        required: true
+        schema:
+          type: integer
+          format: int64
+      - name: demonstration
+        in: path
+        required: true
+        schema:
+          type: integer
+          format: int64
+      responses:
+        '204':
+          description: Deleted
+        '404':
+          description: No such mission or demonstration
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /v1/missions/{id}/model:
     get:
       tags:
@@ -551,6 +680,99 @@ components:
         - speed
         - payload
         - battery
+    DemonstrationBody:
+      type: object
+      description: |-
+        A demonstration: a past trial of a team (possibly not the mission's), with the reward of
+        every task. Its team is matched to the mission by trait name.
+      required:
+      - traits
+      - species
+      - allocation
+      - rewards
+      properties:
+        allocation:
+          type: array
+          items:
+            type: array
+            items:
+              type: integer
+              format: int32
+              minimum: 0
+          description: Rows = the mission's tasks in order, columns = the demonstration's species.
+        rewards:
+          type: array
+          items:
+            type: number
+            format: double
+          description: The observed reward of every task.
+        species:
+          type: array
+          items:
+            $ref: '#/components/schemas/SpeciesBody'
+        traits:
+          type: array
+          items:
+            type: string
+          description: Trait names of the demonstration's team, in the order of its species' `traits`.
+      additionalProperties: false
+      example:
+        allocation:
+        - - 2
+          - 0
+        - - 1
+          - 1
+        - - 1
+          - 1
+        rewards:
+        - 4.5
+        - 7.0
+        - 6.25
+        species:
+        - count: 5
+          name: old-drone
+          traits:
+          - 28.0
+          - 35.0
+          - 32.0
+        - count: 2
+          name: old-rover
+          traits:
+          - 12.0
+          - 380.0
+          - 45.0
+        traits:
+        - speed
+        - payload
+        - battery
+    DemonstrationList:
+      type: object
+      required:
+      - demonstrations
+      properties:
+        demonstrations:
+          type: array
+          items:
+            $ref: '#/components/schemas/StoredDemonstration'
+    DemonstrationUploadResult:
+      type: object
+      description: What an upload did.
+      required:
+      - added
+      - duplicates
+      - total
+      properties:
+        added:
+          type: integer
+          minimum: 0
+        duplicates:
+          type: integer
+          description: Demonstrations of the upload already stored (or repeated in it), not counted again.
+          minimum: 0
+        total:
+          type: integer
+          description: Demonstrations the mission now has.
+          minimum: 0
     Health:
       type: object
       required:
@@ -780,6 +1002,20 @@ components:
           - 400.0
           - 40.0
       additionalProperties: false
+    StoredDemonstration:
+      type: object
+      required:
+      - id
+      - created_at
+      - demonstration
+      properties:
+        created_at:
+          type: string
+        demonstration:
+          $ref: '#/components/schemas/DemonstrationBody'
+        id:
+          type: integer
+          format: int64
     TaskCoalition:
       type: object
       description: Robots of one task, by species name.
@@ -1027,5 +1263,7 @@ tags:
   description: Missions, their teams and their models
 - name: trials
   description: Ask for coalitions, post observed rewards
+- name: demonstrations
+  description: Past trials of possibly other teams that warm-start the maps
 - name: service
   description: Health, metrics, this document

@@ -167,6 +167,19 @@ impl Mission {
         Ok(())
     }
 
+    /// Replaces every demonstration (e.g. after some were deleted) and rebuilds the maps.
+    pub fn replace_demonstrations(
+        &mut self,
+        demos: Vec<Demonstration>,
+    ) -> Result<(), MissionError> {
+        let mut rng = self.rng(UPDATE_STREAM + self.updates);
+        let maps = self.rebuilt_maps(&self.team, &demos, &mut rng)?;
+        self.maps = maps;
+        self.demonstrations = demos;
+        self.updates += 1;
+        Ok(())
+    }
+
     /// Maps for `team` from every observation, on top of priors from `demos`.
     fn rebuilt_maps(
         &self,

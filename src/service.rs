@@ -14,7 +14,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::domain::{Allocation, DomainError, SpeciesSpec, Team};
+use crate::domain::{Allocation, Demonstration, DemonstrationSpec, DomainError, SpeciesSpec, Team};
 use crate::mission::{Mission, MissionError};
 use crate::store::{MissionRow, NewMission, NewTrial, Store, StoreError, TrialFilter, TrialRow};
 use crate::strategy::StrategySpec;
@@ -461,6 +461,97 @@ impl Missions {
             .await?;
         self.publish(id, engine);
         Ok(trial)
+    }
+
+    /// Adds demonstrations; those already stored (same canonical body) are skipped. Returns
+    /// (added, duplicates). A bad demonstration rejects the whole upload.
+    pub async fn add_demonstrations(
+        &self,
+        id: i64,
+        specs: Vec<DemonstrationSpec>,
+    ) -> Result<(usize, usize), ServiceError> {
+        let slot = self.slot(id);
+        let _writer = slot.writer.lock().await;
+        self.mission(id).await?;
+        let engine = self.engine(id).await?;
+        let mut parsed = Vec::with_capacity(specs.len());
+        for (i, spec) in specs.iter().enumerate() {
+            let demo = Demonstration::from_spec(spec, engine.team().traits(), engine.n_tasks())
+                .map_err(|e| ServiceError::Invalid {
+                    field: format!("demonstrations[{i}].{}", e.field()),
+                    reason: format!("demonstrations[{i}]: {e}"),
+                })?;
+            parsed.push((json(spec), demo));
+        }
+        let stored: std::collections::HashSet<String> = self
+            .store
+            .demonstrations(id)
+            .await?
+            .into_iter()
+            .map(|d| d.body)
+            .collect();
+        let mut seen = std::collections::HashSet::new();
+        let fresh: Vec<(String, Demonstration)> = parsed
+            .into_iter()
+            .filter(|(body, _)| !stored.contains(body) && seen.insert(body.clone()))
+            .collect();
+        let duplicates = specs.len() - fresh.len();
+        if fresh.is_empty() {
+            return Ok((0, duplicates));
+        }
+        let (bodies, demos): (Vec<String>, Vec<Demonstration>) = fresh.into_iter().unzip();
+        let (engine, state) = blocking(&self.permits, move || {
+            let mut engine = (*engine).clone();
+            engine.add_demonstrations(demos)?;
+            let state = json(&engine);
+            Ok((engine, state))
+        })
+        .await?;
+        self.store
+            .insert_demonstrations(id, &bodies, &state)
+            .await?;
+        self.publish(id, engine);
+        Ok((bodies.len(), duplicates))
+    }
+
+    /// Deletes one demonstration (or all) and rebuilds the maps without it.
+    pub async fn delete_demonstrations(
+        &self,
+        id: i64,
+        demo: Option<i64>,
+    ) -> Result<u64, ServiceError> {
+        let slot = self.slot(id);
+        let _writer = slot.writer.lock().await;
+        self.mission(id).await?;
+        let rows = self.store.demonstrations(id).await?;
+        if let Some(d) = demo
+            && !rows.iter().any(|r| r.id == d)
+        {
+            return Err(ServiceError::NotFound {
+                what: format!("demonstration {d} of mission {id}"),
+            });
+        }
+        let engine = self.engine(id).await?;
+        let remaining = rows
+            .iter()
+            .filter(|r| demo.is_some_and(|d| d != r.id))
+            .map(|r| {
+                let spec: DemonstrationSpec = serde_json::from_str(&r.body)
+                    .map_err(|e| ServiceError::Internal(format!("stored demonstration: {e}")))?;
+                Demonstration::from_spec(&spec, engine.team().traits(), engine.n_tasks())
+                    .map_err(|e| ServiceError::Internal(format!("stored demonstration: {e}")))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let (engine, state) = blocking(&self.permits, move || {
+            let mut engine = (*engine).clone();
+            engine.replace_demonstrations(remaining)?;
+            let state = json(&engine);
+            Ok((engine, state))
+        })
+        .await?;
+        let deleted = self.store.delete_demonstrations(id, demo, &state).await?;
+        self.publish(id, engine);
+        Ok(deleted)
     }
 
     /// Replaces the team; refused while trials are pending.

@@ -12,12 +12,14 @@
 //! does no I/O and knows nothing of models, strategies or storage.
 
 mod allocation;
+mod demo_csv;
 mod demonstration;
 mod error;
 mod name;
 mod team;
 
 pub use allocation::Allocation;
+pub use demo_csv::parse_demonstrations_csv;
 pub use demonstration::{Demonstration, DemonstrationSpec};
 pub use error::DomainError;
 pub use name::{Name, unique_names};

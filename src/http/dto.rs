@@ -252,3 +252,48 @@ pub struct Health {
     pub status: String,
     pub version: String,
 }
+
+/// A demonstration: a past trial of a team (possibly not the mission's), with the reward of
+/// every task. Its team is matched to the mission by trait name.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({
+    "traits": ["speed", "payload", "battery"],
+    "species": [
+        {"name": "old-drone", "count": 5, "traits": [28.0, 35.0, 32.0]},
+        {"name": "old-rover", "count": 2, "traits": [12.0, 380.0, 45.0]}
+    ],
+    "allocation": [[2, 0], [1, 1], [1, 1]],
+    "rewards": [4.5, 7.0, 6.25]
+}))]
+pub struct DemonstrationBody {
+    /// Trait names of the demonstration's team, in the order of its species' `traits`.
+    pub traits: Vec<String>,
+    pub species: Vec<SpeciesBody>,
+    /// Rows = the mission's tasks in order, columns = the demonstration's species.
+    pub allocation: Vec<Vec<u32>>,
+    /// The observed reward of every task.
+    pub rewards: Vec<f64>,
+}
+
+/// What an upload did.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct DemonstrationUploadResult {
+    pub added: usize,
+    /// Demonstrations of the upload already stored (or repeated in it), not counted again.
+    pub duplicates: usize,
+    /// Demonstrations the mission now has.
+    pub total: usize,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct StoredDemonstration {
+    pub id: i64,
+    pub created_at: String,
+    pub demonstration: DemonstrationBody,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct DemonstrationList {
+    pub demonstrations: Vec<StoredDemonstration>,
+}

@@ -4,6 +4,7 @@
 //! same list and cannot drift (a test compares the committed file with [`openapi_yaml`]).
 //! Handlers translate requests into domain values and back; they never hold SQL or numerics.
 
+mod dashboard;
 mod dto;
 mod error;
 mod extract;
@@ -65,6 +66,7 @@ impl AppState {
     tags(
         (name = "missions", description = "Missions, their teams and their models"),
         (name = "trials", description = "Ask for coalitions, post observed rewards"),
+        (name = "demonstrations", description = "Past trials of possibly other teams that warm-start the maps"),
         (name = "service", description = "Health, metrics, this document")
     )
 )]
@@ -83,6 +85,12 @@ fn api() -> OpenApiRouter<AppState> {
         .routes(routes!(routes::abandon))
         .routes(routes!(routes::put_team))
         .routes(routes!(routes::get_model))
+        .routes(routes!(
+            routes::upload_demonstrations,
+            routes::list_demonstrations,
+            routes::delete_demonstrations
+        ))
+        .routes(routes!(routes::delete_demonstration))
 }
 
 /// The OpenAPI document of the service.
@@ -99,6 +107,7 @@ pub fn openapi_yaml() -> String {
 pub fn router(state: AppState) -> Router {
     let (router, _) = api().split_for_parts();
     router
+        .merge(dashboard::routes())
         .fallback(|| async { ApiError::not_found("no such route") })
         .layer(axum::middleware::from_fn_with_state(
             state.clone(),

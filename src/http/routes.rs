@@ -684,3 +684,183 @@ pub async fn get_model(
     .map_err(|e| internal("model task", e))??;
     Ok(Json(view))
 }
+
+fn demo_spec(body: DemonstrationBody) -> crate::domain::DemonstrationSpec {
+    crate::domain::DemonstrationSpec {
+        traits: body.traits,
+        species: species_specs(body.species),
+        allocation: body.allocation,
+        rewards: body.rewards,
+    }
+}
+
+fn demo_body(spec: crate::domain::DemonstrationSpec) -> DemonstrationBody {
+    DemonstrationBody {
+        traits: spec.traits,
+        species: spec
+            .species
+            .into_iter()
+            .map(|s| SpeciesBody {
+                name: s.name,
+                count: s.count,
+                traits: s.traits,
+            })
+            .collect(),
+        allocation: spec.allocation,
+        rewards: spec.rewards,
+    }
+}
+
+/// Uploads demonstrations: one JSON object, a JSON array of them, or CSV (`text/csv`; named
+/// columns `x.<task>.<species>`, `q.<species>.<trait>`, `reward.<task>`, or the reference
+/// layout `X_sp{s}_task{m}`, `Q_trait{u}_sp{s}`, `score{m}`). A bad row or item rejects the whole
+/// upload; demonstrations already stored are recognised and not counted twice.
+#[utoipa::path(post, path = "/v1/missions/{id}/demonstrations", tag = "demonstrations", params(("id" = i64, Path)),
+    request_body(content = DemonstrationBody, description = "A demonstration, an array of them, or a CSV body with Content-Type text/csv"),
+    responses((status = 201, description = "Stored", body = DemonstrationUploadResult),
+              (status = 400, description = "Invalid request: the detail names the item or the row and column", body = Problem, content_type = "application/problem+json"),
+              (status = 404, description = "No such mission", body = Problem, content_type = "application/problem+json"),
+              (status = 413, description = "Body over the limit", body = Problem, content_type = "application/problem+json"),
+              (status = 415, description = "Neither JSON nor CSV", body = Problem, content_type = "application/problem+json")))]
+pub async fn upload_demonstrations(
+    State(state): State<AppState>,
+    Path(id): Path<i64>,
+    headers: HeaderMap,
+    body: Result<axum::body::Bytes, axum::extract::rejection::BytesRejection>,
+) -> ApiResult<(StatusCode, Json<DemonstrationUploadResult>)> {
+    let body = body.map_err(|e| {
+        if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+            ApiError::status(
+                e.status(),
+                "payload-too-large",
+                "the body is larger than the limit",
+            )
+        } else {
+            ApiError::status(e.status(), "malformed-body", e.body_text())
+        }
+    })?;
+    let content_type = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("application/json")
+        .to_string();
+    let specs = if content_type.starts_with("text/csv") {
+        let names = names(&state, id).await?;
+        let text = std::str::from_utf8(&body)
+            .map_err(|_| ApiError::malformed("the CSV body is not UTF-8", None))?;
+        let tasks =
+            crate::domain::unique_names(&names.tasks, "tasks").map_err(|e| internal("tasks", e))?;
+        let traits = crate::domain::unique_names(&names.traits, "traits")
+            .map_err(|e| internal("traits", e))?;
+        crate::domain::parse_demonstrations_csv(text, &tasks, &traits)
+            .map_err(|e| ApiError::invalid(e.field().to_string(), e.to_string()))?
+    } else if content_type.starts_with("application/json") {
+        let value: serde_json::Value = serde_json::from_slice(&body)
+            .map_err(|e| ApiError::malformed(format!("invalid JSON body: {e}"), None))?;
+        let items = match value {
+            serde_json::Value::Array(items) => items,
+            other => vec![other],
+        };
+        items
+            .into_iter()
+            .enumerate()
+            .map(|(i, item)| {
+                serde_path_to_error::deserialize::<_, DemonstrationBody>(item)
+                    .map(demo_spec)
+                    .map_err(|e| {
+                        let path = e.path().to_string();
+                        let field = if path == "." {
+                            format!("demonstrations[{i}]")
+                        } else {
+                            format!("demonstrations[{i}].{path}")
+                        };
+                        ApiError::invalid(field.clone(), format!("{field}: {}", e.into_inner()))
+                    })
+            })
+            .collect::<ApiResult<Vec<_>>>()?
+    } else {
+        return Err(ApiError::status(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "unsupported-media-type",
+            format!("Content-Type must be application/json or text/csv, not {content_type:?}"),
+        ));
+    };
+    if specs.is_empty() {
+        return Err(ApiError::invalid(
+            "demonstrations",
+            "demonstrations: the upload is empty",
+        ));
+    }
+    let (added, duplicates) = state.missions.add_demonstrations(id, specs).await?;
+    let total = state
+        .missions
+        .store()
+        .demonstrations(id)
+        .await
+        .map_err(|e| internal("demonstrations", e))?
+        .len();
+    Ok((
+        StatusCode::CREATED,
+        Json(DemonstrationUploadResult {
+            added,
+            duplicates,
+            total,
+        }),
+    ))
+}
+
+/// Lists a mission's demonstrations.
+#[utoipa::path(get, path = "/v1/missions/{id}/demonstrations", tag = "demonstrations", params(("id" = i64, Path)),
+    responses((status = 200, description = "OK", body = DemonstrationList),
+              (status = 404, description = "No such mission", body = Problem, content_type = "application/problem+json")))]
+pub async fn list_demonstrations(
+    State(state): State<AppState>,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<DemonstrationList>> {
+    state.missions.mission(id).await?;
+    let rows = state
+        .missions
+        .store()
+        .demonstrations(id)
+        .await
+        .map_err(|e| internal("demonstrations", e))?;
+    let demonstrations = rows
+        .into_iter()
+        .map(|r| {
+            let spec: crate::domain::DemonstrationSpec =
+                serde_json::from_str(&r.body).map_err(|e| internal("stored demonstration", e))?;
+            Ok(StoredDemonstration {
+                id: r.id,
+                created_at: r.created_at,
+                demonstration: demo_body(spec),
+            })
+        })
+        .collect::<ApiResult<_>>()?;
+    Ok(Json(DemonstrationList { demonstrations }))
+}
+
+/// Deletes every demonstration of a mission; the maps are rebuilt without them.
+#[utoipa::path(delete, path = "/v1/missions/{id}/demonstrations", tag = "demonstrations", params(("id" = i64, Path)),
+    responses((status = 204, description = "Deleted"), (status = 404, description = "No such mission", body = Problem, content_type = "application/problem+json")))]
+pub async fn delete_demonstrations(
+    State(state): State<AppState>,
+    Path(id): Path<i64>,
+) -> ApiResult<StatusCode> {
+    state.missions.delete_demonstrations(id, None).await?;
+    Ok(StatusCode::NO_CONTENT)
+}
+
+/// Deletes one demonstration; the maps are rebuilt without it.
+#[utoipa::path(delete, path = "/v1/missions/{id}/demonstrations/{demonstration}", tag = "demonstrations",
+    params(("id" = i64, Path), ("demonstration" = i64, Path)),
+    responses((status = 204, description = "Deleted"), (status = 404, description = "No such mission or demonstration", body = Problem, content_type = "application/problem+json")))]
+pub async fn delete_demonstration(
+    State(state): State<AppState>,
+    Path((id, demonstration)): Path<(i64, i64)>,
+) -> ApiResult<StatusCode> {
+    state
+        .missions
+        .delete_demonstrations(id, Some(demonstration))
+        .await?;
+    Ok(StatusCode::NO_CONTENT)
+}

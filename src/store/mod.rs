@@ -406,6 +406,68 @@ impl Store {
     }
 }
 
+/// A stored demonstration.
+#[derive(Debug, Clone, sqlx::FromRow)]
+pub struct DemonstrationRow {
+    pub id: i64,
+    pub body: String,
+    pub created_at: String,
+}
+
+impl Store {
+    pub async fn demonstrations(&self, id: i64) -> Result<Vec<DemonstrationRow>, StoreError> {
+        Ok(sqlx::query_as(
+            "SELECT id, body, created_at FROM demonstrations WHERE mission_id = $1 ORDER BY id",
+        )
+        .bind(id)
+        .fetch_all(&self.pool)
+        .await?)
+    }
+
+    /// Inserts demonstrations (bodies already known to be new) and the engine state built on
+    /// them, in one transaction.
+    pub async fn insert_demonstrations(
+        &self,
+        id: i64,
+        bodies: &[String],
+        state: &str,
+    ) -> Result<(), StoreError> {
+        let mut tx = self.pool.begin().await?;
+        bump(&mut tx, id, state).await?;
+        for body in bodies {
+            sqlx::query(dynamic(format!(
+                "INSERT INTO demonstrations (mission_id, body, created_at) VALUES ($1, $2, {NOW})"
+            )))
+            .bind(id)
+            .bind(body)
+            .execute(&mut *tx)
+            .await?;
+        }
+        tx.commit().await?;
+        Ok(())
+    }
+
+    /// Deletes one demonstration (or all with `None`) and stores the rebuilt engine state.
+    pub async fn delete_demonstrations(
+        &self,
+        id: i64,
+        demo: Option<i64>,
+        state: &str,
+    ) -> Result<u64, StoreError> {
+        let mut tx = self.pool.begin().await?;
+        bump(&mut tx, id, state).await?;
+        let done = sqlx::query(
+            "DELETE FROM demonstrations WHERE mission_id = $1 AND ($2 IS NULL OR id = $2)",
+        )
+        .bind(id)
+        .bind(demo)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(done.rows_affected())
+    }
+}
+
 /// Stores the engine state and bumps the mission's revision; returns the new revision.
 async fn bump(
     tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,

@@ -1,5 +1,6 @@
 //! The daemon over real HTTP on a real SQLite file. One module per resource.
 
+mod demonstrations;
 mod health;
 mod helpers;
 mod missions;

@@ -55,6 +55,17 @@ async fn every_documented_route_is_served_and_the_examples_are_valid() {
         )
         .await;
     assert_eq!(status, 200, "{team}");
+    let (status, upload) = app
+        .post(
+            &format!("/v1/missions/{id}/demonstrations"),
+            &example(&doc, "DemonstrationBody"),
+        )
+        .await;
+    assert_eq!(status, 201, "{upload}");
+    let (_, list) = app
+        .get_json(&format!("/v1/missions/{id}/demonstrations"))
+        .await;
+    let demo = list["demonstrations"][0]["id"].as_i64().unwrap();
     app.ask(id).await;
     // Every documented (path, method) reaches a handler: nothing answers "no such route" or 405.
     let paths = doc["paths"].as_object().unwrap();
@@ -63,7 +74,8 @@ async fn every_documented_route_is_served_and_the_examples_are_valid() {
     for (path, item) in paths {
         let concrete = path
             .replace("{id}", &id.to_string())
-            .replace("{number}", "2");
+            .replace("{number}", "2")
+            .replace("{demonstration}", &demo.to_string());
         for method in item.as_object().unwrap().keys() {
             let request = match method.as_str() {
                 "get" => app.client.get(app.url(&concrete)),
@@ -91,6 +103,8 @@ async fn every_documented_route_is_served_and_the_examples_are_valid() {
             );
         }
     }
+    // The most specific first: the mission itself goes last.
+    deletes.sort_by_key(|p| std::cmp::Reverse(p.len()));
     for path in deletes {
         assert_eq!(app.delete(&path).await, 204, "DELETE {path}");
     }
