@@ -165,6 +165,22 @@ impl Missions {
         Ok(guard.clone().expect("set"))
     }
 
+    /// Applies `change` to a copy of the engine, off the executor; returns the changed engine,
+    /// its serialised state, and what `change` returned. Nothing is published or stored here.
+    async fn change<R: Send + 'static>(
+        &self,
+        engine: Arc<Mission>,
+        change: impl FnOnce(&mut Mission) -> Result<R, MissionError> + Send + 'static,
+    ) -> Result<(Mission, String, R), ServiceError> {
+        blocking(&self.permits, move || {
+            let mut engine = (*engine).clone();
+            let out = change(&mut engine)?;
+            let state = json(&engine);
+            Ok((engine, state, out))
+        })
+        .await
+    }
+
     fn publish(&self, id: i64, engine: Mission) {
         *self.slot(id).snapshot.write().expect("snapshot lock") = Some(Arc::new(engine));
     }
@@ -279,15 +295,13 @@ impl Missions {
             .zip(reserved.iter().chain(std::iter::repeat(&0)))
             .map(|(&n, &r)| n.saturating_sub(u32::try_from(r).unwrap_or(u32::MAX)))
             .collect();
-        let (engine, suggestion, state, seconds) = blocking(&self.permits, move || {
-            let mut engine = (*engine).clone();
-            let start = Instant::now();
-            let suggestion = engine.ask_within(&available)?;
-            let seconds = start.elapsed().as_secs_f64();
-            let state = json(&engine);
-            Ok((engine, suggestion, state, seconds))
-        })
-        .await?;
+        let (engine, state, (suggestion, seconds)) = self
+            .change(engine, move |engine| {
+                let start = Instant::now();
+                let suggestion = engine.ask_within(&available)?;
+                Ok((suggestion, start.elapsed().as_secs_f64()))
+            })
+            .await?;
         if let Some(timer) = &self.timer {
             timer.observe(seconds);
         }
@@ -360,13 +374,9 @@ impl Missions {
             .map(|t| t.to_string())
             .collect();
         let r = rewards.clone();
-        let (engine, state) = blocking(&self.permits, move || {
-            let mut engine = (*engine).clone();
-            engine.tell(rows, &r)?;
-            let state = json(&engine);
-            Ok((engine, state))
-        })
-        .await?;
+        let (engine, state, ()) = self
+            .change(engine, move |engine| engine.tell(rows, &r).map(|_| ()))
+            .await?;
         let per_task: Vec<(String, f64)> = names.into_iter().zip(rewards.iter().copied()).collect();
         let trial = self
             .store
@@ -426,19 +436,17 @@ impl Missions {
             .map(|t| t.to_string())
             .collect();
         let r = rewards.clone();
-        let (engine, predicted, aggregate, state) = blocking(&self.permits, move || {
-            let mut engine = (*engine).clone();
-            let predicted: Vec<Predicted> = engine
-                .predict_allocation(&checked)?
-                .into_iter()
-                .map(|(mean, std)| Predicted { mean, std })
-                .collect();
-            let observation = engine.tell(checked.rows().to_vec(), &r)?;
-            let aggregate = observation.aggregate.clone();
-            let state = json(&engine);
-            Ok((engine, predicted, aggregate, state))
-        })
-        .await?;
+        let (engine, state, (predicted, aggregate)) = self
+            .change(engine, move |engine| {
+                let predicted: Vec<Predicted> = engine
+                    .predict_allocation(&checked)?
+                    .into_iter()
+                    .map(|(mean, std)| Predicted { mean, std })
+                    .collect();
+                let observation = engine.tell(checked.rows().to_vec(), &r)?;
+                Ok((predicted, observation.aggregate.clone()))
+            })
+            .await?;
         let per_task: Vec<(String, f64)> = names.into_iter().zip(rewards.iter().copied()).collect();
         let rewards_json = json(&rewards);
         let trial = self
@@ -500,13 +508,9 @@ impl Missions {
             return Ok((0, duplicates));
         }
         let (bodies, demos): (Vec<String>, Vec<Demonstration>) = fresh.into_iter().unzip();
-        let (engine, state) = blocking(&self.permits, move || {
-            let mut engine = (*engine).clone();
-            engine.add_demonstrations(demos)?;
-            let state = json(&engine);
-            Ok((engine, state))
-        })
-        .await?;
+        let (engine, state, ()) = self
+            .change(engine, move |engine| engine.add_demonstrations(demos))
+            .await?;
         self.store
             .insert_demonstrations(id, &bodies, &state)
             .await?;
@@ -542,13 +546,11 @@ impl Missions {
                     .map_err(|e| ServiceError::Internal(format!("stored demonstration: {e}")))
             })
             .collect::<Result<Vec<_>, _>>()?;
-        let (engine, state) = blocking(&self.permits, move || {
-            let mut engine = (*engine).clone();
-            engine.replace_demonstrations(remaining)?;
-            let state = json(&engine);
-            Ok((engine, state))
-        })
-        .await?;
+        let (engine, state, ()) = self
+            .change(engine, move |engine| {
+                engine.replace_demonstrations(remaining)
+            })
+            .await?;
         let deleted = self.store.delete_demonstrations(id, demo, &state).await?;
         self.publish(id, engine);
         Ok(deleted)
@@ -577,13 +579,9 @@ impl Missions {
             .collect();
         let team = Team::new(&traits, &species)?;
         let team_json = json(&team);
-        let (engine, state) = blocking(&self.permits, move || {
-            let mut engine = (*engine).clone();
-            engine.set_team(team)?;
-            let state = json(&engine);
-            Ok((engine, state))
-        })
-        .await?;
+        let (engine, state, ()) = self
+            .change(engine, move |engine| engine.set_team(team))
+            .await?;
         self.store
             .set_team(id, i64::from(engine.team_version()), &team_json, &state)
             .await?;

@@ -173,26 +173,12 @@ fn cmtab_moves_to_its_final_phase_and_keeps_learning() {
 
 #[test]
 fn demonstrations_that_point_to_the_optimum_pull_the_first_suggestion_towards_it() {
-    use cocoa::domain::{Demonstration, DemonstrationSpec, SpeciesSpec};
+    use cocoa::domain::{Demonstration, DemonstrationSpec};
     use cocoa::strategy::AllocationUcbOptions;
     let problems = paper(&["paper-team-2"]);
     let problem = &problems[0];
-    let species: Vec<SpeciesSpec> = problem
-        .team
-        .species()
-        .iter()
-        .map(|s| SpeciesSpec {
-            name: s.name.to_string(),
-            count: s.count,
-            traits: s.traits.clone(),
-        })
-        .collect();
-    let traits: Vec<String> = problem
-        .team
-        .traits()
-        .iter()
-        .map(|t| t.to_string())
-        .collect();
+    let species = problem.team.specs();
+    let traits = problem.team.trait_names();
     // Demonstrations: the optimum and poorer allocations, with their true rewards.
     let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(9);
     let mut specs = cocoa::sim::demos::generate(problem, 40, (0.0, 2.0), &mut rng);

@@ -53,16 +53,8 @@ impl TryFrom<TeamRepr> for Team {
 impl From<Team> for TeamRepr {
     fn from(team: Team) -> Self {
         TeamRepr {
-            traits: team.traits.iter().map(|t| t.to_string()).collect(),
-            species: team
-                .species
-                .into_iter()
-                .map(|s| SpeciesSpec {
-                    name: s.name.into(),
-                    count: s.count,
-                    traits: s.traits,
-                })
-                .collect(),
+            traits: team.trait_names(),
+            species: team.specs(),
         }
     }
 }
@@ -145,6 +137,23 @@ impl Team {
 
     pub fn traits(&self) -> &[Name] {
         &self.traits
+    }
+
+    /// The trait names as plain strings.
+    pub fn trait_names(&self) -> Vec<String> {
+        self.traits.iter().map(|t| t.to_string()).collect()
+    }
+
+    /// The species as a caller would describe them (the inverse of [`Team::new`]).
+    pub fn specs(&self) -> Vec<SpeciesSpec> {
+        self.species
+            .iter()
+            .map(|s| SpeciesSpec {
+                name: s.name.to_string(),
+                count: s.count,
+                traits: s.traits.clone(),
+            })
+            .collect()
     }
 
     pub fn species(&self) -> &[Species] {

@@ -9,7 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
 use super::Problem;
-use crate::domain::{Allocation, DemonstrationSpec, SpeciesSpec};
+use crate::domain::{Allocation, DemonstrationSpec};
 
 /// How many random allocations are drawn per demonstration wanted (about 13 % survive the
 /// default band).
@@ -44,22 +44,8 @@ pub fn generate(
     let sd =
         (sample.iter().map(|t| (t - mean) * (t - mean)).sum::<f64>() / sample.len() as f64).sqrt();
     let (lo, hi) = (mean + band.0 * sd, mean + band.1 * sd);
-    let species: Vec<SpeciesSpec> = problem
-        .team
-        .species()
-        .iter()
-        .map(|s| SpeciesSpec {
-            name: s.name.to_string(),
-            count: s.count,
-            traits: s.traits.clone(),
-        })
-        .collect();
-    let traits: Vec<String> = problem
-        .team
-        .traits()
-        .iter()
-        .map(|t| t.to_string())
-        .collect();
+    let species = problem.team.specs();
+    let traits = problem.team.trait_names();
     let mut out = Vec::with_capacity(count);
     for _ in 0..count * 100 {
         if out.len() == count {
