@@ -59,5 +59,8 @@ COCOA_URL="$url" CHROMIUM="$chromium" node "$here/dashboard.mjs" || status=$?
 if [ "$status" -ne 0 ]; then
   echo "--- daemon log" >&2
   tail -n 50 "$tmp/daemon.log" >&2
+  echo "e2e: 0 passed, 1 failed"
+else
+  echo "e2e: 1 passed, 0 failed"
 fi
 exit "$status"
