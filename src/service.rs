@@ -151,12 +151,8 @@ impl Missions {
             return Ok(engine);
         }
         let (state, _) = self.store.state(id).await?.ok_or_else(|| not_found(id))?;
-        let engine: Mission = blocking(&self.permits, move || {
-            serde_json::from_str(&state).map_err(|e| {
-                ServiceError::Internal(format!("stored engine state is unreadable: {e}"))
-            })
-        })
-        .await?;
+        let engine: Mission =
+            blocking(&self.permits, move || stored("engine state", &state)).await?;
         let engine = Arc::new(engine);
         let mut guard = slot.snapshot.write().expect("snapshot lock");
         if guard.is_none() {
@@ -347,14 +343,13 @@ impl Missions {
         check_rewards(&rewards, engine.n_tasks())?;
         match trial.status.as_str() {
             "completed" => {
-                let stored: Vec<f64> =
-                    serde_json::from_str(trial.rewards.as_deref().unwrap_or("[]"))
-                        .map_err(|e| ServiceError::Internal(format!("stored rewards: {e}")))?;
-                return if stored == rewards {
+                let previous: Vec<f64> =
+                    stored("rewards", trial.rewards.as_deref().unwrap_or("[]"))?;
+                return if previous == rewards {
                     Ok((trial, false))
                 } else {
                     Err(ServiceError::Conflict(format!(
-                        "trial {number} is already completed with other rewards {stored:?}"
+                        "trial {number} is already completed with other rewards {previous:?}"
                     )))
                 };
             }
@@ -365,8 +360,7 @@ impl Missions {
             }
             _ => {}
         }
-        let rows: Vec<Vec<u32>> = serde_json::from_str(&trial.allocation)
-            .map_err(|e| ServiceError::Internal(format!("stored allocation: {e}")))?;
+        let rows: Vec<Vec<u32>> = stored("allocation", &trial.allocation)?;
         let names: Vec<String> = engine
             .config()
             .tasks
@@ -540,8 +534,7 @@ impl Missions {
             .iter()
             .filter(|r| demo.is_some_and(|d| d != r.id))
             .map(|r| {
-                let spec: DemonstrationSpec = serde_json::from_str(&r.body)
-                    .map_err(|e| ServiceError::Internal(format!("stored demonstration: {e}")))?;
+                let spec: DemonstrationSpec = stored("demonstration", &r.body)?;
                 Demonstration::from_spec(&spec, engine.team().traits(), engine.n_tasks())
                     .map_err(|e| ServiceError::Internal(format!("stored demonstration: {e}")))
             })
@@ -594,8 +587,7 @@ impl Missions {
 fn reserved(pending: &[TrialRow]) -> Result<Vec<u64>, ServiceError> {
     let mut held: Vec<u64> = Vec::new();
     for trial in pending {
-        let rows: Vec<Vec<u32>> = serde_json::from_str(&trial.allocation)
-            .map_err(|e| ServiceError::Internal(format!("stored allocation: {e}")))?;
+        let rows: Vec<Vec<u32>> = stored("allocation", &trial.allocation)?;
         for row in rows {
             if held.len() < row.len() {
                 held.resize(row.len(), 0);
@@ -606,6 +598,11 @@ fn reserved(pending: &[TrialRow]) -> Result<Vec<u64>, ServiceError> {
         }
     }
     Ok(held)
+}
+
+/// Parses JSON the service itself stored; failing means a corrupt database.
+fn stored<T: serde::de::DeserializeOwned>(what: &str, text: &str) -> Result<T, ServiceError> {
+    serde_json::from_str(text).map_err(|e| ServiceError::Internal(format!("stored {what}: {e}")))
 }
 
 fn check_rewards(rewards: &[f64], n_tasks: usize) -> Result<(), ServiceError> {

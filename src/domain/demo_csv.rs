@@ -18,6 +18,21 @@ fn bad(row: usize, column: &str, reason: impl Into<String>) -> DomainError {
     }
 }
 
+/// A reference-layout index (1-based, at most `len`) as a 0-based one.
+fn one_based(column: &str, text: &str, what: &str, len: usize) -> Result<usize, DomainError> {
+    let k: usize = text
+        .parse()
+        .map_err(|_| bad(0, column, format!("{what} index is not a number")))?;
+    if k == 0 || k > len {
+        return Err(bad(
+            0,
+            column,
+            format!("{what} {k} does not exist (the mission has {len})"),
+        ));
+    }
+    Ok(k - 1)
+}
+
 /// Parses a CSV body for a mission with `tasks` and `traits`.
 pub fn parse_demonstrations_csv(
     body: &str,
@@ -48,47 +63,15 @@ pub fn parse_demonstrations_csv(
                 let (s, m) = rest
                     .split_once("_task")
                     .ok_or_else(|| bad(0, h, "expected X_sp{s}_task{m}"))?;
-                let m: usize = m
-                    .parse()
-                    .map_err(|_| bad(0, h, "task index is not a number"))?;
-                if m == 0 || m > tasks.len() {
-                    return Err(bad(
-                        0,
-                        h,
-                        format!("task {m} does not exist (the mission has {})", tasks.len()),
-                    ));
-                }
-                Col::X(m - 1, format!("sp{s}"))
+                Col::X(one_based(h, m, "task", tasks.len())?, format!("sp{s}"))
             } else if let Some(rest) = h.strip_prefix("Q_trait") {
                 let (u, s) = rest
                     .split_once("_sp")
                     .ok_or_else(|| bad(0, h, "expected Q_trait{u}_sp{s}"))?;
-                let u: usize = u
-                    .parse()
-                    .map_err(|_| bad(0, h, "trait index is not a number"))?;
-                if u == 0 || u > traits.len() {
-                    return Err(bad(
-                        0,
-                        h,
-                        format!(
-                            "trait {u} does not exist (the mission has {})",
-                            traits.len()
-                        ),
-                    ));
-                }
-                Col::Q(format!("sp{s}"), traits[u - 1].to_string())
+                let u = one_based(h, u, "trait", traits.len())?;
+                Col::Q(format!("sp{s}"), traits[u].to_string())
             } else if let Some(m) = h.strip_prefix("score") {
-                let m: usize = m
-                    .parse()
-                    .map_err(|_| bad(0, h, "task index is not a number"))?;
-                if m == 0 || m > tasks.len() {
-                    return Err(bad(
-                        0,
-                        h,
-                        format!("task {m} does not exist (the mission has {})", tasks.len()),
-                    ));
-                }
-                Col::R(m - 1)
+                Col::R(one_based(h, m, "task", tasks.len())?)
             } else {
                 Col::Ignore
             }

@@ -105,6 +105,12 @@ impl From<ServiceError> for ApiError {
     }
 }
 
+impl From<StoreError> for ApiError {
+    fn from(err: StoreError) -> Self {
+        ServiceError::from(err).into()
+    }
+}
+
 fn is_busy(err: &sqlx::Error) -> bool {
     err.as_database_error()
         .is_some_and(|e| e.message().contains("database is locked"))

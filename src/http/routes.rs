@@ -26,6 +26,11 @@ fn internal(what: &str, e: impl std::fmt::Display) -> ApiError {
     )))
 }
 
+/// Parses JSON the service itself stored; failing means a corrupt database (500).
+fn stored<T: serde::de::DeserializeOwned>(what: &str, text: &str) -> ApiResult<T> {
+    serde_json::from_str(text).map_err(|e| internal(&format!("stored {what}"), e))
+}
+
 fn species_specs(species: Vec<SpeciesBody>) -> Vec<SpeciesSpec> {
     species
         .into_iter()
@@ -38,8 +43,7 @@ fn species_specs(species: Vec<SpeciesBody>) -> Vec<SpeciesSpec> {
 }
 
 fn team_view(row: &TeamRow) -> ApiResult<TeamView> {
-    let team: crate::domain::Team =
-        serde_json::from_str(&row.team).map_err(|e| internal("stored team", e))?;
+    let team: crate::domain::Team = stored("team", &row.team)?;
     Ok(TeamView {
         version: row.version,
         first_trial: row.first_trial,
@@ -57,14 +61,8 @@ fn team_view(row: &TeamRow) -> ApiResult<TeamView> {
 }
 
 async fn mission_view(state: &AppState, row: MissionRow) -> ApiResult<MissionView> {
-    let spec: CreateMission =
-        serde_json::from_str(&row.spec).map_err(|e| internal("stored spec", e))?;
-    let teams = state
-        .missions
-        .store()
-        .teams(row.id)
-        .await
-        .map_err(|e| internal("teams", e))?;
+    let spec: CreateMission = stored("spec", &row.spec)?;
+    let teams = state.missions.store().teams(row.id).await?;
     let teams: Vec<TeamView> = teams.iter().map(team_view).collect::<ApiResult<_>>()?;
     let options = serde_json::to_value(&spec.strategy)
         .ok()
@@ -103,14 +101,8 @@ struct Names {
 
 async fn names(state: &AppState, id: i64) -> ApiResult<Names> {
     let row = state.missions.mission(id).await?;
-    let spec: CreateMission =
-        serde_json::from_str(&row.spec).map_err(|e| internal("stored spec", e))?;
-    let teams = state
-        .missions
-        .store()
-        .teams(id)
-        .await
-        .map_err(|e| internal("teams", e))?;
+    let spec: CreateMission = stored("spec", &row.spec)?;
+    let teams = state.missions.store().teams(id).await?;
     let species = teams
         .iter()
         .map(|t| {
@@ -128,18 +120,15 @@ async fn names(state: &AppState, id: i64) -> ApiResult<Names> {
 }
 
 fn trial_view(names: &Names, row: TrialRow) -> ApiResult<TrialView> {
-    let allocation: Vec<Vec<u32>> =
-        serde_json::from_str(&row.allocation).map_err(|e| internal("allocation", e))?;
-    let aggregate: Vec<Vec<f64>> =
-        serde_json::from_str(&row.aggregate).map_err(|e| internal("aggregate", e))?;
-    let predicted: Vec<Predicted> =
-        serde_json::from_str(&row.prediction).map_err(|e| internal("prediction", e))?;
+    let allocation: Vec<Vec<u32>> = stored("allocation", &row.allocation)?;
+    let aggregate: Vec<Vec<f64>> = stored("aggregate", &row.aggregate)?;
+    let predicted: Vec<Predicted> = stored("prediction", &row.prediction)?;
     let target: Option<Vec<Vec<f64>>> = match &row.target {
-        Some(t) => Some(serde_json::from_str(t).map_err(|e| internal("target", e))?),
+        Some(t) => Some(stored("target", t)?),
         None => None,
     };
     let rewards: Option<Vec<f64>> = match &row.rewards {
-        Some(r) => Some(serde_json::from_str(r).map_err(|e| internal("rewards", e))?),
+        Some(r) => Some(stored("rewards", r)?),
         None => None,
     };
     let species = names
@@ -306,20 +295,10 @@ pub async fn create_mission(
 /// Lists missions.
 #[utoipa::path(get, path = "/v1/missions", tag = "missions", responses((status = 200, description = "OK", body = MissionList)))]
 pub async fn list_missions(State(state): State<AppState>) -> ApiResult<Json<MissionList>> {
-    let rows = state
-        .missions
-        .store()
-        .missions()
-        .await
-        .map_err(|e| internal("missions", e))?;
+    let rows = state.missions.store().missions().await?;
     let mut missions = Vec::with_capacity(rows.len());
     for row in rows {
-        let teams = state
-            .missions
-            .store()
-            .teams(row.id)
-            .await
-            .map_err(|e| internal("teams", e))?;
+        let teams = state.missions.store().teams(row.id).await?;
         let robots = match teams.last() {
             Some(t) => team_view(t)?
                 .species
@@ -792,13 +771,7 @@ pub async fn upload_demonstrations(
         ));
     }
     let (added, duplicates) = state.missions.add_demonstrations(id, specs).await?;
-    let total = state
-        .missions
-        .store()
-        .demonstrations(id)
-        .await
-        .map_err(|e| internal("demonstrations", e))?
-        .len();
+    let total = state.missions.store().demonstrations(id).await?.len();
     Ok((
         StatusCode::CREATED,
         Json(DemonstrationUploadResult {
@@ -818,17 +791,11 @@ pub async fn list_demonstrations(
     Path(id): Path<i64>,
 ) -> ApiResult<Json<DemonstrationList>> {
     state.missions.mission(id).await?;
-    let rows = state
-        .missions
-        .store()
-        .demonstrations(id)
-        .await
-        .map_err(|e| internal("demonstrations", e))?;
+    let rows = state.missions.store().demonstrations(id).await?;
     let demonstrations = rows
         .into_iter()
         .map(|r| {
-            let spec: crate::domain::DemonstrationSpec =
-                serde_json::from_str(&r.body).map_err(|e| internal("stored demonstration", e))?;
+            let spec: crate::domain::DemonstrationSpec = stored("demonstration", &r.body)?;
             Ok(StoredDemonstration {
                 id: r.id,
                 created_at: r.created_at,
