@@ -15,7 +15,7 @@ use thiserror::Error;
 use crate::domain::{Allocation, Demonstration, DomainError, Name, Team, unique_names};
 use crate::gp::{GaussianProcess, GpError, PriorMean};
 use crate::model::TraitRewardMaps;
-use crate::solver::{best_allocation, box_rows};
+use crate::solver::maximise_separable;
 use crate::strategy::{
     Context, Observation, Proposal, Strategy, StrategyError, StrategySpec, StrategyState,
 };
@@ -87,7 +87,7 @@ impl Mission {
             });
         }
         strategy
-            .check(tasks.len(), team.active_traits().len(), &team.counts())
+            .check(tasks.len(), team.active_traits().len())
             .map_err(|(field, reason)| MissionError::Invalid { field, reason })?;
         let state = strategy.build();
         let maps =
@@ -289,31 +289,32 @@ impl Mission {
     }
 
     /// The allocation whose predicted total reward (sum of posterior means) is highest, and that
-    /// total, found exactly over every allocation of the team; `None` when the team is too large
-    /// for the exact search (more than `max_rows` rows in a task's species box).
+    /// total: found exactly over every allocation of the team when a task's species box has at
+    /// most `max_rows` rows, else by robot transfers from the idle allocation and the best
+    /// observed one of the current team (a local optimum).
     pub fn best_believed(
         &self,
         max_rows: usize,
     ) -> Result<Option<(f64, Allocation)>, MissionError> {
         let counts = self.team.counts();
-        let size: f64 = counts.iter().map(|&n| f64::from(n) + 1.0).product();
-        if size > max_rows as f64 {
-            return Ok(None);
-        }
-        let rows = box_rows(&counts);
-        let x = DMatrix::from_fn(rows.len(), self.team.n_species(), |i, s| {
-            f64::from(rows[i][s])
-        });
-        let inputs = (x * self.team.active_q())
-            * DMatrix::from_diagonal(&nalgebra::DVector::from_iterator(
-                self.team.active_traits().len(),
-                self.team.active_totals().into_iter().map(|t| 1.0 / t),
-            ));
-        let means = (0..self.n_tasks())
-            .map(|m| self.maps.gp(m).predict_mean(&inputs))
-            .collect::<Result<Vec<_>, _>>()?;
-        Ok(best_allocation(&counts, &means, 1e9)
-            .map(|(total, rows)| (total, Allocation::from_rows_unchecked(rows))))
+        let n_tasks = self.n_tasks();
+        let starts = || -> Result<_, MissionError> {
+            let mut starts = vec![vec![vec![0; counts.len()]; n_tasks]];
+            let current = self
+                .history
+                .iter()
+                .filter(|o| o.team_version == self.team_version)
+                .max_by(|a, b| a.total().total_cmp(&b.total()));
+            starts.extend(current.map(|o| o.allocation.rows().to_vec()));
+            Ok(starts)
+        };
+        let mut eval = |m: usize, rows: &[Vec<u32>]| -> Result<Vec<f64>, MissionError> {
+            let inputs =
+                Allocation::from_rows_unchecked(rows.to_vec()).normalised_aggregate(&self.team);
+            Ok(self.maps.gp(m).predict_mean(&inputs)?)
+        };
+        let found = maximise_separable(&counts, n_tasks, max_rows, starts, &[1, 2, 4], &mut eval)?;
+        Ok(found.map(|f| (f.total, Allocation::from_rows_unchecked(f.rows))))
     }
 
     /// Records the observed per-task rewards of an allocation (proposed or not).
@@ -370,7 +371,7 @@ impl Mission {
     pub fn set_team(&mut self, team: Team) -> Result<(), MissionError> {
         self.config
             .strategy
-            .check(self.n_tasks(), team.active_traits().len(), &team.counts())
+            .check(self.n_tasks(), team.active_traits().len())
             .map_err(|(field, reason)| MissionError::Invalid { field, reason })?;
         if team.traits() != self.team.traits() {
             return Err(MissionError::Invalid {

@@ -224,3 +224,97 @@ fn demonstrations_that_point_to_the_optimum_pull_the_first_suggestion_towards_it
         "the warm model expects reward where the demonstrations found it"
     );
 }
+
+#[test]
+fn allocation_ucb_searches_teams_too_large_for_the_exact_search_by_transfers() {
+    use cocoa::domain::{SpeciesSpec, Team};
+    use cocoa::sim::GroundTruth;
+    // 5 tasks, 6 species of 12 robots, 3 traits: a task's box has 13^6 = 4.8e6 rows.
+    let traits: Vec<String> = ["speed", "payload", "sensing"].map(String::from).to_vec();
+    let q = [
+        [3.0, 1.0, 0.5],
+        [1.0, 4.0, 0.2],
+        [0.5, 0.5, 3.0],
+        [2.0, 2.0, 1.0],
+        [4.0, 0.1, 1.5],
+        [0.2, 3.0, 2.5],
+    ];
+    let species: Vec<SpeciesSpec> = q
+        .iter()
+        .enumerate()
+        .map(|(s, t)| SpeciesSpec {
+            name: format!("s{s}"),
+            count: 12,
+            traits: t.to_vec(),
+        })
+        .collect();
+    let team = Team::new(&traits, &species).unwrap();
+    // Each task peaks at the aggregate of its row of a feasible target allocation.
+    let target: Vec<Vec<u32>> = vec![
+        vec![3, 0, 1, 2, 0, 1],
+        vec![0, 4, 0, 1, 2, 0],
+        vec![2, 1, 3, 0, 1, 2],
+        vec![1, 2, 2, 3, 0, 0],
+        vec![0, 1, 0, 2, 4, 3],
+    ];
+    let mu: Vec<Vec<f64>> = target
+        .iter()
+        .map(|row| team.aggregate_row(row).to_vec())
+        .collect();
+    // Widths of a tenth of the team's totals, peaks of 10.
+    let var_row: Vec<f64> = team.totals().iter().map(|t| (0.1 * t).powi(2)).collect();
+    let var = vec![var_row.clone(); 5];
+    let truth = GroundTruth::GaussianBump {
+        scale: 10.0 * 2.0 * std::f64::consts::PI * var_row.iter().product::<f64>().sqrt(),
+        mu,
+        var,
+    };
+    let reward = |rows: &[Vec<u32>]| -> Vec<f64> {
+        rows.iter()
+            .enumerate()
+            .map(|(m, row)| truth.reward(m, team.aggregate_row(row).as_slice()))
+            .collect()
+    };
+    let tasks: Vec<String> = (0..5).map(|m| format!("t{m}")).collect();
+    let run = |strategy: &str, seed: u64| {
+        let mut mission = Mission::new(
+            &tasks,
+            team.clone(),
+            60,
+            seed,
+            StrategySpec::by_name(strategy).unwrap(),
+        )
+        .unwrap();
+        let mut best = f64::NEG_INFINITY;
+        let mut trail = Vec::new();
+        for _ in 0..60 {
+            let s = mission.ask().unwrap();
+            let rows = s.proposal.allocation.rows().to_vec();
+            for sp in 0..6 {
+                assert!(rows.iter().map(|r| r[sp]).sum::<u32>() <= 12, "{rows:?}");
+            }
+            let r = reward(&rows);
+            best = best.max(r.iter().sum());
+            trail.push((rows.clone(), s.proposal.reason.clone()));
+            mission.tell(rows, &r).unwrap();
+        }
+        (best, trail)
+    };
+    let (best, trail) = run("allocation-ucb", 3);
+    assert!(
+        trail[3..]
+            .iter()
+            .all(|(_, reason)| reason == "ucb-transfer")
+    );
+    assert_eq!(run("allocation-ucb", 3).1, trail, "same seed, same run");
+    let (random_best, _) = run("random", 3);
+    // The target allocation earns 50 (10 per task); random search stays far below it.
+    assert!(
+        best > 40.0,
+        "allocation-ucb best {best} of 50 after 60 trials"
+    );
+    assert!(
+        best > random_best + 10.0,
+        "allocation-ucb {best} vs random {random_best}"
+    );
+}

@@ -29,6 +29,7 @@ mod lns;
 mod maxplus;
 mod relax;
 mod table;
+mod transfer;
 
 use std::time::Duration;
 
@@ -36,6 +37,7 @@ use nalgebra::DMatrix;
 
 pub use brute::{BRUTE_MAX, allocation_count, brute_force};
 pub use maxplus::{best_allocation, box_rows, maxplus_cost};
+pub use transfer::{Pricer, SeparableMax, maximise_separable};
 
 /// Coverage tolerance in normalised units: `(XQ)_mu >= Y*_mu - COVER_TOL * T_u` counts as covered.
 pub const COVER_TOL: f64 = 1e-9;

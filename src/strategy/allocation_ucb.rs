@@ -1,23 +1,31 @@
 //! `allocation-ucb`: GP-UCB directly over the team's feasible integer allocations.
 //!
 //! The total reward is a sum of per-task maps coupled only by the species counts, so the UCB
-//! acquisition `sum_m mu_m(x_m Q / T) + sqrt(beta_t) sd_m(x_m Q / T)` is maximised *exactly* over
-//! every allocation by max-plus convolution over the species box (`solver::best_allocation`):
-//! no trait grid, no projection that can land far from the chosen target. `beta_t` follows
-//! Srinivas et al.'s finite-domain rule `2 ln(|D| t^2 pi^2 / (6 delta))`, scaled (the theory's
-//! constant is known to over-explore in practice); the first trials are uniform random
-//! allocations. Maps: ARD RBF + white noise, latent std, hyper-parameters refit on schedule.
+//! acquisition `sum_m mu_m(x_m Q / T) + sqrt(beta_t) sd_m(x_m Q / T)` is maximised over the
+//! allocations themselves — no trait grid, no projection that can land far from the chosen
+//! target:
+//! - *exactly* by max-plus convolution over the species box (`solver::best_allocation`) when a
+//!   task's box has at most `max_rows` rows (the paper's teams: at most 14,641);
+//! - otherwise by steepest-ascent robot transfers (`solver::climb_allocation`) from several
+//!   starts: the empty allocation (a greedy build), the previous proposal, the best observed
+//!   allocation and `random_starts` uniform random ones; the best end point wins.
+//!
+//! `beta_t` follows Srinivas et al.'s finite-domain rule `2 ln(|D| t^2 pi^2 / (6 delta))`,
+//! scaled by `beta_scale` (the theory's constant is known to over-explore in practice); the
+//! first `initial_random` trials are uniform random allocations. Maps: ARD RBF + white noise,
+//! latent std, hyper-parameters refit on schedule, length scales bounded below by 0.1 of the
+//! team's totals (a map that changes faster than that cannot be learnt from a few hundred
+//! trials, and letting the fit collapse onto the noise costs far more regret than it gains).
 //! It never proposes an allocation outside `ctx.available`.
 
-use nalgebra::DMatrix;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::{Context, Proposal, RandomAllocation, Strategy, StrategyError};
 use crate::domain::Allocation;
-use crate::gp::{GpConfig, KernelKind};
+use crate::gp::{Bounds, GpConfig, KernelKind};
 use crate::model::MapConfig;
-use crate::solver::{best_allocation, box_rows, maxplus_cost};
+use crate::solver::maximise_separable;
 
 /// Options of `allocation-ucb`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -29,8 +37,14 @@ pub struct AllocationUcbOptions {
     pub delta: f64,
     /// Multiplier of Srinivas et al.'s `beta_t`.
     pub beta_scale: f64,
-    /// Largest per-task species box searched exactly (rows).
+    /// Largest per-task species box searched exactly (rows); larger teams use the transfer
+    /// search.
     pub max_rows: usize,
+    /// Robots moved at once by the transfer search (each size is a move).
+    pub transfer_steps: Vec<u32>,
+    /// Uniform random starts of the transfer search, besides the empty allocation, the
+    /// previous proposal and the best observed allocation.
+    pub random_starts: usize,
     pub maps: MapConfig,
 }
 
@@ -39,11 +53,14 @@ impl Default for AllocationUcbOptions {
         AllocationUcbOptions {
             initial_random: 3,
             delta: 0.1,
-            beta_scale: 0.03,
-            max_rows: 200_000,
+            beta_scale: 0.01,
+            max_rows: 20_000,
+            transfer_steps: vec![1, 2, 4],
+            random_starts: 2,
             maps: MapConfig {
                 gp: GpConfig {
                     kernel: KernelKind::Ard,
+                    length_scale_bounds: Bounds::new(0.1, 10.0),
                     ..GpConfig::default()
                 },
                 ..MapConfig::default()
@@ -55,11 +72,17 @@ impl Default for AllocationUcbOptions {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct AllocationUcb {
     options: AllocationUcbOptions,
+    /// The previous UCB proposal (a start of the next transfer search).
+    #[serde(default)]
+    last: Option<Vec<Vec<u32>>>,
 }
 
 impl AllocationUcb {
     pub fn new(options: AllocationUcbOptions) -> Self {
-        AllocationUcb { options }
+        AllocationUcb {
+            options,
+            last: None,
+        }
     }
 
     /// `beta_t` for the `t`-th observation over a domain of `size` allocations.
@@ -70,6 +93,52 @@ impl AllocationUcb {
             * 2.0
             * (size.max(1.0) * t * t * pi2 / (6.0 * self.options.delta)).ln()
     }
+
+    /// Where the transfer search starts (all within `ctx.available`).
+    fn starts(
+        &self,
+        ctx: &Context,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<Vec<Vec<u32>>>, StrategyError> {
+        let width = ctx.available.len();
+        let shaped =
+            |rows: &[Vec<u32>]| rows.len() == ctx.n_tasks && rows.iter().all(|r| r.len() == width);
+        let mut starts = vec![vec![vec![0; width]; ctx.n_tasks]];
+        let best_seen = ctx
+            .history
+            .iter()
+            .filter(|o| shaped(o.allocation.rows()))
+            .max_by(|a, b| a.total().total_cmp(&b.total()))
+            .map(|o| o.allocation.rows().to_vec());
+        for rows in self.last.iter().cloned().chain(best_seen) {
+            if shaped(&rows) {
+                starts.push(clamp(rows, ctx.available));
+            }
+        }
+        for _ in 0..self.options.random_starts {
+            starts.push(
+                RandomAllocation
+                    .propose(ctx, rng)?
+                    .allocation
+                    .rows()
+                    .to_vec(),
+            );
+        }
+        Ok(starts)
+    }
+}
+
+/// `rows` with each species' column cut to `available`, taking from the last tasks first.
+fn clamp(mut rows: Vec<Vec<u32>>, available: &[u32]) -> Vec<Vec<u32>> {
+    for (s, &cap) in available.iter().enumerate() {
+        let mut excess = rows.iter().map(|r| r[s]).sum::<u32>().saturating_sub(cap);
+        for row in rows.iter_mut().rev() {
+            let cut = excess.min(row[s]);
+            row[s] -= cut;
+            excess -= cut;
+        }
+    }
+    rows
 }
 
 impl Strategy for AllocationUcb {
@@ -79,45 +148,39 @@ impl Strategy for AllocationUcb {
 
     fn propose(&mut self, ctx: &Context, rng: &mut ChaCha8Rng) -> Result<Proposal, StrategyError> {
         if ctx.history.len() < self.options.initial_random {
-            let mut random = RandomAllocation;
-            let mut proposal = random.propose(ctx, rng)?;
+            let mut proposal = RandomAllocation.propose(ctx, rng)?;
             proposal.reason = "initial-random".into();
             return Ok(proposal);
         }
-        let rows_count: f64 = ctx.available.iter().map(|&n| f64::from(n) + 1.0).product();
-        if rows_count > self.options.max_rows as f64
-            || maxplus_cost(ctx.available) * ctx.n_tasks as f64 > 5e8
-        {
-            return Err(StrategyError::Infeasible(format!(
-                "the team's species box has {rows_count:.3e} rows per task, above max_rows"
-            )));
-        }
-        let rows = box_rows(ctx.available);
-        let dim = ctx.team.active_traits().len();
-        let normalised: Vec<_> = rows
-            .iter()
-            .map(|row| ctx.team.normalise(&ctx.team.aggregate_row(row)))
-            .collect();
-        let x = DMatrix::from_fn(rows.len(), dim, |i, k| normalised[i][k]);
         let size = allocation_count_for(ctx.available, ctx.n_tasks);
         let w = self.beta(ctx.history.len(), size).max(0.0).sqrt();
-        let mut ucb = Vec::with_capacity(ctx.n_tasks);
-        for task in 0..ctx.n_tasks {
+        let ucb = |task: usize, rows: &[Vec<u32>]| -> Result<Vec<f64>, StrategyError> {
+            let x = Allocation::from_rows_unchecked(rows.to_vec()).normalised_aggregate(ctx.team);
             let (mu, sd) = ctx.maps.predict(task, &x)?;
-            ucb.push(
-                mu.iter()
-                    .zip(&sd)
-                    .map(|(m, s)| m + w * s)
-                    .collect::<Vec<f64>>(),
-            );
-        }
-        let (_, allocation) = best_allocation(ctx.available, &ucb, f64::INFINITY)
-            .ok_or_else(|| StrategyError::Infeasible("no allocation to choose from".into()))?;
+            Ok(mu.iter().zip(&sd).map(|(m, s)| m + w * s).collect())
+        };
+        let mut eval = |task: usize, rows: &[Vec<u32>]| ucb(task, rows);
+        let found = maximise_separable(
+            ctx.available,
+            ctx.n_tasks,
+            self.options.max_rows,
+            || self.starts(ctx, rng),
+            &self.options.transfer_steps,
+            &mut eval,
+        )?
+        .ok_or_else(|| StrategyError::Infeasible("no allocation to choose from".into()))?;
+        let reason = if found.exact { "ucb" } else { "ucb-transfer" };
+        let allocation = found.rows;
+        self.last = Some(allocation.clone());
         Ok(Proposal {
             allocation: Allocation::from_rows_unchecked(allocation),
             target: None,
-            reason: "ucb".into(),
+            reason: reason.into(),
         })
+    }
+
+    fn team_changed(&mut self) {
+        self.last = None;
     }
 }
 
@@ -141,7 +204,7 @@ mod tests {
         let s = AllocationUcb::new(AllocationUcbOptions::default());
         assert!(s.beta(100, 1e6) > s.beta(10, 1e6));
         assert!(s.beta(10, 1e7) > s.beta(10, 1e3));
-        let want = 0.03 * 2.0 * (1e6_f64 * 100.0 * std::f64::consts::PI.powi(2) / 0.6).ln();
+        let want = 0.01 * 2.0 * (1e6_f64 * 100.0 * std::f64::consts::PI.powi(2) / 0.6).ln();
         assert!((s.beta(10, 1e6) - want).abs() < 1e-12);
     }
 

@@ -140,14 +140,9 @@ impl StrategySpec {
         }
     }
 
-    /// Checks that the strategy can run on `n_tasks` tasks over `n_traits` active traits with
-    /// a team of `counts` robots per species; the error names the option and says why.
-    pub fn check(
-        &self,
-        n_tasks: usize,
-        n_traits: usize,
-        counts: &[u32],
-    ) -> Result<(), (String, String)> {
+    /// Checks that the strategy can run on `n_tasks` tasks over `n_traits` active traits; the
+    /// error names the option and says why.
+    pub fn check(&self, n_tasks: usize, n_traits: usize) -> Result<(), (String, String)> {
         const MAX_POINTS: f64 = 2e6;
         let too_many = |field: &str, what: &str, n: f64| {
             Err((
@@ -212,14 +207,10 @@ impl StrategySpec {
                         "delta must be in (0, 1) and beta_scale non-negative".into(),
                     ));
                 }
-                let rows: f64 = counts.iter().map(|&n| f64::from(n) + 1.0).product();
-                if rows > o.max_rows as f64 {
+                if o.transfer_steps.is_empty() || o.transfer_steps.contains(&0) {
                     return Err((
-                        "strategy_options.max_rows".into(),
-                        format!(
-                            "the team's species box has {rows:.3e} rows per task, more than max_rows = {}; allocation-ucb searches it exactly",
-                            o.max_rows
-                        ),
+                        "strategy_options.transfer_steps".into(),
+                        "must list at least one move size, each at least 1".into(),
                     ));
                 }
                 Ok(())

@@ -86,10 +86,10 @@ async fn every_bad_mission_is_a_4xx_naming_the_field_and_creates_nothing() {
         ),
         (with(json!({"horizon": 0})), "horizon"),
         (
-            with(json!({"strategy": "allocation-ucb", "species": [
-            {"name": "a", "count": 60, "traits": [1.0, 2.0]}, {"name": "b", "count": 60, "traits": [1.0, 2.0]},
-            {"name": "c", "count": 60, "traits": [1.0, 2.0]}]})),
-            "strategy_options.max_rows",
+            with(
+                json!({"strategy": "allocation-ucb", "strategy_options": {"transfer_steps": [1, 0]}}),
+            ),
+            "strategy_options.transfer_steps",
         ),
         (
             with(json!({"tasks": ["a", "b", "c", "d", "e", "f"]})),

@@ -1,0 +1,337 @@
+//! Steepest-ascent transfer search for separable rewards over allocations too large for
+//! [`best_allocation`](super::best_allocation): `max_X sum_m f_m(x_m)` subject to
+//! `sum_m x_m <= N`, where each `f_m` can only be evaluated (e.g. a GP acquisition), in batches.
+//!
+//! A move takes `k` robots of one species (`k` from a small step set) from one task or the idle
+//! pool and gives them to another task or to the idle pool. Because the objective is a sum of
+//! per-task terms, the gain of every move is the sum of a "give" change of the source task and a
+//! "take" change of the destination, so one batch of `2 S |steps|` neighbour rows per task prices
+//! all `(M + 1)^2 S |steps|` moves; after a move only the two tasks it touched are re-priced.
+//! From each start the best move is applied until none gains; the best end point over all starts
+//! is returned. It is a local method (no optimality proof): callers give it several starts.
+
+use super::{best_allocation, box_rows, maxplus_cost};
+
+/// Prices rows of one task: `eval(m, rows)` is `f_m` at each row (species counts).
+pub type Pricer<'a, E> = dyn FnMut(usize, &[Vec<u32>]) -> Result<Vec<f64>, E> + 'a;
+
+/// What [`maximise_separable`] found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SeparableMax {
+    pub total: f64,
+    pub rows: Vec<Vec<u32>>,
+    /// Proven optimal (the exact search ran) rather than a local optimum.
+    pub exact: bool,
+}
+
+/// The maximum of `sum_m f_m(x_m)` over allocations within `counts`, and one maximiser:
+/// exact (max-plus over the species box, every row priced once) when a task's box has at most
+/// `max_rows` rows and the convolution stays affordable, else the best transfer climb from
+/// `starts()` (called only then) with moves of `steps` robots. The flag says which was used.
+pub fn maximise_separable<E>(
+    counts: &[u32],
+    n_tasks: usize,
+    max_rows: usize,
+    starts: impl FnOnce() -> Result<Vec<Vec<Vec<u32>>>, E>,
+    steps: &[u32],
+    eval: &mut Pricer<'_, E>,
+) -> Result<Option<SeparableMax>, E> {
+    const MAX_PAIRS: f64 = 5e8;
+    let rows: f64 = counts.iter().map(|&n| f64::from(n) + 1.0).product();
+    if rows <= max_rows as f64 && maxplus_cost(counts) * n_tasks as f64 <= MAX_PAIRS {
+        let rows = box_rows(counts);
+        let table = (0..n_tasks)
+            .map(|m| eval(m, &rows))
+            .collect::<Result<Vec<_>, E>>()?;
+        return Ok(
+            best_allocation(counts, &table, MAX_PAIRS).map(|(total, rows)| SeparableMax {
+                total,
+                rows,
+                exact: true,
+            }),
+        );
+    }
+    climb_allocation(counts, n_tasks, &starts()?, steps, 10_000, eval)
+}
+
+/// The best of the climbs from `starts`: `(total, rows)`. `eval(m, rows)` returns `f_m` at each
+/// row (species counts) of task `m`. Every start must be feasible; infeasible ones are skipped.
+/// `max_moves` bounds the moves of one climb.
+pub(crate) fn climb_allocation<E>(
+    counts: &[u32],
+    n_tasks: usize,
+    starts: &[Vec<Vec<u32>>],
+    steps: &[u32],
+    max_moves: usize,
+    eval: &mut Pricer<'_, E>,
+) -> Result<Option<SeparableMax>, E> {
+    let mut best: Option<SeparableMax> = None;
+    for start in starts {
+        if !feasible(counts, n_tasks, start) {
+            continue;
+        }
+        let (total, rows) = climb(counts, start.clone(), steps, max_moves, eval)?;
+        if best.as_ref().is_none_or(|b| total > b.total) {
+            best = Some(SeparableMax {
+                total,
+                rows,
+                exact: false,
+            });
+        }
+    }
+    Ok(best)
+}
+
+fn feasible(counts: &[u32], n_tasks: usize, rows: &[Vec<u32>]) -> bool {
+    rows.len() == n_tasks
+        && rows.iter().all(|r| r.len() == counts.len())
+        && (0..counts.len())
+            .all(|s| rows.iter().map(|r| u64::from(r[s])).sum::<u64>() <= u64::from(counts[s]))
+}
+
+/// Per-task prices of the neighbour rows: `give[s][j]` is `f(x - k_j e_s) - f(x)` and
+/// `take[s][j]` is `f(x + k_j e_s) - f(x)` (`-inf` where the row would leave the box).
+struct Prices {
+    value: f64,
+    give: Vec<Vec<f64>>,
+    take: Vec<Vec<f64>>,
+}
+
+fn price<E>(
+    m: usize,
+    row: &[u32],
+    counts: &[u32],
+    steps: &[u32],
+    eval: &mut Pricer<'_, E>,
+) -> Result<Prices, E> {
+    let n_species = counts.len();
+    // Batch: the row itself, then per species and step the give and the take rows that exist.
+    let mut batch = vec![row.to_vec()];
+    let mut slots = Vec::with_capacity(2 * n_species * steps.len());
+    for s in 0..n_species {
+        for (j, &k) in steps.iter().enumerate() {
+            if row[s] >= k {
+                let mut r = row.to_vec();
+                r[s] -= k;
+                slots.push((s, j, false));
+                batch.push(r);
+            }
+            if row[s] + k <= counts[s] {
+                let mut r = row.to_vec();
+                r[s] += k;
+                slots.push((s, j, true));
+                batch.push(r);
+            }
+        }
+    }
+    let values = eval(m, &batch)?;
+    let value = values[0];
+    let mut give = vec![vec![f64::NEG_INFINITY; steps.len()]; n_species];
+    let mut take = give.clone();
+    for (&(s, j, is_take), &v) in slots.iter().zip(&values[1..]) {
+        let gain = v - value;
+        if is_take {
+            take[s][j] = gain;
+        } else {
+            give[s][j] = gain;
+        }
+    }
+    Ok(Prices { value, give, take })
+}
+
+fn climb<E>(
+    counts: &[u32],
+    mut rows: Vec<Vec<u32>>,
+    steps: &[u32],
+    max_moves: usize,
+    eval: &mut Pricer<'_, E>,
+) -> Result<(f64, Vec<Vec<u32>>), E> {
+    let n_tasks = rows.len();
+    let n_species = counts.len();
+    let mut prices = (0..n_tasks)
+        .map(|m| price(m, &rows[m], counts, steps, eval))
+        .collect::<Result<Vec<_>, E>>()?;
+    let mut idle: Vec<u32> = (0..n_species)
+        .map(|s| counts[s] - rows.iter().map(|r| r[s]).sum::<u32>())
+        .collect();
+    for _ in 0..max_moves {
+        // (gain, species, step index, source, destination); index n_tasks is the idle pool.
+        let mut best: Option<(f64, usize, usize, usize, usize)> = None;
+        for (s, &idle_s) in idle.iter().enumerate() {
+            for (j, &k) in steps.iter().enumerate() {
+                let give = |a: usize| {
+                    if a == n_tasks {
+                        if idle_s >= k { 0.0 } else { f64::NEG_INFINITY }
+                    } else {
+                        prices[a].give[s][j]
+                    }
+                };
+                let take = |b: usize| {
+                    if b == n_tasks {
+                        0.0
+                    } else {
+                        prices[b].take[s][j]
+                    }
+                };
+                for a in 0..=n_tasks {
+                    let g = give(a);
+                    if g == f64::NEG_INFINITY {
+                        continue;
+                    }
+                    for b in (0..=n_tasks).filter(|&b| b != a) {
+                        let gain = g + take(b);
+                        if best.is_none_or(|(bg, ..)| gain > bg) {
+                            best = Some((gain, s, j, a, b));
+                        }
+                    }
+                }
+            }
+        }
+        let scale = prices.iter().map(|p| p.value.abs()).sum::<f64>().max(1.0);
+        let Some((_, s, j, a, b)) = best.filter(|&(g, ..)| g > 1e-12 * scale) else {
+            break;
+        };
+        let k = steps[j];
+        if a == n_tasks {
+            idle[s] -= k;
+        } else {
+            rows[a][s] -= k;
+            prices[a] = price(a, &rows[a], counts, steps, eval)?;
+        }
+        if b == n_tasks {
+            idle[s] += k;
+        } else {
+            rows[b][s] += k;
+            prices[b] = price(b, &rows[b], counts, steps, eval)?;
+        }
+    }
+    let total = prices.iter().map(|p| p.value).sum();
+    Ok((total, rows))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A concave-then-falling separable reward: task m wants about `want[m][s]` of species s.
+    fn bump(want: &[Vec<f64>]) -> impl Fn(usize, &[u32]) -> f64 + '_ {
+        move |m, row| {
+            let d: f64 = row
+                .iter()
+                .zip(&want[m])
+                .map(|(&x, &w)| (f64::from(x) - w).powi(2))
+                .sum();
+            10.0 * (-d / 8.0).exp()
+        }
+    }
+
+    #[test]
+    fn climbs_to_the_exact_optimum_of_a_smooth_separable_reward() {
+        let counts = [4, 3, 5];
+        let want = vec![
+            vec![2.0, 1.0, 3.0],
+            vec![1.5, 2.0, 1.0],
+            vec![0.5, 0.0, 2.0],
+        ];
+        let f = bump(&want);
+        let rows = box_rows(&counts);
+        let table: Vec<Vec<f64>> = (0..3)
+            .map(|m| rows.iter().map(|r| f(m, r)).collect())
+            .collect();
+        let (exact, _) = best_allocation(&counts, &table, f64::INFINITY).unwrap();
+        let mut calls = 0;
+        let mut eval = |m: usize, batch: &[Vec<u32>]| -> Result<Vec<f64>, ()> {
+            calls += batch.len();
+            Ok(batch.iter().map(|r| f(m, r)).collect())
+        };
+        let empty = vec![vec![0; 3]; 3];
+        let SeparableMax {
+            total: value,
+            rows: found,
+            exact: proven,
+        } = climb_allocation(&counts, 3, &[empty], &[1, 2], 100, &mut eval)
+            .unwrap()
+            .unwrap();
+        assert!(!proven, "a climb proves nothing");
+        assert!((value - exact).abs() < 1e-9, "{value} vs exact {exact}");
+        for s in 0..3 {
+            assert!(found.iter().map(|r| r[s]).sum::<u32>() <= counts[s]);
+        }
+        let recomputed: f64 = found.iter().enumerate().map(|(m, r)| f(m, r)).sum();
+        assert!((recomputed - value).abs() < 1e-9);
+        assert!(
+            calls < 3 * rows.len(),
+            "priced {calls} rows, the box has {}",
+            3 * rows.len()
+        );
+    }
+
+    #[test]
+    fn never_worse_than_its_best_start_and_skips_infeasible_starts() {
+        let counts = [3, 3];
+        let want = vec![vec![3.0, 0.0], vec![0.0, 3.0]];
+        let f = bump(&want);
+        let mut eval = |m: usize, batch: &[Vec<u32>]| -> Result<Vec<f64>, ()> {
+            Ok(batch.iter().map(|r| f(m, r)).collect())
+        };
+        let good = vec![vec![3, 0], vec![0, 3]];
+        let infeasible = vec![vec![3, 0], vec![1, 3]];
+        let SeparableMax {
+            total: value, rows, ..
+        } = climb_allocation(
+            &counts,
+            2,
+            &[infeasible.clone(), good.clone()],
+            &[1],
+            10,
+            &mut eval,
+        )
+        .unwrap()
+        .unwrap();
+        assert_eq!(rows, good);
+        assert!((value - 20.0).abs() < 1e-12);
+        assert!(
+            climb_allocation(&counts, 2, &[infeasible], &[1], 10, &mut eval)
+                .unwrap()
+                .is_none()
+        );
+    }
+
+    #[test]
+    fn maximise_separable_is_exact_on_small_boxes_and_climbs_on_large_ones() {
+        let counts = [4, 3, 5];
+        let want = vec![vec![2.0, 1.0, 3.0], vec![1.5, 2.0, 1.0]];
+        let f = bump(&want);
+        let mut eval = |m: usize, batch: &[Vec<u32>]| -> Result<Vec<f64>, ()> {
+            Ok(batch.iter().map(|r| f(m, r)).collect())
+        };
+        let mut started = false;
+        let exact = maximise_separable(&counts, 2, 1_000, || Ok(vec![]), &[1], &mut eval)
+            .unwrap()
+            .unwrap();
+        assert!(exact.exact);
+        let climbed = maximise_separable(
+            &counts,
+            2,
+            10,
+            || {
+                started = true;
+                Ok(vec![vec![vec![0; 3]; 2]])
+            },
+            &[1],
+            &mut eval,
+        )
+        .unwrap()
+        .unwrap();
+        assert!(started && !climbed.exact);
+        assert!((climbed.total - exact.total).abs() < 1e-9);
+    }
+
+    #[test]
+    fn errors_from_the_evaluator_propagate() {
+        let mut eval =
+            |_: usize, _: &[Vec<u32>]| -> Result<Vec<f64>, &'static str> { Err("model") };
+        let r = climb_allocation(&[1], 1, &[vec![vec![0]]], &[1], 5, &mut eval);
+        assert_eq!(r.unwrap_err(), "model");
+    }
+}
