@@ -920,7 +920,9 @@ components:
               type: integer
               format: int32
               minimum: 0
-          description: The allocation with the highest predicted total, if the team is small enough to search.
+          description: |-
+            The allocation with the highest predicted total (sum of posterior means): exact when a
+            task's species box has at most 20,000 rows, else a local optimum by robot transfers.
         best_predicted_total:
           type:
           - number

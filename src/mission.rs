@@ -15,13 +15,15 @@ use thiserror::Error;
 use crate::domain::{Allocation, Demonstration, DomainError, Name, Team, unique_names};
 use crate::gp::{GaussianProcess, GpError, PriorMean};
 use crate::model::TraitRewardMaps;
-use crate::solver::maximise_separable;
 use crate::strategy::{
     Context, Observation, Proposal, Strategy, StrategyError, StrategySpec, StrategyState,
+    believed_best,
 };
 
-/// Stream offsets: proposals use streams `0..`, model updates `2^40..`.
+/// Stream offsets: proposals use streams `0..`, model updates `2^40..`, the best-believed
+/// search one fixed stream.
 const UPDATE_STREAM: u64 = 1 << 40;
+const BELIEVED_STREAM: u64 = 1 << 41;
 
 #[derive(Debug, Error)]
 pub enum MissionError {
@@ -164,6 +166,7 @@ impl Mission {
         self.maps = maps;
         self.demonstrations = all;
         self.updates += 1;
+        self.strategy.demonstrations_changed();
         Ok(())
     }
 
@@ -177,6 +180,7 @@ impl Mission {
         self.maps = maps;
         self.demonstrations = demos;
         self.updates += 1;
+        self.strategy.demonstrations_changed();
         Ok(())
     }
 
@@ -289,32 +293,22 @@ impl Mission {
     }
 
     /// The allocation whose predicted total reward (sum of posterior means) is highest, and that
-    /// total: found exactly over every allocation of the team when a task's species box has at
-    /// most `max_rows` rows, else by robot transfers from the idle allocation and the best
-    /// observed one of the current team (a local optimum).
-    pub fn best_believed(
-        &self,
-        max_rows: usize,
-    ) -> Result<Option<(f64, Allocation)>, MissionError> {
+    /// total: found exactly over every allocation of the team when a task's species box is
+    /// small enough, else by robot transfers from the idle allocation, the best observed one and
+    /// two random ones (a local optimum; fixed seed, so repeated calls agree).
+    pub fn best_believed(&self) -> Result<(f64, Allocation), MissionError> {
         let counts = self.team.counts();
-        let n_tasks = self.n_tasks();
-        let starts = || -> Result<_, MissionError> {
-            let mut starts = vec![vec![vec![0; counts.len()]; n_tasks]];
-            let current = self
-                .history
-                .iter()
-                .filter(|o| o.team_version == self.team_version)
-                .max_by(|a, b| a.total().total_cmp(&b.total()));
-            starts.extend(current.map(|o| o.allocation.rows().to_vec()));
-            Ok(starts)
+        let ctx = Context {
+            team: &self.team,
+            available: &counts,
+            n_tasks: self.n_tasks(),
+            horizon: self.config.horizon,
+            maps: &self.maps,
+            history: &self.history,
         };
-        let mut eval = |m: usize, rows: &[Vec<u32>]| -> Result<Vec<f64>, MissionError> {
-            let inputs =
-                Allocation::from_rows_unchecked(rows.to_vec()).normalised_aggregate(&self.team);
-            Ok(self.maps.gp(m).predict_mean(&inputs)?)
-        };
-        let found = maximise_separable(&counts, n_tasks, max_rows, starts, &[1, 2, 4], &mut eval)?;
-        Ok(found.map(|f| (f.total, Allocation::from_rows_unchecked(f.rows))))
+        let mut rng = self.rng(BELIEVED_STREAM);
+        let found = believed_best(&ctx, &mut rng)?;
+        Ok((found.total, Allocation::from_rows_unchecked(found.rows)))
     }
 
     /// Records the observed per-task rewards of an allocation (proposed or not).

@@ -241,7 +241,8 @@ pub struct ModelView {
     /// The traits the maps are over (those some robot has), in order.
     pub traits: Vec<String>,
     pub tasks: Vec<TaskModel>,
-    /// The allocation with the highest predicted total, if the team is small enough to search.
+    /// The allocation with the highest predicted total (sum of posterior means): exact when a
+    /// task's species box has at most 20,000 rows, else a local optimum by robot transfers.
     pub best_allocation: Option<Vec<Vec<u32>>>,
     pub best_predicted_total: Option<f64>,
 }

@@ -646,17 +646,15 @@ pub async fn get_model(
                 std,
             });
         }
-        let best = engine
-            .best_believed(200_000)
-            .map_err(|e| internal("model", e))?;
+        let best = engine.best_believed().map_err(|e| internal("model", e))?;
         Ok(ModelView {
             traits: active
                 .iter()
                 .map(|&u| team.traits()[u].to_string())
                 .collect(),
             tasks: out,
-            best_allocation: best.as_ref().map(|(_, a)| a.rows().to_vec()),
-            best_predicted_total: best.map(|(t, _)| t),
+            best_allocation: Some(best.1.rows().to_vec()),
+            best_predicted_total: Some(best.0),
         })
     })
     .await

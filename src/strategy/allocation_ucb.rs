@@ -21,11 +21,13 @@
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use nalgebra::DMatrix;
+
+use super::common::{EXACT_MAX_ROWS, TRANSFER_STEPS, maximise_over_allocations, transfer_starts};
 use super::{Context, Proposal, RandomAllocation, Strategy, StrategyError};
 use crate::domain::Allocation;
 use crate::gp::{Bounds, GpConfig, KernelKind};
 use crate::model::MapConfig;
-use crate::solver::maximise_separable;
 
 /// Options of `allocation-ucb`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -54,8 +56,8 @@ impl Default for AllocationUcbOptions {
             initial_random: 3,
             delta: 0.1,
             beta_scale: 0.01,
-            max_rows: 20_000,
-            transfer_steps: vec![1, 2, 4],
+            max_rows: EXACT_MAX_ROWS,
+            transfer_steps: TRANSFER_STEPS.to_vec(),
             random_starts: 2,
             maps: MapConfig {
                 gp: GpConfig {
@@ -93,52 +95,6 @@ impl AllocationUcb {
             * 2.0
             * (size.max(1.0) * t * t * pi2 / (6.0 * self.options.delta)).ln()
     }
-
-    /// Where the transfer search starts (all within `ctx.available`).
-    fn starts(
-        &self,
-        ctx: &Context,
-        rng: &mut ChaCha8Rng,
-    ) -> Result<Vec<Vec<Vec<u32>>>, StrategyError> {
-        let width = ctx.available.len();
-        let shaped =
-            |rows: &[Vec<u32>]| rows.len() == ctx.n_tasks && rows.iter().all(|r| r.len() == width);
-        let mut starts = vec![vec![vec![0; width]; ctx.n_tasks]];
-        let best_seen = ctx
-            .history
-            .iter()
-            .filter(|o| shaped(o.allocation.rows()))
-            .max_by(|a, b| a.total().total_cmp(&b.total()))
-            .map(|o| o.allocation.rows().to_vec());
-        for rows in self.last.iter().cloned().chain(best_seen) {
-            if shaped(&rows) {
-                starts.push(clamp(rows, ctx.available));
-            }
-        }
-        for _ in 0..self.options.random_starts {
-            starts.push(
-                RandomAllocation
-                    .propose(ctx, rng)?
-                    .allocation
-                    .rows()
-                    .to_vec(),
-            );
-        }
-        Ok(starts)
-    }
-}
-
-/// `rows` with each species' column cut to `available`, taking from the last tasks first.
-fn clamp(mut rows: Vec<Vec<u32>>, available: &[u32]) -> Vec<Vec<u32>> {
-    for (s, &cap) in available.iter().enumerate() {
-        let mut excess = rows.iter().map(|r| r[s]).sum::<u32>().saturating_sub(cap);
-        for row in rows.iter_mut().rev() {
-            let cut = excess.min(row[s]);
-            row[s] -= cut;
-            excess -= cut;
-        }
-    }
-    rows
 }
 
 impl Strategy for AllocationUcb {
@@ -154,21 +110,18 @@ impl Strategy for AllocationUcb {
         }
         let size = allocation_count_for(ctx.available, ctx.n_tasks);
         let w = self.beta(ctx.history.len(), size).max(0.0).sqrt();
-        let ucb = |task: usize, rows: &[Vec<u32>]| -> Result<Vec<f64>, StrategyError> {
-            let x = Allocation::from_rows_unchecked(rows.to_vec()).normalised_aggregate(ctx.team);
-            let (mu, sd) = ctx.maps.predict(task, &x)?;
+        let ucb = |task: usize, x: &DMatrix<f64>| -> Result<Vec<f64>, StrategyError> {
+            let (mu, sd) = ctx.maps.predict(task, x)?;
             Ok(mu.iter().zip(&sd).map(|(m, s)| m + w * s).collect())
         };
-        let mut eval = |task: usize, rows: &[Vec<u32>]| ucb(task, rows);
-        let found = maximise_separable(
-            ctx.available,
-            ctx.n_tasks,
+        let last = self.last.clone();
+        let found = maximise_over_allocations(
+            ctx,
             self.options.max_rows,
-            || self.starts(ctx, rng),
             &self.options.transfer_steps,
-            &mut eval,
-        )?
-        .ok_or_else(|| StrategyError::Infeasible("no allocation to choose from".into()))?;
+            || transfer_starts(ctx, last.as_deref(), self.options.random_starts, rng),
+            &ucb,
+        )?;
         let reason = if found.exact { "ucb" } else { "ucb-transfer" };
         let allocation = found.rows;
         self.last = Some(allocation.clone());

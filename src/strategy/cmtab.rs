@@ -37,9 +37,10 @@ use nalgebra::DMatrix;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::common::{beta_schedule, project, zooming_radius};
+use super::common::{believed_best, beta_schedule, project, zooming_radius};
 use super::{Context, Observation, Proposal, Strategy, StrategyError};
 use crate::domain::Allocation;
+use crate::gp::PriorMean;
 use crate::model::MapConfig;
 use crate::solver::{CoverPolicy, box_rows};
 
@@ -81,6 +82,12 @@ pub struct CmtabOptions {
     /// copies shrink the coverage instead, to the same effect) or `strict` (the numerical
     /// no-prior copy: the pull fails and the ball is deactivated).
     pub projection: Projection,
+    /// After demonstrations arrive or the team changes, and when the maps then know something
+    /// (a prior from demonstrations or online data), deploy the allocation they believe best
+    /// (posterior mean maximised over the allocations) once before zooming on. Not in the paper
+    /// (its demonstrations only seed the GP data); without demonstrations or team changes it
+    /// never fires.
+    pub believed_start: bool,
     /// How the maps are kept.
     pub maps: MapConfig,
 }
@@ -111,6 +118,7 @@ impl Default for CmtabOptions {
             rescale: true,
             rescale_over: RescaleOver::Candidates,
             projection: Projection::Fallback,
+            believed_start: true,
             maps: MapConfig::paper(),
         }
     }
@@ -170,6 +178,9 @@ pub struct Cmtab {
     phase: Phase,
     /// Loop iterations so far (failed pulls included), the index of `beta`.
     iteration: usize,
+    /// A believed-best start is due (see [`CmtabOptions::believed_start`]).
+    #[serde(default)]
+    believed_due: bool,
 }
 
 impl Cmtab {
@@ -179,6 +190,7 @@ impl Cmtab {
             zooming: None,
             phase: Phase::Zoom,
             iteration: 0,
+            believed_due: false,
         }
     }
 
@@ -575,7 +587,18 @@ impl Strategy for Cmtab {
         self.options.maps.clone()
     }
 
-    fn propose(&mut self, ctx: &Context, _rng: &mut ChaCha8Rng) -> Result<Proposal, StrategyError> {
+    fn propose(&mut self, ctx: &Context, rng: &mut ChaCha8Rng) -> Result<Proposal, StrategyError> {
+        if std::mem::take(&mut self.believed_due) && self.options.believed_start {
+            let informed = !ctx.history.is_empty()
+                || (0..ctx.n_tasks).any(|m| !matches!(ctx.maps.prior(m), PriorMean::Zero));
+            if informed {
+                return Ok(Proposal {
+                    allocation: Allocation::from_rows_unchecked(believed_best(ctx, rng)?.rows),
+                    target: None,
+                    reason: "believed-best".into(),
+                });
+            }
+        }
         if self.zooming.is_none() {
             self.setup(ctx)?;
         }
@@ -607,6 +630,11 @@ impl Strategy for Cmtab {
         self.zooming = None;
         self.phase = Phase::Zoom;
         self.iteration = 0;
+        self.believed_due = true;
+    }
+
+    fn demonstrations_changed(&mut self) {
+        self.believed_due = true;
     }
 }
 

@@ -1,12 +1,23 @@
-//! Pieces the strategies share: the reference code's `beta` schedule and zooming radius, and
-//! the projection of a normalised target onto the team's allocations through the solver.
+//! Pieces the strategies share: the reference code's `beta` schedule and zooming radius, the
+//! projection of a normalised target onto the team's allocations through the solver, and the
+//! maximisation of a per-task score over the allocations themselves (exact or by transfers).
 
 use nalgebra::DMatrix;
+use rand_chacha::ChaCha8Rng;
 use std::f64::consts::PI;
 
-use super::{Context, StrategyError};
+use super::{Context, RandomAllocation, Strategy, StrategyError};
 use crate::domain::Allocation;
-use crate::solver::{CoalitionProblem, CoverPolicy, SolveOptions, SolverError, solve};
+use crate::solver::{
+    CoalitionProblem, CoverPolicy, SeparableMax, SolveOptions, SolverError, maximise_separable,
+    solve,
+};
+
+/// Robots moved at once by the transfer search.
+pub const TRANSFER_STEPS: [u32; 3] = [1, 2, 4];
+
+/// Largest per-task species box the allocation searches enumerate exactly.
+pub const EXACT_MAX_ROWS: usize = 20_000;
 
 /// Node budget of one projection: deterministic (no wall-clock limit), generous enough to prove
 /// optimality on every team the strategies are run on.
@@ -61,6 +72,95 @@ pub fn project(
         Err(SolverError::NoIncumbent) if matches!(cover, CoverPolicy::Require) => Ok(None),
         Err(err) => Err(err.into()),
     }
+}
+
+/// Starts of a transfer search within `ctx.available`: the idle allocation, `extra` (e.g. the
+/// previous proposal) and the best observed allocation of this shape (both cut to what is
+/// available), and `random` uniform random allocations.
+pub fn transfer_starts(
+    ctx: &Context,
+    extra: Option<&[Vec<u32>]>,
+    random: usize,
+    rng: &mut ChaCha8Rng,
+) -> Result<Vec<Vec<Vec<u32>>>, StrategyError> {
+    let width = ctx.available.len();
+    let shaped =
+        |rows: &[Vec<u32>]| rows.len() == ctx.n_tasks && rows.iter().all(|r| r.len() == width);
+    let mut starts = vec![vec![vec![0; width]; ctx.n_tasks]];
+    let best_seen = ctx
+        .history
+        .iter()
+        .filter(|o| shaped(o.allocation.rows()))
+        .max_by(|a, b| a.total().total_cmp(&b.total()))
+        .map(|o| o.allocation.rows());
+    for rows in extra.into_iter().chain(best_seen) {
+        if shaped(rows) {
+            starts.push(clamp(rows.to_vec(), ctx.available));
+        }
+    }
+    for _ in 0..random {
+        starts.push(
+            RandomAllocation
+                .propose(ctx, rng)?
+                .allocation
+                .rows()
+                .to_vec(),
+        );
+    }
+    Ok(starts)
+}
+
+/// `rows` with each species' column cut to `available`, taking from the last tasks first.
+fn clamp(mut rows: Vec<Vec<u32>>, available: &[u32]) -> Vec<Vec<u32>> {
+    for (s, &cap) in available.iter().enumerate() {
+        let mut excess = rows.iter().map(|r| r[s]).sum::<u32>().saturating_sub(cap);
+        for row in rows.iter_mut().rev() {
+            let cut = excess.min(row[s]);
+            row[s] -= cut;
+            excess -= cut;
+        }
+    }
+    rows
+}
+
+/// A per-task score of normalised aggregates (rows) of the current team.
+pub type TaskScore<'a> = dyn Fn(usize, &DMatrix<f64>) -> Result<Vec<f64>, StrategyError> + 'a;
+
+/// The allocation within `ctx.available` maximising `sum_m score(m, normalised rows)`: exact
+/// over the species box when it has at most `max_rows` rows, else by transfers of `steps`
+/// robots from `starts()`.
+pub fn maximise_over_allocations(
+    ctx: &Context,
+    max_rows: usize,
+    steps: &[u32],
+    starts: impl FnOnce() -> Result<Vec<Vec<Vec<u32>>>, StrategyError>,
+    score: &TaskScore<'_>,
+) -> Result<SeparableMax, StrategyError> {
+    let mut eval = |task: usize, rows: &[Vec<u32>]| {
+        let x = Allocation::from_rows_unchecked(rows.to_vec()).normalised_aggregate(ctx.team);
+        score(task, &x)
+    };
+    maximise_separable(
+        ctx.available,
+        ctx.n_tasks,
+        max_rows,
+        starts,
+        steps,
+        &mut eval,
+    )?
+    .ok_or_else(|| StrategyError::Infeasible("no allocation to choose from".into()))
+}
+
+/// The allocation within `ctx.available` whose predicted total (sum of the maps' posterior
+/// means) is highest.
+pub fn believed_best(ctx: &Context, rng: &mut ChaCha8Rng) -> Result<SeparableMax, StrategyError> {
+    maximise_over_allocations(
+        ctx,
+        EXACT_MAX_ROWS,
+        &TRANSFER_STEPS,
+        || transfer_starts(ctx, None, 2, rng),
+        &|task, x| Ok(ctx.maps.gp(task).predict_mean(x)?),
+    )
 }
 
 #[cfg(test)]

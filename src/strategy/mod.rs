@@ -20,7 +20,7 @@ use thiserror::Error;
 pub use allocation_ucb::{AllocationUcb, AllocationUcbOptions};
 pub use baselines::{Fd, FdOptions, Ia, IaOptions, RandomAllocation, Us, UsOptions};
 pub use cmtab::{Cmtab, CmtabOptions, Projection, RescaleOver};
-pub use common::{beta_schedule, project, zooming_radius};
+pub use common::{believed_best, beta_schedule, project, zooming_radius};
 
 use crate::domain::{Allocation, Team};
 use crate::gp::GpError;
@@ -97,6 +97,8 @@ pub trait Strategy {
     fn observe(&mut self, _ctx: &Context, _observation: &Observation) {}
     /// Called when the team composition changes; strategy state tied to the old team is reset.
     fn team_changed(&mut self) {}
+    /// Called when demonstrations were added or removed (the maps' priors changed).
+    fn demonstrations_changed(&mut self) {}
 }
 
 /// A strategy chosen by name with its options (the serialisable configuration).
@@ -282,5 +284,8 @@ impl Strategy for StrategyState {
     }
     fn team_changed(&mut self) {
         self.inner_mut().team_changed()
+    }
+    fn demonstrations_changed(&mut self) {
+        self.inner_mut().demonstrations_changed()
     }
 }
