@@ -4,12 +4,11 @@
 //! (`[mean + lo std, mean + hi std]` of the generated totals; the paper keeps `[1, 2]`), then
 //! given small noise (the problem's `noise_sd`).
 
-use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
 use super::Problem;
-use crate::domain::{Allocation, DemonstrationSpec};
+use crate::domain::DemonstrationSpec;
 
 /// How many random allocations are drawn per demonstration wanted (about 13 % survive the
 /// default band).
@@ -24,18 +23,7 @@ pub fn generate(
     band: (f64, f64),
     rng: &mut ChaCha8Rng,
 ) -> Vec<DemonstrationSpec> {
-    let draw = |rng: &mut ChaCha8Rng| {
-        let mut rows = vec![vec![0u32; problem.team.n_species()]; problem.n_tasks()];
-        for (s, species) in problem.team.species().iter().enumerate() {
-            for _ in 0..species.count {
-                let slot = rng.random_range(0..=problem.n_tasks());
-                if slot < problem.n_tasks() {
-                    rows[slot][s] += 1;
-                }
-            }
-        }
-        Allocation::from_rows_unchecked(rows)
-    };
+    let draw = |rng: &mut ChaCha8Rng| problem.random_allocation(rng);
     // The band is set on a first sample of random allocations.
     let sample: Vec<f64> = (0..(count * DRAWS_PER_KEPT).max(200))
         .map(|_| problem.expected_total(&draw(rng)))
@@ -81,6 +69,7 @@ pub fn generate(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::domain::Allocation;
     use rand::SeedableRng;
 
     #[test]

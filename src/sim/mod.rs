@@ -12,5 +12,7 @@ pub mod problem;
 pub mod report;
 pub mod runner;
 
-pub use problem::{GroundTruth, Problem, ProblemFile, ProblemSpec, exact_optimum, load_problems};
+pub use problem::{
+    GroundTruth, Problem, ProblemFile, ProblemSpec, exact_optimum, load_problems, select_problems,
+};
 pub use runner::{RunConfig, RunResult, TrialRecord, run_experiment, run_one};

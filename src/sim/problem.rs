@@ -13,17 +13,36 @@
 //! }]}
 //! ```
 //!
-//! `gaussian-bump`: `f_m(y) = scale / (2 pi sqrt(prod_u var_mu)) * exp(-1/2 sum_u (y_u - mu_mu)^2 / var_mu)`
-//! on the raw aggregate `y = x_m Q` (the reference code's normalising constant, kept as is).
+//! Every ground truth is a reward per task `f_m(y)` of the task's raw aggregate `y = x_m Q`
+//! (`ground_truth.kind` selects the shape; indices below are task `m`, trait `u`, bump `k`):
+//!
+//! - `gaussian-bump` (`scale`, `mu`, `var`; `mu`, `var` tasks x traits):
+//!   `f_m(y) = scale / (2 pi sqrt(prod_u var_mu)) * exp(-1/2 sum_u (y_u - mu_mu)^2 / var_mu)`
+//!   (the reference code's normalising constant, kept as is).
+//! - `threshold` (`scale` per task, `need` and `width` tasks x traits, optional `penalty` per
+//!   task): the task pays only once each trait it needs reaches its requirement, and saturates
+//!   after; over-provisioning costs a little, so sending everything is not optimal:
+//!   `f_m(y) = scale_m * prod_{u in N_m} sigmoid((y_u - need_mu) / width_mu)
+//!   * exp(-penalty_m * sum_{u in N_m} max(0, y_u - need_mu) / need_mu)`,
+//!   with `N_m = {u : need_mu > 0}` the traits task `m` needs (`need_mu = 0`: not needed, its
+//!   `width_mu` is ignored), `sigmoid(z) = 1 / (1 + exp(-z))` and `penalty_m = 0` when absent.
+//! - `multimodal` (`height` tasks x bumps, `center` and `var` tasks x bumps x traits; tasks may
+//!   have different numbers of bumps): a sum of axis-aligned Gaussian bumps, several local
+//!   optima in trait space,
+//!   `f_m(y) = sum_k height_mk * exp(-1/2 sum_u (y_u - center_mku)^2 / var_mku)`.
+//!
 //! A missing exhaustive optimum is computed exactly (see [`exact_optimum`]).
 
 use anyhow::{Context, bail, ensure};
+use rand::RngExt;
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::domain::{Allocation, Name, SpeciesSpec, Team, unique_names};
 use crate::solver::{best_allocation, box_rows, maxplus_cost};
 
-/// A ground-truth trait-reward map per task, on raw trait aggregates.
+/// A ground-truth trait-reward map per task, on raw trait aggregates (formulas in the module
+/// documentation).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case")]
 pub enum GroundTruth {
@@ -33,6 +52,92 @@ pub enum GroundTruth {
         mu: Vec<Vec<f64>>,
         var: Vec<Vec<f64>>,
     },
+    /// A product of sigmoids over the traits a task needs, times an over-provisioning penalty.
+    Threshold {
+        /// Reward of a task whose needs are met by far (per task).
+        scale: Vec<f64>,
+        /// Requirement per task and trait (raw units); 0 where the task does not need the trait.
+        need: Vec<Vec<f64>>,
+        /// Steepness per task and trait (raw units); ignored where `need` is 0.
+        width: Vec<Vec<f64>>,
+        /// Per task; none: no penalty.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        penalty: Option<Vec<f64>>,
+    },
+    /// A sum of axis-aligned Gaussian bumps of different heights per task.
+    Multimodal {
+        /// Per task, the height of each bump.
+        height: Vec<Vec<f64>>,
+        /// Per task and bump, the centre (one entry per trait).
+        center: Vec<Vec<Vec<f64>>>,
+        /// Per task and bump, the variance along each trait.
+        var: Vec<Vec<Vec<f64>>>,
+    },
+}
+
+fn sigmoid(z: f64) -> f64 {
+    1.0 / (1.0 + (-z).exp())
+}
+
+/// Checks that `rows` has `n_rows` rows of `n_cols` entries each satisfying `ok`; errors name
+/// `ground_truth.<field>[i]` and say what `ok` demands.
+fn check_matrix(
+    field: &str,
+    rows: &[Vec<f64>],
+    n_rows: usize,
+    n_cols: usize,
+    ok: impl Fn(f64) -> bool,
+    demand: &str,
+) -> anyhow::Result<()> {
+    ensure!(
+        rows.len() == n_rows,
+        "ground_truth.{field}: expected {n_rows} rows (one per task), found {}",
+        rows.len()
+    );
+    for (i, row) in rows.iter().enumerate() {
+        ensure!(
+            row.len() == n_cols,
+            "ground_truth.{field}[{i}]: expected {n_cols} entries, found {}",
+            row.len()
+        );
+        if let Some(j) = row.iter().position(|&v| !ok(v)) {
+            bail!(
+                "ground_truth.{field}[{i}][{j}]: entries must be {demand}, found {}",
+                row[j]
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Checks that `values` has `n` entries (one per `per`) each satisfying `ok`.
+fn check_vector(
+    field: &str,
+    values: &[f64],
+    (n, per): (usize, &str),
+    ok: impl Fn(f64) -> bool,
+    demand: &str,
+) -> anyhow::Result<()> {
+    ensure!(
+        values.len() == n,
+        "ground_truth.{field}: expected {n} entries (one per {per}), found {}",
+        values.len()
+    );
+    if let Some(i) = values.iter().position(|&v| !ok(v)) {
+        bail!(
+            "ground_truth.{field}[{i}]: must be {demand}, found {}",
+            values[i]
+        );
+    }
+    Ok(())
+}
+
+fn positive(v: f64) -> bool {
+    v.is_finite() && v > 0.0
+}
+
+fn non_negative(v: f64) -> bool {
+    v.is_finite() && v >= 0.0
 }
 
 impl GroundTruth {
@@ -49,6 +154,63 @@ impl GroundTruth {
                     .sum();
                 scale / (2.0 * std::f64::consts::PI * det.sqrt()) * (-0.5 * q).exp()
             }
+            GroundTruth::Threshold {
+                scale,
+                need,
+                width,
+                penalty,
+            } => {
+                let mut met = 1.0;
+                let mut excess = 0.0;
+                for ((&y, &need), &width) in y.iter().zip(&need[m]).zip(&width[m]) {
+                    if need > 0.0 {
+                        met *= sigmoid((y - need) / width);
+                        excess += (y - need).max(0.0) / need;
+                    }
+                }
+                let penalty = penalty.as_ref().map_or(0.0, |p| p[m]);
+                scale[m] * met * (-penalty * excess).exp()
+            }
+            GroundTruth::Multimodal {
+                height,
+                center,
+                var,
+            } => height[m]
+                .iter()
+                .zip(&center[m])
+                .zip(&var[m])
+                .map(|((h, c), v)| {
+                    let q: f64 = y
+                        .iter()
+                        .zip(c)
+                        .zip(v)
+                        .map(|((y, c), v)| (y - c) * (y - c) / v)
+                        .sum();
+                    h * (-0.5 * q).exp()
+                })
+                .sum(),
+        }
+    }
+
+    /// The reward scale of task `m`: the peak of its bump (`gaussian-bump`), `scale_m`
+    /// (`threshold`, the supremum), or its highest bump's height (`multimodal`).
+    pub fn reward_scale(&self, m: usize) -> f64 {
+        match self {
+            GroundTruth::GaussianBump { scale, var, .. } => {
+                let det: f64 = var[m].iter().product();
+                scale / (2.0 * std::f64::consts::PI * det.sqrt())
+            }
+            GroundTruth::Threshold { scale, .. } => scale[m],
+            GroundTruth::Multimodal { height, .. } => height[m].iter().copied().fold(0.0, f64::max),
+        }
+    }
+
+    /// The shape's name as the file writes it (`ground_truth.kind`).
+    pub fn kind(&self) -> &'static str {
+        match self {
+            GroundTruth::GaussianBump { .. } => "gaussian-bump",
+            GroundTruth::Threshold { .. } => "threshold",
+            GroundTruth::Multimodal { .. } => "multimodal",
         }
     }
 
@@ -83,6 +245,107 @@ impl GroundTruth {
                 );
                 Ok(())
             }
+            GroundTruth::Threshold {
+                scale,
+                need,
+                width,
+                penalty,
+            } => {
+                check_vector("scale", scale, (n_tasks, "task"), positive, "positive")?;
+                check_matrix(
+                    "need",
+                    need,
+                    n_tasks,
+                    n_traits,
+                    non_negative,
+                    "finite and non-negative",
+                )?;
+                check_matrix(
+                    "width",
+                    width,
+                    n_tasks,
+                    n_traits,
+                    non_negative,
+                    "finite and non-negative",
+                )?;
+                for (m, (need, width)) in need.iter().zip(width).enumerate() {
+                    ensure!(
+                        need.iter().any(|&v| v > 0.0),
+                        "ground_truth.need[{m}]: the task needs no trait (every entry is 0)"
+                    );
+                    if let Some(u) = (0..n_traits).find(|&u| need[u] > 0.0 && width[u] <= 0.0) {
+                        bail!(
+                            "ground_truth.width[{m}][{u}]: must be positive where need is positive"
+                        );
+                    }
+                }
+                if let Some(penalty) = penalty {
+                    check_vector(
+                        "penalty",
+                        penalty,
+                        (n_tasks, "task"),
+                        non_negative,
+                        "finite and non-negative",
+                    )?;
+                }
+                Ok(())
+            }
+            GroundTruth::Multimodal {
+                height,
+                center,
+                var,
+            } => {
+                ensure!(
+                    height.len() == n_tasks,
+                    "ground_truth.height: expected {n_tasks} rows (one per task), found {}",
+                    height.len()
+                );
+                for (field, per_task) in [("center", center), ("var", var)] {
+                    ensure!(
+                        per_task.len() == n_tasks,
+                        "ground_truth.{field}: expected {n_tasks} entries (one per task), found {}",
+                        per_task.len()
+                    );
+                }
+                for (m, heights) in height.iter().enumerate() {
+                    let bumps = heights.len();
+                    ensure!(
+                        bumps > 0,
+                        "ground_truth.height[{m}]: a task needs at least one bump"
+                    );
+                    check_vector(
+                        &format!("height[{m}]"),
+                        heights,
+                        (bumps, "bump"),
+                        positive,
+                        "positive",
+                    )?;
+                    for (field, rows) in [("center", &center[m]), ("var", &var[m])] {
+                        ensure!(
+                            rows.len() == bumps,
+                            "ground_truth.{field}[{m}]: expected {bumps} rows (one per bump of height[{m}]), found {}",
+                            rows.len()
+                        );
+                    }
+                    for k in 0..bumps {
+                        check_vector(
+                            &format!("center[{m}][{k}]"),
+                            &center[m][k],
+                            (n_traits, "trait"),
+                            f64::is_finite,
+                            "finite",
+                        )?;
+                        check_vector(
+                            &format!("var[{m}][{k}]"),
+                            &var[m][k],
+                            (n_traits, "trait"),
+                            positive,
+                            "positive",
+                        )?;
+                    }
+                }
+                Ok(())
+            }
         }
     }
 }
@@ -111,10 +374,13 @@ pub struct ProblemSpec {
     pub exhaustive_optimum: Option<KnownOptimum>,
 }
 
-/// A problem file: a list of problems, and optionally which of them a default run uses
-/// (`protocol.reported_teams`). Other keys are documentation and are ignored.
+/// A problem file: a list of problems, and optionally where they come from (`source`, free
+/// text) and which of them a default run uses (`protocol.reported_teams`). Other keys are
+/// documentation and are ignored.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ProblemFile {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<String>,
     pub problems: Vec<ProblemSpec>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub protocol: Option<Protocol>,
@@ -202,6 +468,21 @@ impl Problem {
     pub fn expected_total(&self, allocation: &Allocation) -> f64 {
         self.expected_rewards(allocation).iter().sum()
     }
+
+    /// A uniformly random allocation: each robot to one of the tasks or idle, all `M + 1`
+    /// equally likely (species in order, one draw per robot).
+    pub fn random_allocation(&self, rng: &mut ChaCha8Rng) -> Allocation {
+        let mut rows = vec![vec![0u32; self.team.n_species()]; self.n_tasks()];
+        for (s, species) in self.team.species().iter().enumerate() {
+            for _ in 0..species.count {
+                let slot = rng.random_range(0..=self.n_tasks());
+                if slot < self.n_tasks() {
+                    rows[slot][s] += 1;
+                }
+            }
+        }
+        Allocation::from_rows_unchecked(rows)
+    }
 }
 
 /// Reads a problem file; `names` selects problems by name (`None`: the file's
@@ -214,7 +495,17 @@ pub fn load_problems(
         .with_context(|| format!("cannot read problem file {}", path.display()))?;
     let file: ProblemFile = serde_json::from_str(&text)
         .with_context(|| format!("{} is not a valid problem file", path.display()))?;
-    ensure!(!file.problems.is_empty(), "{}: no problems", path.display());
+    select_problems(&file, names, &path.display().to_string())
+}
+
+/// The problems of `file` that `names` selects (as [`load_problems`]), validated; `origin`
+/// names the file in errors.
+pub fn select_problems(
+    file: &ProblemFile,
+    names: Option<&[String]>,
+    origin: &str,
+) -> anyhow::Result<Vec<Problem>> {
+    ensure!(!file.problems.is_empty(), "{origin}: no problems");
     let wanted: Option<Vec<String>> = names.map(<[String]>::to_vec).or_else(|| {
         file.protocol
             .as_ref()
@@ -228,7 +519,7 @@ pub fn load_problems(
                 file.problems
                     .iter()
                     .find(|p| &p.name == n)
-                    .with_context(|| format!("{}: no problem named {n:?}", path.display()))
+                    .with_context(|| format!("{origin}: no problem named {n:?}"))
             })
             .collect::<anyhow::Result<_>>()?,
     };
@@ -284,6 +575,139 @@ mod tests {
             for (got, want) in rewards.iter().zip(published.task_rewards.as_ref().unwrap()) {
                 assert!((got - want).abs() < 1e-6, "{}: {got} vs {want}", spec.name);
             }
+        }
+    }
+
+    /// A two-task, two-trait, one-species problem with the given ground truth.
+    fn spec_with(truth: serde_json::Value) -> ProblemSpec {
+        serde_json::from_value(serde_json::json!({
+            "name": "t", "tasks": ["a", "b"], "traits": ["speed", "payload"],
+            "species": [{"name": "s", "count": 3, "traits": [1.0, 2.0]}],
+            "ground_truth": truth, "noise_sd": [0.1, 0.1]
+        }))
+        .unwrap()
+    }
+
+    fn threshold_json() -> serde_json::Value {
+        serde_json::json!({
+            "kind": "threshold", "scale": [10.0, 4.0],
+            "need": [[2.0, 0.0], [1.0, 2.0]], "width": [[0.1, 0.0], [0.2, 0.2]],
+            "penalty": [0.5, 0.0]
+        })
+    }
+
+    fn multimodal_json() -> serde_json::Value {
+        serde_json::json!({
+            "kind": "multimodal", "height": [[5.0, 2.0], [1.0]],
+            "center": [[[1.0, 2.0], [3.0, 6.0]], [[0.0, 0.0]]],
+            "var": [[[0.5, 0.5], [4.0, 4.0]], [[1.0, 1.0]]]
+        })
+    }
+
+    fn error_of(truth: serde_json::Value) -> String {
+        format!("{:#}", Problem::from_spec(&spec_with(truth)).unwrap_err())
+    }
+
+    #[test]
+    fn threshold_and_multimodal_rewards_follow_their_formulas() {
+        let threshold: GroundTruth = serde_json::from_value(threshold_json()).unwrap();
+        // Task 0 needs speed only: at the need the sigmoid is 1/2 and nothing is in excess.
+        assert!((threshold.reward(0, &[2.0, 100.0]) - 5.0).abs() < 1e-12);
+        // One unit of speed over the need: sigmoid(10) times exp(-0.5 * 1 / 2).
+        let want = 10.0 / (1.0 + (-10f64).exp()) * (-0.25f64).exp();
+        assert!((threshold.reward(0, &[3.0, 0.0]) - want).abs() < 1e-12);
+        // Far below a need pays nearly nothing.
+        assert!(threshold.reward(1, &[5.0, 0.0]) < 1e-3);
+        assert_eq!(threshold.reward_scale(1), 4.0);
+        let multimodal: GroundTruth = serde_json::from_value(multimodal_json()).unwrap();
+        let tail = 2.0 * (-0.5f64 * (4.0 / 4.0 + 16.0 / 4.0)).exp();
+        assert!((multimodal.reward(0, &[1.0, 2.0]) - (5.0 + tail)).abs() < 1e-12);
+        assert_eq!(multimodal.reward_scale(0), 5.0);
+        assert!((multimodal.reward(1, &[0.0, 0.0]) - 1.0).abs() < 1e-12);
+        // Both load, and their optimum is computed.
+        for truth in [threshold_json(), multimodal_json()] {
+            let problem = Problem::from_spec(&spec_with(truth)).unwrap();
+            assert!(problem.optimum > 0.0);
+        }
+    }
+
+    #[test]
+    fn bad_threshold_and_multimodal_fields_are_named() {
+        use serde_json::json;
+        type Case = (
+            fn() -> serde_json::Value,
+            &'static str,
+            serde_json::Value,
+            &'static str,
+        );
+        let cases: [Case; 10] = [
+            (
+                threshold_json,
+                "scale",
+                json!([1.0]),
+                "ground_truth.scale: expected 2 entries",
+            ),
+            (
+                threshold_json,
+                "need",
+                json!([[1.0, 0.0], [1.0]]),
+                "ground_truth.need[1]: expected 2 entries",
+            ),
+            (
+                threshold_json,
+                "need",
+                json!([[0.0, 0.0], [1.0, 1.0]]),
+                "ground_truth.need[0]: the task needs no trait",
+            ),
+            (
+                threshold_json,
+                "width",
+                json!([[0.1, 0.0], [0.0, 0.2]]),
+                "ground_truth.width[1][0]: must be positive where need is positive",
+            ),
+            (
+                threshold_json,
+                "penalty",
+                json!([0.5, -1.0]),
+                "ground_truth.penalty[1]: must be finite and non-negative",
+            ),
+            (
+                multimodal_json,
+                "height",
+                json!([[5.0, 0.0], [1.0]]),
+                "ground_truth.height[0][1]: must be positive",
+            ),
+            (
+                multimodal_json,
+                "height",
+                json!([[5.0, 2.0], []]),
+                "ground_truth.height[1]: a task needs at least one bump",
+            ),
+            (
+                multimodal_json,
+                "height",
+                json!([[5.0], [1.0]]),
+                "ground_truth.center[0]: expected 1 rows (one per bump of height[0]), found 2",
+            ),
+            (
+                multimodal_json,
+                "var",
+                json!([[[0.5, 0.5], [4.0]], [[1.0, 1.0]]]),
+                "ground_truth.var[0][1]: expected 2 entries (one per trait), found 1",
+            ),
+            (
+                multimodal_json,
+                "var",
+                json!([[[0.5, 0.5], [4.0, 4.0]], [[-1.0, 1.0]]]),
+                "ground_truth.var[1][0][0]: must be positive, found -1",
+            ),
+        ];
+        for (base, field, value, want) in cases {
+            let mut truth = base();
+            truth[field] = value;
+            let err = error_of(truth);
+            assert!(err.contains(want), "{field}: {err}");
+            assert!(err.starts_with("problem \"t\""), "{err}");
         }
     }
 
