@@ -40,6 +40,13 @@ enum Command {
         /// Problem file (JSON; format in the README).
         #[arg(long, default_value = "data/paper-problems.json")]
         problems: PathBuf,
+        /// Run on N problems generated from --generate-seed (every shape in turn, as
+        /// `cocoa problems generate`) instead of a file; they are saved as OUT/problems.json.
+        #[arg(long, value_name = "N", conflicts_with = "problems")]
+        generate: Option<usize>,
+        /// Seed of the problems --generate draws.
+        #[arg(long, value_name = "S", default_value_t = 1, requires = "generate")]
+        generate_seed: u64,
         /// Problems to run, by name (default: the file's reported teams, else all).
         #[arg(long, value_delimiter = ',')]
         teams: Option<Vec<String>>,
@@ -96,6 +103,11 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Benchmark problem files.
+    Problems {
+        #[command(subcommand)]
+        command: ProblemsCommand,
+    },
     /// Run a benchmark and print its figures.
     Bench {
         #[arg(value_enum)]
@@ -109,6 +121,29 @@ enum Command {
         /// Also write the figures as JSON to this file.
         #[arg(long)]
         json: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand)]
+enum ProblemsCommand {
+    /// Draw random problems from a seed (2-5 tasks, 3-6 species, 2-4 traits) and write them,
+    /// exact optima included, as a problem file; the same seed gives the same file.
+    Generate {
+        #[arg(long)]
+        seed: u64,
+        /// Number of problems.
+        #[arg(long)]
+        count: usize,
+        /// Reward shapes, taken in turn (problem i gets the (i mod k)-th of the k listed).
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "gaussian-bump,threshold,multimodal"
+        )]
+        shapes: Vec<String>,
+        /// Output file (default: stdout).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
 }
 
@@ -181,6 +216,8 @@ fn main() -> ExitCode {
         }
         Command::Simulate {
             problems,
+            generate,
+            generate_seed,
             teams,
             strategies,
             strategy_file,
@@ -195,6 +232,7 @@ fn main() -> ExitCode {
         } => {
             let options = cocoa::cli::simulate::SimulateOptions {
                 problems,
+                generate: generate.map(|count| (count, generate_seed)),
                 teams,
                 strategies,
                 strategy_file,
@@ -236,6 +274,29 @@ fn main() -> ExitCode {
                 out,
             };
             match cocoa::cli::demos::run(&options) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(err) => {
+                    eprintln!("error: {err:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Problems {
+            command:
+                ProblemsCommand::Generate {
+                    seed,
+                    count,
+                    shapes,
+                    out,
+                },
+        } => {
+            let options = cocoa::cli::problems::GenerateOptions {
+                seed,
+                count,
+                shapes,
+                out,
+            };
+            match cocoa::cli::problems::run(&options) {
                 Ok(()) => ExitCode::SUCCESS,
                 Err(err) => {
                     eprintln!("error: {err:#}");

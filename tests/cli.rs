@@ -89,3 +89,97 @@ fn bad_requests_exit_2_with_one_line_naming_the_problem() {
         assert!(stderr.contains(needle), "{input}: {stderr}");
     }
 }
+
+fn cocoa(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_cocoa"))
+        .args(args)
+        .output()
+        .expect("cocoa runs");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).to_string(),
+        String::from_utf8_lossy(&out.stderr).to_string(),
+    )
+}
+
+#[test]
+fn problems_generate_is_reproducible_and_names_bad_arguments() {
+    let args = ["problems", "generate", "--seed", "3", "--count", "2"];
+    let (code, first, stderr) = cocoa(&args);
+    assert_eq!(code, 0, "{stderr}");
+    let (_, second, _) = cocoa(&args);
+    assert_eq!(first, second, "the same seed writes the same file");
+    let file: serde_json::Value = serde_json::from_str(&first).unwrap();
+    let problems = file["problems"].as_array().unwrap();
+    assert_eq!(problems.len(), 2);
+    assert!(
+        problems[0]["name"]
+            .as_str()
+            .unwrap()
+            .starts_with("gen-3-0-gaussian-bump-M")
+    );
+    assert_eq!(problems[1]["ground_truth"]["kind"], "threshold");
+    assert!(
+        problems
+            .iter()
+            .all(|p| p["exhaustive_optimum"]["total"].as_f64().unwrap() > 0.0)
+    );
+
+    let (code, _, stderr) = cocoa(&[
+        "problems",
+        "generate",
+        "--seed",
+        "3",
+        "--count",
+        "2",
+        "--shapes",
+        "threshold,cube",
+    ]);
+    assert_ne!(code, 0);
+    assert!(
+        stderr.contains("--shapes: unknown shape \"cube\""),
+        "{stderr}"
+    );
+    let (code, _, stderr) = cocoa(&["problems", "generate", "--seed", "3", "--count", "0"]);
+    assert_ne!(code, 0);
+    assert!(stderr.contains("--count"), "{stderr}");
+}
+
+#[test]
+fn simulate_runs_on_generated_problems_and_keeps_them() {
+    let out = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("simulate-generate");
+    let _ = std::fs::remove_dir_all(&out);
+    let (code, stdout, stderr) = cocoa(&[
+        "simulate",
+        "--generate",
+        "2",
+        "--generate-seed",
+        "3",
+        "--strategies",
+        "random",
+        "--rounds",
+        "1",
+        "--iterations",
+        "5",
+        "--jobs",
+        "1",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stdout.contains("2 runs"), "{stdout}");
+    let kept = std::fs::read_to_string(out.join("problems.json")).unwrap();
+    let (_, generated, _) = cocoa(&["problems", "generate", "--seed", "3", "--count", "2"]);
+    assert_eq!(
+        kept, generated,
+        "simulate --generate uses the generator's problems"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["problems"].as_array().unwrap().len(), 2);
+
+    let (code, _, stderr) = cocoa(&["simulate", "--generate", "2", "--problems", "x.json"]);
+    assert_ne!(code, 0);
+    assert!(stderr.contains("cannot be used with"), "{stderr}");
+}

@@ -4,4 +4,5 @@
 
 pub mod allocate;
 pub mod demos;
+pub mod problems;
 pub mod simulate;

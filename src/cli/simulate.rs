@@ -5,14 +5,19 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 
+use crate::sim::generate::{Shape, generate};
 use crate::sim::report::{summarise, table, write_all};
-use crate::sim::{RunConfig, load_problems, run_experiment};
+use crate::sim::{RunConfig, load_problems, run_experiment, select_problems};
 use crate::strategy::StrategySpec;
 
 /// Everything `cocoa simulate` takes.
 #[derive(Debug, Clone)]
 pub struct SimulateOptions {
     pub problems: PathBuf,
+    /// Instead of reading `problems`: this many problems generated from this seed (every
+    /// shape in turn, as `cocoa problems generate`); the file is written to `out` as
+    /// `problems.json`.
+    pub generate: Option<(usize, u64)>,
     pub teams: Option<Vec<String>>,
     pub strategies: Vec<String>,
     /// JSON file with strategy variants: `[{"label": "..", "name": "cmtab", "options": {..}}]`;
@@ -53,7 +58,25 @@ pub fn run(options: &SimulateOptions) -> anyhow::Result<()> {
     if strategies.is_empty() {
         bail!("no strategy to run: name some with --strategies or --strategy-file");
     }
-    let problems = load_problems(&options.problems, options.teams.as_deref())?;
+    let problems = match options.generate {
+        None => load_problems(&options.problems, options.teams.as_deref())?,
+        Some((count, seed)) => {
+            if count == 0 {
+                bail!("--generate must be at least 1");
+            }
+            let file = generate(seed, count, &Shape::ALL)?;
+            std::fs::create_dir_all(&options.out)
+                .with_context(|| format!("cannot create {}", options.out.display()))?;
+            let path = options.out.join("problems.json");
+            std::fs::write(&path, serde_json::to_string_pretty(&file)? + "\n")
+                .with_context(|| format!("cannot write {}", path.display()))?;
+            select_problems(
+                &file,
+                options.teams.as_deref(),
+                &format!("--generate {count} --generate-seed {seed}"),
+            )?
+        }
+    };
     let config = RunConfig {
         strategies,
         rounds: options.rounds,

@@ -1,5 +1,6 @@
-//! Simulation: benchmark problems with known ground truth, the experiment runner that plays
-//! strategies against them, and the reports (CSV, JSON, table, SVG plots).
+//! Simulation: benchmark problems with known ground truth (read from files or drawn by the
+//! seeded generator), the experiment runner that plays strategies against them, and the reports
+//! (CSV, JSON, table, SVG plots).
 //!
 //! The environment adds independent Gaussian noise `N(0, noise_sd[m]^2)` to each task's
 //! expected reward. Metrics follow the paper: BUR (best uncovered reward) is the running maximum
@@ -8,6 +9,7 @@
 //! it; CMR (cumulative multi-task regret) is `sum_j (1 - r_total^(j) / r*)` on expected totals.
 
 pub mod demos;
+pub mod generate;
 pub mod problem;
 pub mod report;
 pub mod runner;
