@@ -552,4 +552,48 @@ mod tests {
             );
         }
     }
+
+    fn heldout() -> (String, ProblemFile) {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/heldout-problems.json");
+        let text = std::fs::read_to_string(path).expect("data/heldout-problems.json present");
+        let file = serde_json::from_str(&text).unwrap();
+        (text, file)
+    }
+
+    #[test]
+    fn the_heldout_file_is_what_its_command_generates() {
+        let (text, file) = heldout();
+        assert_eq!(
+            file.source.as_deref(),
+            Some(
+                "cocoa problems generate --seed 20261213 --count 12 --shapes gaussian-bump,threshold,multimodal"
+            )
+        );
+        let again = generate(20261213, 12, &Shape::ALL).unwrap();
+        assert_eq!(text, serde_json::to_string_pretty(&again).unwrap() + "\n");
+    }
+
+    #[test]
+    fn random_allocations_score_clearly_below_the_heldout_optima() {
+        let (_, file) = heldout();
+        let problems = select_problems(&file, None, "held-out").unwrap();
+        assert_eq!(problems.len(), 12);
+        let mut rng = ChaCha8Rng::seed_from_u64(2024);
+        let mut ratios = Vec::new();
+        for problem in &problems {
+            let ratio = random_mean(problem, &mut rng) / problem.optimum;
+            assert!(
+                ratio < 0.6,
+                "{}: random allocations average {ratio:.3} of the optimum",
+                problem.name
+            );
+            ratios.push(ratio);
+        }
+        let mean = ratios.iter().sum::<f64>() / ratios.len() as f64;
+        assert!(
+            mean < 0.4,
+            "random allocations average {mean:.3} of the optima"
+        );
+    }
 }
