@@ -81,6 +81,17 @@ enum Command {
         /// totals above their mean: LO,HI.
         #[arg(long, value_delimiter = ',', num_args = 2, default_values_t = [1.0, 2.0])]
         demo_band: Vec<f64>,
+        /// Demonstrations run by this problem's team (same file, same ground truth) for every
+        /// mission, as the paper's code does with team 0 (default: each problem's own team).
+        #[arg(long)]
+        demo_team: Option<String>,
+        /// Transfer experiment: first run --pretrain-trials trials on this problem's team (same
+        /// file, same ground truth), then change every mission's team to its own and record.
+        #[arg(long, requires = "pretrain_trials")]
+        pretrain_team: Option<String>,
+        /// Trials on --pretrain-team before the team change.
+        #[arg(long, requires = "pretrain_team")]
+        pretrain_trials: Option<usize>,
     },
     /// Write demonstration logs for a benchmark problem (JSON, or CSV in the reference layout).
     Demos {
@@ -163,6 +174,8 @@ enum BenchTarget {
     Strategy,
     /// The daemon over HTTP: suggest latency and ask/observe throughput.
     Http,
+    /// allocation-ucb on 8 tasks x 8 species x 4 traits with 120 robots, and CMTAB at that size.
+    Scaling,
 }
 
 fn init_tracing(format: LogFormat) {
@@ -229,6 +242,9 @@ fn main() -> ExitCode {
             quiet,
             demonstrations,
             demo_band,
+            demo_team,
+            pretrain_team,
+            pretrain_trials,
         } => {
             let options = cocoa::cli::simulate::SimulateOptions {
                 problems,
@@ -246,6 +262,8 @@ fn main() -> ExitCode {
                 progress: !quiet,
                 demonstrations,
                 demo_band: (demo_band[0], demo_band[1]),
+                demo_team,
+                pretrain: pretrain_team.zip(pretrain_trials),
             };
             match cocoa::cli::simulate::run(&options) {
                 Ok(()) => ExitCode::SUCCESS,
@@ -315,6 +333,7 @@ fn main() -> ExitCode {
                 BenchTarget::Gp => cocoa::bench::gp::run(seed, instances),
                 BenchTarget::Strategy => cocoa::bench::strategy::run(seed, instances),
                 BenchTarget::Http => cocoa::bench::http::run(seed, instances),
+                BenchTarget::Scaling => cocoa::bench::scaling::run(seed, instances),
             };
             match result.and_then(|figures| {
                 if let Some(path) = json {

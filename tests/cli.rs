@@ -183,3 +183,90 @@ fn simulate_runs_on_generated_problems_and_keeps_them() {
     assert_ne!(code, 0);
     assert!(stderr.contains("cannot be used with"), "{stderr}");
 }
+
+#[test]
+fn simulate_transfers_from_another_team_and_refuses_teams_of_other_tasks() {
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data");
+    let paper = data.join("paper-problems.json");
+    let out = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("simulate-transfer");
+    let _ = std::fs::remove_dir_all(&out);
+    let (code, stdout, stderr) = cocoa(&[
+        "simulate",
+        "--problems",
+        paper.to_str().unwrap(),
+        "--teams",
+        "paper-team-2",
+        "--pretrain-team",
+        "paper-team-0",
+        "--pretrain-trials",
+        "4",
+        "--demonstrations",
+        "5",
+        "--demo-team",
+        "paper-team-0",
+        "--strategies",
+        "random",
+        "--rounds",
+        "1",
+        "--iterations",
+        "3",
+        "--jobs",
+        "1",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stdout.contains("T95"), "{stdout}");
+    let trials = std::fs::read_to_string(out.join("trials.csv")).unwrap();
+    assert_eq!(
+        trials.lines().count(),
+        1 + 3,
+        "only the trials after the team change are recorded"
+    );
+    assert!(
+        trials
+            .lines()
+            .skip(1)
+            .all(|l| l.starts_with("paper-team-2,"))
+    );
+
+    // The held-out problems have other tasks: their rewards cannot transfer.
+    let heldout = data.join("heldout-problems.json");
+    let file: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&heldout).unwrap()).unwrap();
+    let names: Vec<&str> = file["problems"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["name"].as_str().unwrap())
+        .collect();
+    for flag in [
+        vec!["--demo-team", names[1], "--demonstrations", "2"],
+        vec!["--pretrain-team", names[1], "--pretrain-trials", "2"],
+    ] {
+        let mut args = vec![
+            "simulate",
+            "--problems",
+            heldout.to_str().unwrap(),
+            "--teams",
+            names[0],
+            "--strategies",
+            "random",
+            "--rounds",
+            "1",
+            "--iterations",
+            "2",
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend(flag.iter().copied());
+        let (code, _, stderr) = cocoa(&args);
+        assert_ne!(code, 0);
+        assert!(
+            stderr.contains(flag[0]) && stderr.contains("ground truth differs"),
+            "{stderr}"
+        );
+    }
+}

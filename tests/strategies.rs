@@ -318,3 +318,64 @@ fn allocation_ucb_searches_teams_too_large_for_the_exact_search_by_transfers() {
         "allocation-ucb {best} vs random {random_best}"
     );
 }
+
+#[test]
+fn cmtab_deploys_the_believed_best_once_after_demonstrations_or_a_team_change() {
+    use cocoa::domain::Demonstration;
+    let problems = paper(&["paper-team-3", "paper-team-5"]);
+    let (problem, other) = (&problems[0], &problems[1]);
+    let reasons = |m: &mut Mission, n: usize| -> Vec<(String, f64)> {
+        (0..n)
+            .map(|_| {
+                let s = m.ask().unwrap();
+                let rewards = problem.expected_rewards(&s.proposal.allocation);
+                m.tell(s.proposal.allocation.rows().to_vec(), &rewards)
+                    .unwrap();
+                (s.proposal.reason, rewards.iter().sum())
+            })
+            .collect()
+    };
+    // Cold: never.
+    let mut cold = mission(problem, "cmtab", 4);
+    let cold_trials = reasons(&mut cold, 5);
+    assert!(cold_trials.iter().all(|(r, _)| r != "believed-best"));
+
+    // Warm: the first proposal is the believed best, then zooming resumes.
+    let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(2);
+    let demos: Vec<Demonstration> = cocoa::sim::demos::generate(problem, 60, (1.0, 2.0), &mut rng)
+        .iter()
+        .map(|d| Demonstration::from_spec(d, problem.team.traits(), 3).unwrap())
+        .collect();
+    let best_demo = demos
+        .iter()
+        .map(|d| d.rewards.iter().sum::<f64>())
+        .fold(f64::NEG_INFINITY, f64::max);
+    let mut warm = mission(problem, "cmtab", 4);
+    warm.add_demonstrations(demos).unwrap();
+    let warm_trials = reasons(&mut warm, 3);
+    assert_eq!(warm_trials[0].0, "believed-best");
+    assert!(warm_trials[1..].iter().all(|(r, _)| r != "believed-best"));
+    assert!(
+        warm_trials[0].1 > cold_trials[0].1 && warm_trials[0].1 > 0.9 * best_demo,
+        "believed best {} vs cold first {} and best demonstration {best_demo}",
+        warm_trials[0].1,
+        cold_trials[0].1
+    );
+
+    // A team change: the maps know the tasks, so the new team starts from their belief.
+    let mut changed = mission(problem, "cmtab", 4);
+    reasons(&mut changed, 6);
+    changed.set_team(other.team.clone()).unwrap();
+    assert_eq!(changed.ask().unwrap().proposal.reason, "believed-best");
+
+    // Off by option: the paper's behaviour.
+    let spec = StrategySpec::Cmtab(cocoa::strategy::CmtabOptions {
+        believed_start: false,
+        ..Default::default()
+    });
+    let mut paper_like = Mission::new(&problem.tasks, problem.team.clone(), 400, 4, spec).unwrap();
+    paper_like
+        .add_demonstrations(warm.demonstrations().to_vec())
+        .unwrap();
+    assert_ne!(paper_like.ask().unwrap().proposal.reason, "believed-best");
+}

@@ -3,5 +3,6 @@
 
 pub mod gp;
 pub mod http;
+pub mod scaling;
 pub mod solver;
 pub mod strategy;

@@ -1,5 +1,5 @@
 //! `cocoa bench strategy`: the time of one strategy step on a paper team once 400 observations
-//! are in — the proposal (`ask`) and the model update (`tell`) separately — for CMTAB and each
+//! are in — the proposal (`ask`) and the model update (`tell`) separately — for allocation-ucb, CMTAB and each
 //! baseline, with the uniform random allocation as the baseline measured in the same run.
 //!
 //! Each strategy runs 400 trials against the noise-free ground truth of `paper-team-1`, then
@@ -34,11 +34,11 @@ pub fn run(seed: u64, samples: usize) -> anyhow::Result<serde_json::Value> {
         std::thread::available_parallelism().map_or(1, |n| n.get())
     );
     println!(
-        "{:<8} {:>12} {:>12} {:>12} {:>10}",
+        "{:<15} {:>12} {:>12} {:>12} {:>10}",
         "strategy", "ask p50 ms", "tell p50 ms", "ask max ms", "ask/random"
     );
     let mut random_ask = f64::NAN;
-    for name in ["random", "cmtab", "us", "ia", "fd"] {
+    for name in ["random", "allocation-ucb", "cmtab", "us", "ia", "fd"] {
         let spec = StrategySpec::by_name(name).expect("known strategy");
         let mut mission = Mission::new(&problem.tasks, problem.team.clone(), 400, seed, spec)?;
         let start = Instant::now();
@@ -64,7 +64,7 @@ pub fn run(seed: u64, samples: usize) -> anyhow::Result<serde_json::Value> {
             random_ask = ask;
         }
         println!(
-            "{name:<8} {ask:>12.3} {tell:>12.3} {worst:>12.3} {:>10.1}",
+            "{name:<15} {ask:>12.3} {tell:>12.3} {worst:>12.3} {:>10.1}",
             ask / random_ask
         );
         rows.push(

@@ -7,7 +7,7 @@ use anyhow::{Context, bail};
 
 use crate::sim::generate::{Shape, generate};
 use crate::sim::report::{summarise, table, write_all};
-use crate::sim::{RunConfig, load_problems, run_experiment, select_problems};
+use crate::sim::{Problem, RunConfig, load_problems, run_experiment, select_problems};
 use crate::strategy::StrategySpec;
 
 /// Everything `cocoa simulate` takes.
@@ -32,6 +32,11 @@ pub struct SimulateOptions {
     /// Demonstrations per mission (0: none) and their quality band.
     pub demonstrations: usize,
     pub demo_band: (f64, f64),
+    /// Demonstrations run by this problem of the file (by name) for every mission.
+    pub demo_team: Option<String>,
+    /// Trials on this problem's team (by name, same file and ground truth) before switching
+    /// every mission to its own team: the transfer experiment.
+    pub pretrain: Option<(String, usize)>,
 }
 
 pub fn run(options: &SimulateOptions) -> anyhow::Result<()> {
@@ -77,6 +82,18 @@ pub fn run(options: &SimulateOptions) -> anyhow::Result<()> {
             )?
         }
     };
+    let demo_source = options
+        .demo_team
+        .as_deref()
+        .map(|name| same_truth_problem(options, &problems, name, "--demo-team"))
+        .transpose()?;
+    let pretrain = match &options.pretrain {
+        None => None,
+        Some((name, trials)) => Some((
+            same_truth_problem(options, &problems, name, "--pretrain-team")?,
+            *trials,
+        )),
+    };
     let config = RunConfig {
         strategies,
         rounds: options.rounds,
@@ -86,6 +103,8 @@ pub fn run(options: &SimulateOptions) -> anyhow::Result<()> {
         progress: options.progress,
         demonstrations: options.demonstrations,
         demo_band: options.demo_band,
+        demo_source,
+        pretrain,
     };
     let start = Instant::now();
     let results = run_experiment(&problems, &config)?;
@@ -105,6 +124,28 @@ pub fn run(options: &SimulateOptions) -> anyhow::Result<()> {
         options.out.display()
     );
     Ok(())
+}
+
+/// The problem `name` of the options' file, checked to share every problem's ground truth (its
+/// rewards must mean the same tasks).
+fn same_truth_problem(
+    options: &SimulateOptions,
+    problems: &[Problem],
+    name: &str,
+    flag: &str,
+) -> anyhow::Result<Problem> {
+    let source = load_problems(&options.problems, Some(&[name.to_string()]))
+        .with_context(|| format!("{flag} {name}"))?
+        .remove(0);
+    for problem in problems {
+        if serde_json::to_value(&problem.truth)? != serde_json::to_value(&source.truth)? {
+            bail!(
+                "{flag} {name}: its ground truth differs from {}'s, so its rewards would score other tasks",
+                problem.name
+            );
+        }
+    }
+    Ok(source)
 }
 
 /// Reads `[{"label": "..", "name": "cmtab", "options": {..}}, ..]`.

@@ -152,11 +152,44 @@ fn draw(rng: &mut ChaCha8Rng, shape: Shape) -> ProblemSpec {
     let n_tasks = rng.random_range(TASKS);
     let n_species = rng.random_range(SPECIES);
     let n_traits = rng.random_range(TRAITS);
+    draw_with(rng, shape, n_tasks, n_traits, |rng| {
+        draw_counts(rng, n_species, n_tasks)
+    })
+}
 
+/// A problem of a given size drawn as [`generate_problem`] draws its problems, for teams too
+/// large for the exact optimum (benchmarks of large teams): unnamed beyond its sizes, without
+/// `exhaustive_optimum`, and not checked for non-triviality.
+pub fn generate_sized(
+    seed: u64,
+    shape: Shape,
+    n_tasks: usize,
+    counts: &[u32],
+    n_traits: usize,
+) -> ProblemSpec {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut spec = draw_with(&mut rng, shape, n_tasks, n_traits, |_| counts.to_vec());
+    spec.name = format!(
+        "sized-{seed}-{}-M{n_tasks}S{}U{n_traits}-N{}",
+        shape.name(),
+        counts.len(),
+        counts.iter().sum::<u32>()
+    );
+    spec
+}
+
+/// The draw after the sizes: trait magnitudes, then `counts(rng)`, then the rest.
+fn draw_with(
+    rng: &mut ChaCha8Rng,
+    shape: Shape,
+    n_tasks: usize,
+    n_traits: usize,
+    counts: impl FnOnce(&mut ChaCha8Rng) -> Vec<u32>,
+) -> ProblemSpec {
     let magnitude: Vec<f64> = (0..n_traits)
         .map(|_| 10f64.powf(rng.random_range(0.0..3.0)))
         .collect();
-    let counts = draw_counts(rng, n_species, n_tasks);
+    let counts = counts(rng);
     let species: Vec<SpeciesSpec> = counts
         .iter()
         .enumerate()

@@ -29,6 +29,11 @@ pub struct Figures {
     pub median_propose_ms: f64,
     pub median_propose_ms_last_50: f64,
     pub mean_run_seconds: f64,
+    /// Mean first trial at which BUR reaches 0.95, a run that never does counted at the last
+    /// trial (so a lower bound when not every run reached it) ...
+    pub trials_to_95: f64,
+    /// ... and how many runs reached it.
+    pub reached_95: usize,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -82,7 +87,10 @@ fn figures(runs: &[&RunResult], iterations: usize) -> Figures {
         .iter()
         .flat_map(|r| r.trials.iter().rev().take(50).map(|t| t.propose_ms))
         .collect();
+    let first_95 = |r: &RunResult| r.trials.iter().find(|t| t.bur >= 0.95).map(|t| t.trial);
     Figures {
+        trials_to_95: mean(&|r| first_95(r).unwrap_or(iterations) as f64),
+        reached_95: runs.iter().filter(|r| first_95(r).is_some()).count(),
         runs: runs.len(),
         bur,
         bur_published,
@@ -150,8 +158,8 @@ pub fn table(summary: &Summary) -> String {
         out.push_str(&format!(" {:>8}", format!("BUR@{t}")));
     }
     out.push_str(&format!(
-        " {:>10} {:>10} {:>9} {:>9} {:>9}\n",
-        "BURpub@end", "noisyBURpub", "CMR", "CMRpub", "step ms"
+        " {:>10} {:>10} {:>9} {:>9} {:>9} {:>11}\n",
+        "BURpub@end", "noisyBURpub", "CMR", "CMRpub", "step ms", "T95 (runs)"
     ));
     for (name, f) in &summary.overall {
         out.push_str(&format!("{name:<10}"));
@@ -160,16 +168,18 @@ pub fn table(summary: &Summary) -> String {
         }
         let end = *checkpoints.last().unwrap_or(&summary.iterations);
         out.push_str(&format!(
-            " {:>10.4} {:>10.4} {:>9.1} {:>9.1} {:>9.2}\n",
+            " {:>10.4} {:>10.4} {:>9.1} {:>9.1} {:>9.2} {:>11}\n",
             f.bur_published.get(&end).copied().unwrap_or(f64::NAN),
             f.noisy_bur_published_final,
             f.cmr_final,
             f.cmr_published_final,
-            f.median_propose_ms
+            f.median_propose_ms,
+            format!("{:.1} ({}/{})", f.trials_to_95, f.reached_95, f.runs)
         ));
     }
     out.push_str("BUR: noise-free best uncovered reward / exhaustive optimum (mean over problems and rounds);\n");
     out.push_str("BURpub, CMRpub: normalised by the published optimum; noisyBURpub: running max of noisy totals.\n");
+    out.push_str("T95: mean first trial with BUR >= 0.95 (runs that never reach it count as the last trial), runs that reached it.\n");
     out
 }
 

@@ -32,6 +32,12 @@ pub struct RunConfig {
     /// Demonstrations given to every mission before its first trial, and their quality band.
     pub demonstrations: usize,
     pub demo_band: (f64, f64),
+    /// The problem whose team runs the demonstrations (the paper's variant: team 0 for every
+    /// team); `None`: each problem's own team. It must share the problems' ground truth.
+    pub demo_source: Option<Problem>,
+    /// Trials run on another team (same ground truth) before the recorded ones, which follow a
+    /// team change to the problem's own team: the transfer experiment.
+    pub pretrain: Option<(Problem, usize)>,
 }
 
 /// One trial of one run.
@@ -92,19 +98,37 @@ pub fn run_one(
     let mission_seed = mix(seed, problem_index as u64, round as u64);
     let mut noise_rng = ChaCha8Rng::seed_from_u64(mission_seed);
     noise_rng.set_stream(u64::MAX);
+    let first_team = config
+        .pretrain
+        .as_ref()
+        .map_or(problem, |(source, _)| source);
     let mut mission = Mission::new(
         &problem.tasks,
-        problem.team.clone(),
+        first_team.team.clone(),
         iterations,
         mission_seed,
         strategy.clone(),
     )?;
+    let noisy = |expected: &[f64], noise_sd: &[f64], rng: &mut ChaCha8Rng| -> Vec<f64> {
+        expected
+            .iter()
+            .zip(noise_sd)
+            .map(|(&f, &sd)| {
+                if sd > 0.0 {
+                    f + Normal::new(0.0, sd).expect("valid sd").sample(rng)
+                } else {
+                    f
+                }
+            })
+            .collect()
+    };
     if demonstrations.0 > 0 {
         // The same demonstrations for every strategy of a round (their own stream).
         let mut demo_rng = ChaCha8Rng::seed_from_u64(mission_seed);
         demo_rng.set_stream(u64::MAX - 1);
+        let source = config.demo_source.as_ref().unwrap_or(problem);
         let specs =
-            super::demos::generate(problem, demonstrations.0, demonstrations.1, &mut demo_rng);
+            super::demos::generate(source, demonstrations.0, demonstrations.1, &mut demo_rng);
         let demos = specs
             .iter()
             .map(|d| {
@@ -112,6 +136,26 @@ pub fn run_one(
             })
             .collect::<Result<Vec<_>, _>>()?;
         mission.add_demonstrations(demos)?;
+    }
+    if let Some((source, n)) = &config.pretrain {
+        for trial in 1..=*n {
+            let suggestion = mission.ask().with_context(|| {
+                format!(
+                    "{label} pre-training on {} round {round}, trial {trial}",
+                    source.name
+                )
+            })?;
+            let allocation = suggestion.proposal.allocation;
+            let observed = noisy(
+                &source.expected_rewards(&allocation),
+                &source.noise_sd,
+                &mut noise_rng,
+            );
+            mission.tell(allocation.rows().to_vec(), &observed)?;
+        }
+        mission
+            .set_team(problem.team.clone())
+            .with_context(|| format!("{label}: team change to {}", problem.name))?;
     }
     let published = problem.published_optimum.unwrap_or(problem.optimum);
     let mut trials = Vec::with_capacity(iterations);
@@ -125,19 +169,7 @@ pub fn run_one(
         let propose_ms = t0.elapsed().as_secs_f64() * 1e3;
         let allocation = suggestion.proposal.allocation;
         let expected = problem.expected_rewards(&allocation);
-        let observed: Vec<f64> = expected
-            .iter()
-            .zip(&problem.noise_sd)
-            .map(|(&f, &sd)| {
-                if sd > 0.0 {
-                    f + Normal::new(0.0, sd)
-                        .expect("valid sd")
-                        .sample(&mut noise_rng)
-                } else {
-                    f
-                }
-            })
-            .collect();
+        let observed = noisy(&expected, &problem.noise_sd, &mut noise_rng);
         let expected_total: f64 = expected.iter().sum();
         let observed_total: f64 = observed.iter().sum();
         best = best.max(expected_total);
