@@ -637,7 +637,7 @@ components:
           type:
           - string
           - 'null'
-          description: '`cmtab` (default), `allocation-ucb`, `fd`, `ia`, `us` or `random`.'
+          description: '`allocation-ucb` (default), `cmtab`, `fd`, `ia`, `us` or `random`.'
         strategy_options:
           type:
           - object

@@ -39,7 +39,7 @@ pub struct CreateMissionBody {
     /// Names of the traits, in the order of every species' `traits`.
     pub traits: Vec<String>,
     pub species: Vec<SpeciesBody>,
-    /// `cmtab` (default), `allocation-ucb`, `fd`, `ia`, `us` or `random`.
+    /// `allocation-ucb` (default), `cmtab`, `fd`, `ia`, `us` or `random`.
     #[serde(default)]
     pub strategy: Option<String>,
     /// The strategy's options (every constant of it; see the README). Omitted: defaults.

@@ -238,7 +238,10 @@ pub async fn create_mission(
     State(state): State<AppState>,
     ApiJson(body): ApiJson<CreateMissionBody>,
 ) -> ApiResult<(StatusCode, Json<MissionView>)> {
-    let name = body.strategy.clone().unwrap_or_else(|| "cmtab".into());
+    let name = body
+        .strategy
+        .clone()
+        .unwrap_or_else(|| StrategySpec::DEFAULT.into());
     if !StrategySpec::NAMES.contains(&name.as_str()) {
         return Err(ApiError::invalid(
             "strategy",

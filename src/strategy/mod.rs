@@ -115,6 +115,9 @@ pub enum StrategySpec {
 }
 
 impl StrategySpec {
+    /// The strategy a mission gets when it names none.
+    pub const DEFAULT: &'static str = "allocation-ucb";
+
     /// Names accepted by [`StrategySpec::by_name`].
     pub const NAMES: [&'static str; 6] = ["cmtab", "allocation-ucb", "fd", "ia", "us", "random"];
 

@@ -28,12 +28,12 @@ async fn a_mission_is_created_listed_read_and_deleted() {
 }
 
 #[tokio::test]
-async fn defaults_are_cmtab_400_trials_one_pending_and_a_stored_seed() {
+async fn defaults_are_allocation_ucb_400_trials_one_pending_and_a_stored_seed() {
     let app = spawn_app().await;
     let body = json!({"name": "m", "tasks": ["a"], "traits": ["x"], "species": [{"name": "s", "count": 2, "traits": [1.0]}]});
     let id = app.create_mission(&body).await;
     let (_, mission) = app.get_json(&format!("/v1/missions/{id}")).await;
-    assert_eq!(mission["strategy"], "cmtab");
+    assert_eq!(mission["strategy"], "allocation-ucb");
     assert_eq!(mission["horizon"], 400);
     assert_eq!(mission["max_pending"], 1);
     assert!(mission["seed"].as_u64().unwrap() < 1 << 53);
@@ -92,7 +92,7 @@ async fn every_bad_mission_is_a_4xx_naming_the_field_and_creates_nothing() {
             "strategy_options.transfer_steps",
         ),
         (
-            with(json!({"tasks": ["a", "b", "c", "d", "e", "f"]})),
+            with(json!({"strategy": "cmtab", "tasks": ["a", "b", "c", "d", "e", "f"]})),
             "strategy_options.coarse_intervals",
         ),
         (

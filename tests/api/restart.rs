@@ -23,11 +23,17 @@ async fn cycles(
 
 #[tokio::test]
 async fn a_restarted_daemon_continues_exactly_where_it_was() {
+    for strategy in ["allocation-ucb", "cmtab"] {
+        restart_mid_mission(strategy).await;
+    }
+}
+
+async fn restart_mid_mission(strategy: &str) {
     let problem = paper_problem();
     // Uninterrupted reference run.
     let reference = spawn_app().await;
     let id = reference
-        .create_mission(&mission_body(&problem, "cmtab", 21))
+        .create_mission(&mission_body(&problem, strategy, 21))
         .await;
     let expected = cycles(&reference, id, &problem, 24).await;
     reference.stop().await;
@@ -38,7 +44,7 @@ async fn a_restarted_daemon_continues_exactly_where_it_was() {
     let db = dir.0.join("cocoa.db");
     let app = spawn_on(db.clone(), TempDir::new("unused")).await;
     let id = app
-        .create_mission(&mission_body(&problem, "cmtab", 21))
+        .create_mission(&mission_body(&problem, strategy, 21))
         .await;
     let mut got = cycles(&app, id, &problem, 8).await;
     app.stop().await;
@@ -58,7 +64,7 @@ async fn a_restarted_daemon_continues_exactly_where_it_was() {
     got.extend(cycles(&app, id, &problem, 7).await);
     assert_eq!(
         got, expected,
-        "the interrupted mission made the same suggestions"
+        "{strategy}: the interrupted mission made the same suggestions"
     );
     app.stop().await;
     drop(dir);

@@ -7,7 +7,7 @@ async fn a_full_100_trial_mission_improves_and_everything_is_recorded() {
     let app = spawn_app().await;
     let problem = paper_problem();
     let id = app
-        .create_mission(&mission_body(&problem, "cmtab", 3))
+        .create_mission(&mission_body(&problem, "allocation-ucb", 3))
         .await;
     let mut totals = Vec::new();
     for n in 1..=100 {
