@@ -15,7 +15,9 @@
 //! first `initial_random` trials are uniform random allocations. Maps: ARD RBF + white noise,
 //! latent std, hyper-parameters refit on schedule, length scales bounded below by 0.1 of the
 //! team's totals (a map that changes faster than that cannot be learnt from a few hundred
-//! trials, and letting the fit collapse onto the noise costs far more regret than it gains).
+//! trials, and letting the fit collapse onto the noise costs far more regret than it gains),
+//! and one phantom observation `0 -> 0` per task (a task no robot works on earns nothing),
+//! which keeps the UCB from spending trials on nearly empty tasks.
 //! It never proposes an allocation outside `ctx.available`.
 
 use rand_chacha::ChaCha8Rng;
@@ -55,7 +57,7 @@ impl Default for AllocationUcbOptions {
         AllocationUcbOptions {
             initial_random: 3,
             delta: 0.1,
-            beta_scale: 0.01,
+            beta_scale: 0.005,
             max_rows: EXACT_MAX_ROWS,
             transfer_steps: TRANSFER_STEPS.to_vec(),
             random_starts: 2,
@@ -65,6 +67,7 @@ impl Default for AllocationUcbOptions {
                     length_scale_bounds: Bounds::new(0.1, 10.0),
                     ..GpConfig::default()
                 },
+                phantom_origin: true,
                 ..MapConfig::default()
             },
         }
@@ -157,7 +160,7 @@ mod tests {
         let s = AllocationUcb::new(AllocationUcbOptions::default());
         assert!(s.beta(100, 1e6) > s.beta(10, 1e6));
         assert!(s.beta(10, 1e7) > s.beta(10, 1e3));
-        let want = 0.01 * 2.0 * (1e6_f64 * 100.0 * std::f64::consts::PI.powi(2) / 0.6).ln();
+        let want = 0.005 * 2.0 * (1e6_f64 * 100.0 * std::f64::consts::PI.powi(2) / 0.6).ln();
         assert!((s.beta(10, 1e6) - want).abs() < 1e-12);
     }
 
