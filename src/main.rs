@@ -109,7 +109,23 @@ enum Command {
         /// Also write the figures as JSON to this file.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// `bench http`: dashboards polling in part C (0 skips it).
+        #[arg(long, default_value_t = 5)]
+        dashboards: usize,
+        /// `bench http`: run only this part.
+        #[arg(long, value_enum)]
+        only: Option<HttpPart>,
     },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum HttpPart {
+    /// A: suggest latency at 400 observations.
+    Latency,
+    /// B: throughput over concurrent missions.
+    Throughput,
+    /// C: ask/observe latency with and without polling dashboards.
+    Dashboards,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -248,12 +264,26 @@ fn main() -> ExitCode {
             seed,
             instances,
             json,
+            dashboards,
+            only,
         } => {
             let result = match target {
                 BenchTarget::Solver => cocoa::bench::solver::run(seed, instances),
                 BenchTarget::Gp => cocoa::bench::gp::run(seed, instances),
                 BenchTarget::Strategy => cocoa::bench::strategy::run(seed, instances),
-                BenchTarget::Http => cocoa::bench::http::run(seed, instances),
+                BenchTarget::Http => {
+                    use cocoa::bench::http::{Options, Part};
+                    let options = Options {
+                        instances,
+                        dashboards,
+                        only: only.map(|p| match p {
+                            HttpPart::Latency => Part::Latency,
+                            HttpPart::Throughput => Part::Throughput,
+                            HttpPart::Dashboards => Part::Dashboards,
+                        }),
+                    };
+                    cocoa::bench::http::run(seed, &options)
+                }
             };
             match result.and_then(|figures| {
                 if let Some(path) = json {

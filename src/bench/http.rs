@@ -25,6 +25,10 @@
 //! first ask and of later cycles; the server's summed handler and engine times; and every
 //! non-2xx answer (counted, the first ones kept; the server's own counts by status beside them).
 //!
+//! (C) Dashboards. Ask/observe latency at 400+ observations in alternating blocks without and
+//! with `N` simulated dashboards polling the mission as the page does (see [`dashboards`]), on
+//! a daemon and database of its own.
+//!
 //! The client is a minimal HTTP/1.1 keep-alive client over `tokio::net::TcpStream` (neither
 //! `hyper` nor `reqwest` is a dependency of the library, and the point is to go through the
 //! daemon's real listener): one write per request with `Content-Length`, answers read by
@@ -48,6 +52,30 @@ use tokio::net::TcpStream;
 use crate::domain::Allocation;
 use crate::sim::{Problem, load_problems};
 use crate::startup::{Application, Settings};
+
+mod dashboards;
+
+/// The parts of the benchmark.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Part {
+    /// (A) suggest latency at 400 observations.
+    Latency,
+    /// (B) throughput over concurrent missions.
+    Throughput,
+    /// (C) ask/observe latency with and without polling dashboards.
+    Dashboards,
+}
+
+/// What to run.
+#[derive(Debug, Clone)]
+pub struct Options {
+    /// Concurrent missions of part B (at most 50).
+    pub instances: usize,
+    /// Simulated dashboards of part C (0 skips it).
+    pub dashboards: usize,
+    /// Only this part (default: every part).
+    pub only: Option<Part>,
+}
 
 /// The paper's problems, relative to the crate root (the benchmark runs from there).
 const PROBLEM_FILE: &str = "data/paper-problems.json";
@@ -964,77 +992,10 @@ fn print_row(label: &str, v: &Value) {
     );
 }
 
-/// Runs the benchmark; `instances` is the number of concurrent missions of part B (at most 50).
-pub fn run(seed: u64, instances: usize) -> anyhow::Result<Value> {
-    let k = instances.clamp(1, MAX_MISSIONS);
-    let names: Vec<String> = (1..=6).map(|i| format!("paper-team-{i}")).collect();
-    let problems: Vec<Arc<Problem>> =
-        load_problems(std::path::Path::new(PROBLEM_FILE), Some(&names))
-            .context("the benchmark runs from the crate root")?
-            .into_iter()
-            .map(Arc::new)
-            .collect();
-    let dir = TempDir::new()?;
-    let db = dir.0.join("bench.db");
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
-    let cores = std::thread::available_parallelism().map_or(0, std::num::NonZeroUsize::get);
-    let total = Instant::now();
-    let figures = runtime.block_on(async {
-        let settings = Settings {
-            addr: "127.0.0.1:0".parse().expect("a socket address"),
-            db: db.clone(),
-        };
-        let app = Application::build(&settings).await?;
-        let addr = app.local_addr()?;
-        ensure!(addr.ip().is_loopback(), "the daemon must listen on the loopback");
-        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-        let server = tokio::spawn(app.run_until(async move {
-            let _ = stopped.await;
-        }));
-        let result = async {
-            let mut client = Client::new(addr);
-            let mut metrics = Client::new(addr);
-            let health = client.get("/healthz").await?;
-            ensure!(health.ok(), "GET /healthz: status {}", health.status);
-            let team1 = &problems[0];
-            println!(
-                "HTTP benchmark: daemon on {addr} (loopback), {cores} cores, runtime with 2 workers"
-            );
-            println!(
-                "A. {WARMUP} ask/observe cycles, then {MEASURED} measured, on {}: cmtab and, interleaved with it, random as the baseline",
-                team1.name
-            );
-            let mut a = part_a(
-                &mut client,
-                &mut metrics,
-                team1,
-                &[("cmtab", seed), ("random", seed.wrapping_add(1))],
-            )
-            .await?;
-            let random = a.pop().context("the random mission")?;
-            let cmtab = a.pop().context("the cmtab mission")?;
-            println!(
-                "B. {k} concurrent cmtab missions, {CYCLES_PER_MISSION} cycles each (deadline {} s)",
-                DEADLINE.as_secs()
-            );
-            let b = part_b(addr, &mut client, &problems, k, seed).await?;
-            let connections = client.opened + metrics.opened;
-            drop((client, metrics));
-            Ok::<_, anyhow::Error>((cmtab, random, b, connections))
-        }
-        .await;
-        let _ = stop.send(());
-        server.await.context("the daemon task failed")??;
-        result
-    });
-    let (cmtab, random, b, connections) = figures?;
-    let db_bytes = file_sizes(&dir.0);
-    drop(dir);
-    let a_cmtab = part_a_json(&cmtab);
-    let a_random = part_a_json(&random);
+/// Part A's two missions in JSON, with the ratios of their medians.
+fn part_a_report(cmtab: &PartA, random: &PartA) -> (Value, Value, Value) {
+    let a_cmtab = part_a_json(cmtab);
+    let a_random = part_a_json(random);
     let ratio = |key: &str| ms(&a_cmtab[key], "p50_ms") / ms(&a_random[key], "p50_ms");
     let ratios = json!({
         "ask_client_p50": ratio("ask_client"),
@@ -1042,8 +1003,10 @@ pub fn run(seed: u64, instances: usize) -> anyhow::Result<Value> {
         "suggest_engine_p50": ratio("suggest_engine"),
         "ask_server_handler_p50": ratio("ask_server_handler"),
     });
-    let b_json = part_b_json(&b);
+    (a_cmtab, a_random, ratios)
+}
 
+fn print_part_a(a_cmtab: &Value, a_random: &Value, ratios: &Value) {
     println!();
     println!(
         "A. latency at {}-{} observations, ms  {:>9} {:>9} {:>9} {:>9}",
@@ -1054,7 +1017,7 @@ pub fn run(seed: u64, instances: usize) -> anyhow::Result<Value> {
         "p99",
         "max"
     );
-    for (name, a) in [("cmtab", &a_cmtab), ("random", &a_random)] {
+    for (name, a) in [("cmtab", a_cmtab), ("random", a_random)] {
         println!(
             " {name} (warm-up {:.1} s; first ask {:.1} ms, of which engine {:.1} ms)",
             a["warmup_seconds"].as_f64().unwrap_or(f64::NAN),
@@ -1077,7 +1040,7 @@ pub fn run(seed: u64, instances: usize) -> anyhow::Result<Value> {
         );
     }
     println!(" p50 by 100 cycles, ms (ask / suggest / observe):");
-    for (name, a) in [("cmtab", &a_cmtab), ("random", &a_random)] {
+    for (name, a) in [("cmtab", a_cmtab), ("random", a_random)] {
         let blocks: Vec<String> = a["by_100_cycles"]
             .as_array()
             .map(|b| {
@@ -1101,6 +1064,10 @@ pub fn run(seed: u64, instances: usize) -> anyhow::Result<Value> {
         ratios["suggest_engine_p50"].as_f64().unwrap_or(f64::NAN),
         ratios["observe_client_p50"].as_f64().unwrap_or(f64::NAN),
     );
+}
+
+/// `connections`: those of the benchmark's own clients (setup and metrics).
+fn print_part_b(b: &PartB, b_json: &Value, connections: usize) {
     println!();
     println!(
         "B. throughput: {} missions, {} of {} cycles in {:.1} s = {:.1} cycles/s",
@@ -1140,18 +1107,18 @@ pub fn run(seed: u64, instances: usize) -> anyhow::Result<Value> {
     print_row("  observe, 2nd on", &b_json["observe_client"]);
     println!(
         "  server means, ms: ask {:.1} client / {:.1} handler / {:.1} engine; observe {:.1} client / {:.1} handler",
-        ms(&b_json, "ask_client_mean_ms"),
-        ms(&b_json, "ask_handler_mean_ms"),
-        ms(&b_json, "suggest_engine_mean_ms"),
-        ms(&b_json, "observe_client_mean_ms"),
-        ms(&b_json, "observe_handler_mean_ms"),
+        ms(b_json, "ask_client_mean_ms"),
+        ms(b_json, "ask_handler_mean_ms"),
+        ms(b_json, "suggest_engine_mean_ms"),
+        ms(b_json, "observe_client_mean_ms"),
+        ms(b_json, "observe_handler_mean_ms"),
     );
     println!(
         "  engine: {} suggestions, {:.1} s of suggest time in {:.1} s (on average {:.1} at once)",
         b.suggestions,
         b.suggest_seconds,
         b.seconds,
-        ms(&b_json, "engine_busy_per_wall_second"),
+        ms(b_json, "engine_busy_per_wall_second"),
     );
     if !b.alone.errors.is_empty() {
         println!("  errors of the mission alone: {:?}", b.alone.errors);
@@ -1171,26 +1138,200 @@ pub fn run(seed: u64, instances: usize) -> anyhow::Result<Value> {
         b.load.reconnects + b.alone.reconnects,
         b.load.repeats
     );
-    let seconds = total.elapsed().as_secs_f64();
-    println!(
-        "database at the end: {:.1} MB; whole benchmark {seconds:.1} s",
-        db_bytes as f64 / 1e6
-    );
-    if b.load.completed() == 0 {
-        bail!("part B completed no cycle");
+}
+
+/// The daemon under test, in-process on the loopback.
+struct Daemon {
+    addr: SocketAddr,
+    stop: tokio::sync::oneshot::Sender<()>,
+    server: tokio::task::JoinHandle<anyhow::Result<()>>,
+}
+
+impl Daemon {
+    async fn start(db: PathBuf) -> anyhow::Result<Self> {
+        let settings = Settings {
+            addr: "127.0.0.1:0".parse().expect("a socket address"),
+            db,
+        };
+        let app = Application::build(&settings).await?;
+        let addr = app.local_addr()?;
+        ensure!(
+            addr.ip().is_loopback(),
+            "the daemon must listen on the loopback"
+        );
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let server = tokio::spawn(app.run_until(async move {
+            let _ = stopped.await;
+        }));
+        let mut client = Client::new(addr);
+        let health = client.get("/healthz").await?;
+        ensure!(health.ok(), "GET /healthz: status {}", health.status);
+        Ok(Daemon { addr, stop, server })
     }
-    Ok(json!({
-        "machine": {"available_parallelism": cores, "runtime_workers": 2},
+
+    async fn stop(self) -> anyhow::Result<()> {
+        let _ = self.stop.send(());
+        self.server.await.context("the daemon task failed")?
+    }
+}
+
+/// The 1-minute load average of the machine (other work on it), where the system tells it.
+fn load_average() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
+}
+
+/// Runs the benchmark: parts A and B on one daemon, part C on a daemon of its own.
+pub fn run(seed: u64, options: &Options) -> anyhow::Result<Value> {
+    let k = options.instances.clamp(1, MAX_MISSIONS);
+    let wants = |part: Part| options.only.is_none_or(|only| only == part);
+    let (run_a, run_b) = (wants(Part::Latency), wants(Part::Throughput));
+    let run_c = wants(Part::Dashboards) && options.dashboards > 0;
+    ensure!(
+        run_a || run_b || run_c,
+        "nothing to run: part C needs at least one dashboard"
+    );
+    let names: Vec<String> = (1..=6).map(|i| format!("paper-team-{i}")).collect();
+    let problems: Vec<Arc<Problem>> =
+        load_problems(std::path::Path::new(PROBLEM_FILE), Some(&names))
+            .context("the benchmark runs from the crate root")?
+            .into_iter()
+            .map(Arc::new)
+            .collect();
+    let dir = TempDir::new()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    let cores = std::thread::available_parallelism().map_or(0, std::num::NonZeroUsize::get);
+    let load_start = load_average();
+    let total = Instant::now();
+    println!(
+        "HTTP benchmark: daemon on the loopback, {cores} cores, runtime with 2 workers; load average {} at the start",
+        load_start.map_or("unknown".to_string(), |l| format!("{l:.2}"))
+    );
+    let figures = runtime.block_on(async {
+        let team1 = &problems[0];
+        let mut a = None;
+        let mut b = None;
+        let mut connections = 0;
+        if run_a || run_b {
+            let daemon = Daemon::start(dir.0.join("bench.db")).await?;
+            let addr = daemon.addr;
+            let result = async {
+                let mut client = Client::new(addr);
+                let mut metrics = Client::new(addr);
+                if run_a {
+                    println!(
+                        "A. {WARMUP} ask/observe cycles, then {MEASURED} measured, on {}: cmtab and, interleaved with it, random as the baseline",
+                        team1.name
+                    );
+                    let mut both = part_a(
+                        &mut client,
+                        &mut metrics,
+                        team1,
+                        &[("cmtab", seed), ("random", seed.wrapping_add(1))],
+                    )
+                    .await?;
+                    let random = both.pop().context("the random mission")?;
+                    let cmtab = both.pop().context("the cmtab mission")?;
+                    a = Some((cmtab, random));
+                }
+                if run_b {
+                    println!(
+                        "B. {k} concurrent cmtab missions, {CYCLES_PER_MISSION} cycles each (deadline {} s)",
+                        DEADLINE.as_secs()
+                    );
+                    b = Some(part_b(addr, &mut client, &problems, k, seed).await?);
+                }
+                Ok::<_, anyhow::Error>(client.opened + metrics.opened)
+            }
+            .await;
+            let stopped = daemon.stop().await;
+            connections = result?;
+            stopped?;
+        }
+        let mut c = None;
+        if run_c {
+            let daemon = Daemon::start(dir.0.join("dashboards.db")).await?;
+            let addr = daemon.addr;
+            println!(
+                "C. {WARMUP} ask/observe cycles on {}, then blocks without and with {} dashboards polling",
+                team1.name, options.dashboards
+            );
+            let result = async {
+                let mut client = Client::new(addr);
+                let mut metrics = Client::new(addr);
+                dashboards::part_c(
+                    addr,
+                    &mut client,
+                    &mut metrics,
+                    team1,
+                    seed.wrapping_add(2),
+                    options.dashboards,
+                )
+                .await
+            }
+            .await;
+            let stopped = daemon.stop().await;
+            c = Some(result?);
+            stopped?;
+        }
+        Ok::<_, anyhow::Error>((a, b, c, connections))
+    });
+    let (a, b, c, connections) = figures?;
+    let db_bytes = file_sizes(&dir.0);
+    drop(dir);
+    let load_end = load_average();
+    let mut out = json!({
+        "machine": {
+            "available_parallelism": cores,
+            "runtime_workers": 2,
+            "load_average_1m_start": load_start,
+            "load_average_1m_end": load_end,
+        },
         "seed": seed,
         "http_client": "minimal HTTP/1.1 keep-alive over tokio TcpStream, 127.0.0.1",
-        "part_a": {
+    });
+    if let Some((cmtab, random)) = &a {
+        let (a_cmtab, a_random, ratios) = part_a_report(cmtab, random);
+        print_part_a(&a_cmtab, &a_random, &ratios);
+        out["part_a"] = json!({
             "problem": problems[0].name,
             "cmtab": a_cmtab,
             "random": a_random,
             "ratio_cmtab_over_random": ratios,
-        },
-        "part_b": b_json,
-        "database_bytes": db_bytes,
-        "seconds": seconds,
-    }))
+        });
+    }
+    if let Some(b) = &b {
+        let b_json = part_b_json(b);
+        print_part_b(b, &b_json, connections);
+        out["part_b"] = b_json;
+    }
+    if let Some(c) = &c {
+        let mut c_json = dashboards::part_c_json(c);
+        c_json["problem"] = json!(problems[0].name);
+        println!();
+        dashboards::print_part_c(&c_json);
+        out["part_c"] = c_json;
+    }
+    let seconds = total.elapsed().as_secs_f64();
+    println!(
+        "machine: {cores} cores, load average {} at the start and {} at the end; database at the end: {:.1} MB; whole benchmark {seconds:.1} s",
+        load_start.map_or("unknown".to_string(), |l| format!("{l:.2}")),
+        load_end.map_or("unknown".to_string(), |l| format!("{l:.2}")),
+        db_bytes as f64 / 1e6
+    );
+    if let Some(b) = &b
+        && b.load.completed() == 0
+    {
+        bail!("part B completed no cycle");
+    }
+    out["database_bytes"] = json!(db_bytes);
+    out["seconds"] = json!(seconds);
+    Ok(out)
 }
