@@ -4,7 +4,9 @@
 //! dashboards are opened on it (each reads every trial and its first heat maps, not measured).
 //! Then [`BLOCKS`] blocks of [`BLOCK`] ask/observe cycles are measured, alternately without and
 //! with the dashboards polling, in the order U P P U U P P U … (so that the slow growth of the
-//! costs with the data weighs on both conditions alike). The cycles are paced, one every
+//! costs with the data weighs on both conditions alike). Besides the medians of each condition
+//! it reports the geometric mean over the adjacent pairs (blocks 2k and 2k+1, one of each) of
+//! the ratio of their medians, which the drift of the machine's other load disturbs less. The cycles are paced, one every
 //! [`PACE`] (a cycle takes well under that at 400 observations): a block then spans several
 //! dashboard periods and model refreshes without adding thousands of observations. Each cycle is
 //! measured as in part A: client latency of the ask and of the observation, handler times and
@@ -39,10 +41,10 @@ const MODEL_MIN: Duration = Duration::from_secs(4);
 const GRID: usize = 15;
 /// One measured cycle starts every `PACE`.
 const PACE: Duration = Duration::from_millis(200);
-/// Cycles per block.
-const BLOCK: usize = 40;
+/// Cycles per block (a block spans four dashboard periods).
+const BLOCK: usize = 20;
 /// Blocks, half of them polled.
-const BLOCKS: usize = 12;
+const BLOCKS: usize = 24;
 /// Longest wait for the dashboards to open or to pause.
 const PATIENCE: Duration = Duration::from_secs(120);
 
@@ -116,7 +118,7 @@ fn model_requests(
     let mut best = f64::NEG_INFINITY;
     for t in trials.values() {
         if let Some(total) = t.completed_total
-            && (reference.is_none_or(|r| r.completed_total.is_none()) || total > best)
+            && (reference.is_none() || total > best)
         {
             best = total;
             reference = Some(t);
@@ -729,6 +731,31 @@ fn log_json(log: &Log, seconds: f64) -> Value {
     })
 }
 
+/// The p50 of a block's asks (0), observations (1) or cycles (2), in seconds.
+fn block_p50(b: &Block, which: usize) -> f64 {
+    match which {
+        0 => percentile(&b.series.ask, 0.5),
+        1 => percentile(&b.series.observe, 0.5),
+        _ => percentile(&cycles(&b.series), 0.5),
+    }
+}
+
+/// Geometric mean over the pairs of adjacent blocks (one polled, one not) of polled / unpolled.
+fn paired_ratio(blocks: &[Block], which: usize) -> f64 {
+    let logs: Vec<f64> = blocks
+        .chunks_exact(2)
+        .filter_map(|pair| {
+            let (p, u) = match pair {
+                [a, b] if a.polled && !b.polled => (a, b),
+                [a, b] if b.polled && !a.polled => (b, a),
+                _ => return None,
+            };
+            Some((block_p50(p, which) / block_p50(u, which)).ln())
+        })
+        .collect();
+    (logs.iter().sum::<f64>() / logs.len().max(1) as f64).exp()
+}
+
 pub(super) fn part_c_json(c: &PartC) -> Value {
     let unpolled = condition_json(&condition(&c.blocks, false));
     let with = condition_json(&condition(&c.blocks, true));
@@ -744,6 +771,14 @@ pub(super) fn part_c_json(c: &PartC) -> Value {
     let within = ["ask_client_p50", "observe_client_p50"]
         .iter()
         .all(|k| ratio[*k].as_f64().is_some_and(|r| r <= LIMIT));
+    let paired: serde_json::Map<String, Value> = [
+        ("ask_client_p50", 0),
+        ("observe_client_p50", 1),
+        ("cycle_client_p50", 2),
+    ]
+    .into_iter()
+    .map(|(name, which)| (name.to_string(), json!(paired_ratio(&c.blocks, which))))
+    .collect();
     let polled_seconds: f64 = c
         .blocks
         .iter()
@@ -792,6 +827,7 @@ pub(super) fn part_c_json(c: &PartC) -> Value {
         "unpolled": unpolled,
         "polled": with,
         "ratio_polled_over_unpolled": ratio,
+        "paired_ratio_geometric_mean": paired,
         "limit": LIMIT,
         "ask_and_observe_p50_within_limit": within,
         "blocks": blocks,
@@ -846,6 +882,14 @@ pub(super) fn print_part_c(c: &Value) {
         } else {
             "OVER"
         }
+    );
+    let pr = &c["paired_ratio_geometric_mean"];
+    let paired = |k: &str| pr[k].as_f64().unwrap_or(f64::NAN);
+    println!(
+        "  the same, geometric mean of the ratios of adjacent blocks: ask {:.3}x, observe {:.3}x, cycle {:.3}x",
+        paired("ask_client_p50"),
+        paired("observe_client_p50"),
+        paired("cycle_client_p50"),
     );
     let blocks: Vec<String> = c["blocks"]
         .as_array()
@@ -926,7 +970,34 @@ mod tests {
         let order: String = (0..BLOCKS)
             .map(|b| if polled(b) { 'P' } else { 'U' })
             .collect();
-        assert_eq!(order, "UPPUUPPUUPPU");
+        assert_eq!(order, "UPPUUPPUUPPUUPPUUPPUUPPU");
+    }
+
+    #[test]
+    fn paired_ratios_compare_adjacent_blocks() {
+        let block = |polled: bool, ms: f64| Block {
+            polled,
+            first_cycle: 1,
+            series: Series {
+                ask: vec![ms / 1e3; 3],
+                observe: vec![ms / 1e3; 3],
+                ..Series::default()
+            },
+            dashboard_requests: 0,
+            seconds: 1.0,
+        };
+        // A drift (10, 20, 40, 80) that a pooled median would mix up; each pair is 1.1x.
+        let blocks = vec![
+            block(false, 10.0),
+            block(true, 11.0),
+            block(true, 22.0),
+            block(false, 20.0),
+            block(false, 40.0),
+            block(true, 44.0),
+        ];
+        for which in 0..3 {
+            assert!((paired_ratio(&blocks, which) - 1.1).abs() < 1e-9);
+        }
     }
 
     #[test]
