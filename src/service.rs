@@ -6,6 +6,13 @@
 //! then publishes the new engine as the mission's snapshot. Reads use the snapshot (or the
 //! database) and never wait for a writer. A crash at any point leaves the last committed state,
 //! from which the next suggestion is the one the uninterrupted process would have made.
+//!
+//! Read-side computation (the maps at given points and the best believed allocation, for
+//! `GET /model`) runs off the executor too, in a pool of its own that leaves at least one core
+//! to the writers; a read job starts once no write is in flight (or after [`READ_YIELD`], so
+//! that a steady stream of writes delays reads but never stops them); and its results are cached with the snapshot they were computed from: every
+//! write that changes the maps or the team publishes a snapshot with an empty cache, so no read
+//! after a write is answered from before it.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, RwLock};
@@ -77,9 +84,112 @@ pub trait SuggestTimer: Send + Sync {
     fn observe(&self, seconds: f64);
 }
 
+/// A read of the trait-reward maps, its input parsed: `points` in raw trait units (every
+/// trait of the team) or, `normalised`, over the active traits; `task` one task, else all.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelRequest {
+    pub points: Vec<Vec<f64>>,
+    pub normalised: bool,
+    pub task: Option<String>,
+}
+
+/// The posterior of one task's map at the requested points.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TaskPosterior {
+    pub task: String,
+    pub observations: usize,
+    pub signal_variance: f64,
+    pub length_scales: Vec<f64>,
+    pub noise_variance: f64,
+    pub mean: Vec<f64>,
+    pub std: Vec<f64>,
+}
+
+/// What the maps say: per selected task, and the allocation believed best (its predicted
+/// total and rows), when the team is small enough to search.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelReport {
+    pub traits: Vec<String>,
+    pub tasks: Vec<TaskPosterior>,
+    pub best: BestBelieved,
+}
+
+/// The allocation believed best: its predicted total and rows (none when the team is too
+/// large to search).
+pub type BestBelieved = Option<(f64, Vec<Vec<u32>>)>;
+
+/// Largest team box [`Mission::best_believed`] searches for a model read.
+const BEST_MAX_ROWS: usize = 200_000;
+/// Longest a read-side job waits for the writes in flight to finish before it starts.
+pub const READ_YIELD: std::time::Duration = std::time::Duration::from_millis(50);
+
+/// Model reports kept per snapshot (the most recent), and the most points one may hold.
+const CACHED_REPORTS: usize = 32;
+const CACHED_POINTS: usize = 4096;
+
+/// A model read's identity within one snapshot: the selected tasks, the space and the points
+/// (by their bits, so that only the very same inputs share an answer).
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct ModelKey {
+    tasks: Vec<usize>,
+    normalised: bool,
+    width: usize,
+    points: Vec<u64>,
+}
+
+/// Results of reads computed from a snapshot, shared by the snapshots with the same maps and
+/// team (a suggestion changes neither).
+#[derive(Default)]
+struct ReadCache {
+    /// Found by the first read of the snapshot that needed it.
+    best: Mutex<Option<BestBelieved>>,
+    reports: Mutex<Vec<(ModelKey, Arc<ModelReport>)>>,
+}
+
+impl ReadCache {
+    fn report(&self, key: &ModelKey) -> Option<Arc<ModelReport>> {
+        let mut reports = self.reports.lock().expect("read cache lock");
+        let at = reports.iter().position(|(k, _)| k == key)?;
+        let entry = reports.remove(at);
+        let hit = entry.1.clone();
+        reports.push(entry);
+        Some(hit)
+    }
+
+    fn keep(&self, key: ModelKey, report: Arc<ModelReport>) {
+        if key.points.len() > CACHED_POINTS * key.width.max(1) {
+            return;
+        }
+        let mut reports = self.reports.lock().expect("read cache lock");
+        if reports.iter().any(|(k, _)| *k == key) {
+            return;
+        }
+        if reports.len() >= CACHED_REPORTS {
+            reports.remove(0);
+        }
+        reports.push((key, report));
+    }
+}
+
+/// The engine as last committed, with the cache of reads computed from it.
+#[derive(Clone)]
+struct Snapshot {
+    engine: Arc<Mission>,
+    reads: Arc<ReadCache>,
+}
+
 struct Slot {
     writer: tokio::sync::Mutex<()>,
-    snapshot: RwLock<Option<Arc<Mission>>>,
+    snapshot: RwLock<Option<Snapshot>>,
+}
+
+/// Whether a published engine may keep the read cache of the snapshot it replaces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Reads {
+    /// The maps and the team are those of the replaced snapshot.
+    Unchanged,
+    /// Anything else.
+    Changed,
 }
 
 /// Missions, their engines and their storage.
@@ -87,7 +197,23 @@ pub struct Missions {
     store: Store,
     slots: Mutex<HashMap<i64, Arc<Slot>>>,
     timer: Option<Arc<dyn SuggestTimer>>,
+    /// Engine jobs of the writers: one per core.
     permits: tokio::sync::Semaphore,
+    /// Read-side jobs: one core fewer than the machine has (at least one).
+    read_permits: tokio::sync::Semaphore,
+    /// Model reads computed (not answered from a cache), for the tests.
+    model_computations: std::sync::atomic::AtomicU64,
+    /// Writes in flight (waiting for their mission's writer lock or holding it).
+    writing: tokio::sync::watch::Sender<usize>,
+}
+
+/// A write in flight, counted while it lives.
+struct Writing<'a>(&'a tokio::sync::watch::Sender<usize>);
+
+impl Drop for Writing<'_> {
+    fn drop(&mut self) {
+        self.0.send_modify(|n| *n -= 1);
+    }
 }
 
 fn not_found(id: i64) -> ServiceError {
@@ -117,14 +243,33 @@ async fn blocking<T: Send + 'static>(
 
 impl Missions {
     pub fn new(store: Store, timer: Option<Arc<dyn SuggestTimer>>) -> Self {
+        let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
         Missions {
             store,
             slots: Mutex::new(HashMap::new()),
             timer,
-            permits: tokio::sync::Semaphore::new(
-                std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get),
-            ),
+            permits: tokio::sync::Semaphore::new(cores),
+            read_permits: tokio::sync::Semaphore::new(cores.saturating_sub(1).max(1)),
+            model_computations: std::sync::atomic::AtomicU64::new(0),
+            writing: tokio::sync::watch::Sender::new(0),
         }
+    }
+
+    fn writing(&self) -> Writing<'_> {
+        self.writing.send_modify(|n| *n += 1);
+        Writing(&self.writing)
+    }
+
+    /// Waits until no write is in flight, at most [`READ_YIELD`].
+    async fn yield_to_writers(&self) {
+        let mut writing = self.writing.subscribe();
+        let _ = tokio::time::timeout(READ_YIELD, writing.wait_for(|&n| n == 0)).await;
+    }
+
+    /// Model reads computed so far (those answered from a snapshot's cache are not counted).
+    pub fn model_computations(&self) -> u64 {
+        self.model_computations
+            .load(std::sync::atomic::Ordering::Relaxed)
     }
 
     pub fn store(&self) -> &Store {
@@ -146,19 +291,24 @@ impl Missions {
 
     /// The engine as last committed (from memory, else from the database).
     pub async fn engine(&self, id: i64) -> Result<Arc<Mission>, ServiceError> {
+        Ok(self.snapshot(id).await?.engine)
+    }
+
+    async fn snapshot(&self, id: i64) -> Result<Snapshot, ServiceError> {
         let slot = self.slot(id);
-        if let Some(engine) = slot.snapshot.read().expect("snapshot lock").clone() {
-            return Ok(engine);
+        if let Some(snapshot) = slot.snapshot.read().expect("snapshot lock").clone() {
+            return Ok(snapshot);
         }
         let (state, _) = self.store.state(id).await?.ok_or_else(|| not_found(id))?;
         let engine: Mission =
             blocking(&self.permits, move || stored("engine state", &state)).await?;
-        let engine = Arc::new(engine);
         let mut guard = slot.snapshot.write().expect("snapshot lock");
-        if guard.is_none() {
-            *guard = Some(engine.clone());
-        }
-        Ok(guard.clone().expect("set"))
+        Ok(guard
+            .get_or_insert_with(|| Snapshot {
+                engine: Arc::new(engine),
+                reads: Arc::default(),
+            })
+            .clone())
     }
 
     /// Applies `change` to a copy of the engine, off the executor; returns the changed engine,
@@ -177,11 +327,101 @@ impl Missions {
         .await
     }
 
-    fn publish(&self, id: i64, engine: Mission) {
-        *self.slot(id).snapshot.write().expect("snapshot lock") = Some(Arc::new(engine));
+    fn publish(&self, id: i64, engine: Mission, reads: Reads) {
+        let slot = self.slot(id);
+        let mut guard = slot.snapshot.write().expect("snapshot lock");
+        let reads = match (reads, guard.as_ref()) {
+            (Reads::Unchanged, Some(old)) => old.reads.clone(),
+            _ => Arc::default(),
+        };
+        *guard = Some(Snapshot {
+            engine: Arc::new(engine),
+            reads,
+        });
+    }
+
+    /// The maps at the requested points and the best believed allocation, from the engine as
+    /// last committed. Answered from the snapshot's cache when the same read was computed from
+    /// it; else computed off the executor in the read pool.
+    pub async fn model(
+        &self,
+        id: i64,
+        request: ModelRequest,
+    ) -> Result<Arc<ModelReport>, ServiceError> {
+        let Snapshot { engine, reads } = self.snapshot(id).await?;
+        let team = engine.team();
+        let active = team.active_traits().to_vec();
+        let width = if request.normalised {
+            active.len()
+        } else {
+            team.n_traits()
+        };
+        if let Some((i, p)) = request
+            .points
+            .iter()
+            .enumerate()
+            .find(|(_, p)| p.len() != width)
+        {
+            return Err(ServiceError::Invalid {
+                field: format!("points[{i}]"),
+                reason: format!("points[{i}]: expected {width} values, found {}", p.len()),
+            });
+        }
+        let tasks: Vec<String> = engine
+            .config()
+            .tasks
+            .iter()
+            .map(|t| t.to_string())
+            .collect();
+        let selected: Vec<usize> =
+            match &request.task {
+                None => (0..tasks.len()).collect(),
+                Some(t) => vec![tasks.iter().position(|x| x == t).ok_or_else(|| {
+                    ServiceError::Invalid {
+                        field: "task".into(),
+                        reason: format!("task: no task named {t:?}"),
+                    }
+                })?],
+            };
+        let key = ModelKey {
+            tasks: selected.clone(),
+            normalised: request.normalised,
+            width,
+            points: request
+                .points
+                .iter()
+                .flatten()
+                .map(|v| v.to_bits())
+                .collect(),
+        };
+        if let Some(hit) = reads.report(&key) {
+            return Ok(hit);
+        }
+        self.yield_to_writers().await;
+        let _permit = self
+            .read_permits
+            .acquire()
+            .await
+            .map_err(|e| ServiceError::Internal(format!("read pool closed: {e}")))?;
+        // The same read may have been computed while this one waited for the pool.
+        if let Some(hit) = reads.report(&key) {
+            return Ok(hit);
+        }
+        self.model_computations
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let cache = reads.clone();
+        let report = tokio::task::spawn_blocking(move || {
+            model_report(&engine, &cache, &request, &active, &tasks, &selected)
+        })
+        .await
+        .map_err(|e| ServiceError::Internal(format!("model task failed: {e}")))??;
+        let report = Arc::new(report);
+        reads.keep(key, report.clone());
+        Ok(report)
     }
 
     pub async fn create(&self, request: CreateMission) -> Result<MissionRow, ServiceError> {
+        let _writing = self.writing();
         if request.name.trim().is_empty() {
             return Err(ServiceError::Invalid {
                 field: "name".into(),
@@ -230,6 +470,7 @@ impl Missions {
     }
 
     pub async fn delete(&self, id: i64) -> Result<(), ServiceError> {
+        let _writing = self.writing();
         let slot = self.slot(id);
         let _writer = slot.writer.lock().await;
         if !self.store.delete_mission(id).await? {
@@ -275,6 +516,7 @@ impl Missions {
     /// The next coalition: a new pending trial, or the oldest pending one when `max_pending`
     /// trials are already in flight. Returns the trial and whether it is new.
     pub async fn ask(&self, id: i64) -> Result<(TrialRow, bool), ServiceError> {
+        let _writing = self.writing();
         let slot = self.slot(id);
         let _writer = slot.writer.lock().await;
         let row = self.mission(id).await?;
@@ -324,7 +566,9 @@ impl Missions {
                 &state,
             )
             .await?;
-        self.publish(id, engine);
+        // A suggestion borrows the maps and the team (`Mission::ask_within` takes them as
+        // shared references in its context): reads computed before it still hold.
+        self.publish(id, engine, Reads::Unchanged);
         Ok((trial, true))
     }
 
@@ -336,6 +580,7 @@ impl Missions {
         number: i64,
         rewards: Vec<f64>,
     ) -> Result<(TrialRow, bool), ServiceError> {
+        let _writing = self.writing();
         let slot = self.slot(id);
         let _writer = slot.writer.lock().await;
         let trial = self.trial(id, number).await?;
@@ -376,12 +621,13 @@ impl Missions {
             .store
             .complete_trial(id, number, &json(&rewards), &per_task, &state)
             .await?;
-        self.publish(id, engine);
+        self.publish(id, engine, Reads::Changed);
         Ok((trial, true))
     }
 
     /// Abandons a pending trial (no-op if already abandoned; conflict if completed).
     pub async fn abandon(&self, id: i64, number: i64) -> Result<TrialRow, ServiceError> {
+        let _writing = self.writing();
         let slot = self.slot(id);
         let _writer = slot.writer.lock().await;
         let trial = self.trial(id, number).await?;
@@ -401,6 +647,7 @@ impl Missions {
         allocation: Vec<Vec<u32>>,
         rewards: Vec<f64>,
     ) -> Result<TrialRow, ServiceError> {
+        let _writing = self.writing();
         let slot = self.slot(id);
         let _writer = slot.writer.lock().await;
         self.mission(id).await?;
@@ -461,7 +708,7 @@ impl Missions {
                 &state,
             )
             .await?;
-        self.publish(id, engine);
+        self.publish(id, engine, Reads::Changed);
         Ok(trial)
     }
 
@@ -472,6 +719,7 @@ impl Missions {
         id: i64,
         specs: Vec<DemonstrationSpec>,
     ) -> Result<(usize, usize), ServiceError> {
+        let _writing = self.writing();
         let slot = self.slot(id);
         let _writer = slot.writer.lock().await;
         self.mission(id).await?;
@@ -508,7 +756,7 @@ impl Missions {
         self.store
             .insert_demonstrations(id, &bodies, &state)
             .await?;
-        self.publish(id, engine);
+        self.publish(id, engine, Reads::Changed);
         Ok((bodies.len(), duplicates))
     }
 
@@ -518,6 +766,7 @@ impl Missions {
         id: i64,
         demo: Option<i64>,
     ) -> Result<u64, ServiceError> {
+        let _writing = self.writing();
         let slot = self.slot(id);
         let _writer = slot.writer.lock().await;
         self.mission(id).await?;
@@ -545,7 +794,7 @@ impl Missions {
             })
             .await?;
         let deleted = self.store.delete_demonstrations(id, demo, &state).await?;
-        self.publish(id, engine);
+        self.publish(id, engine, Reads::Changed);
         Ok(deleted)
     }
 
@@ -555,6 +804,7 @@ impl Missions {
         id: i64,
         species: Vec<SpeciesSpec>,
     ) -> Result<MissionRow, ServiceError> {
+        let _writing = self.writing();
         let slot = self.slot(id);
         let _writer = slot.writer.lock().await;
         self.mission(id).await?;
@@ -578,9 +828,71 @@ impl Missions {
         self.store
             .set_team(id, i64::from(engine.team_version()), &team_json, &state)
             .await?;
-        self.publish(id, engine);
+        self.publish(id, engine, Reads::Changed);
         self.mission(id).await
     }
+}
+
+/// Computes a model read (blocking work): the best believed allocation comes from the cache
+/// when an earlier read of the same snapshot found it.
+fn model_report(
+    engine: &Mission,
+    cache: &ReadCache,
+    request: &ModelRequest,
+    active: &[usize],
+    tasks: &[String],
+    selected: &[usize],
+) -> Result<ModelReport, ServiceError> {
+    let team = engine.team();
+    let totals = team.totals();
+    let points = &request.points;
+    let x = nalgebra::DMatrix::from_fn(points.len(), active.len(), |i, k| {
+        if request.normalised {
+            points[i][k]
+        } else {
+            points[i][active[k]] / totals[active[k]]
+        }
+    });
+    let model_error = |e: &dyn std::fmt::Display| ServiceError::Internal(format!("model: {e}"));
+    let mut out = Vec::with_capacity(selected.len());
+    for &m in selected {
+        let gp = engine.maps().gp(m);
+        let (mean, std) = if points.is_empty() {
+            (vec![], vec![])
+        } else {
+            engine.maps().predict(m, &x).map_err(|e| model_error(&e))?
+        };
+        let h = gp.hyperparameters();
+        out.push(TaskPosterior {
+            task: tasks[m].clone(),
+            observations: gp.n_observations(),
+            signal_variance: h.signal_variance,
+            length_scales: h.length_scales.clone(),
+            noise_variance: h.noise_variance,
+            mean,
+            std,
+        });
+    }
+    let known = cache.best.lock().expect("read cache lock").clone();
+    let best = match known {
+        Some(best) => best,
+        None => {
+            let best = engine
+                .best_believed(BEST_MAX_ROWS)
+                .map_err(|e| model_error(&e))?
+                .map(|(total, allocation)| (total, allocation.rows().to_vec()));
+            *cache.best.lock().expect("read cache lock") = Some(best.clone());
+            best
+        }
+    };
+    Ok(ModelReport {
+        traits: active
+            .iter()
+            .map(|&u| team.traits()[u].to_string())
+            .collect(),
+        tasks: out,
+        best,
+    })
 }
 
 /// Robots of each species held by pending trials.
@@ -622,4 +934,275 @@ fn check_rewards(rewards: &[f64], n_tasks: usize) -> Result<(), ServiceError> {
         });
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A temporary directory removed on drop.
+    struct Dir(std::path::PathBuf);
+
+    impl Drop for Dir {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
+    async fn service(tag: &str) -> (Missions, Dir) {
+        let dir = std::env::temp_dir().join(format!(
+            "cocoa-service-{tag}-{}-{}",
+            std::process::id(),
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.subsec_nanos())
+        ));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let store = Store::open(&dir.join("cocoa.db")).await.expect("store");
+        (Missions::new(store, None), Dir(dir))
+    }
+
+    fn species(counts: [u32; 2]) -> Vec<SpeciesSpec> {
+        vec![
+            SpeciesSpec {
+                name: "s1".into(),
+                count: counts[0],
+                traits: vec![1.0, 2.0],
+            },
+            SpeciesSpec {
+                name: "s2".into(),
+                count: counts[1],
+                traits: vec![2.0, 0.5],
+            },
+        ]
+    }
+
+    fn mission() -> CreateMission {
+        CreateMission {
+            name: "cached".into(),
+            tasks: vec!["a".into(), "b".into()],
+            traits: vec!["speed".into(), "payload".into()],
+            species: species([3, 2]),
+            strategy: StrategySpec::Random,
+            horizon: 50,
+            seed: 7,
+            max_pending: 1,
+        }
+    }
+
+    /// Rewards that depend on the allocation, so that the maps learn something.
+    fn rewards(trial: &TrialRow) -> Vec<f64> {
+        let rows: Vec<Vec<u32>> = serde_json::from_str(&trial.allocation).expect("allocation");
+        rows.iter()
+            .enumerate()
+            .map(|(m, r)| f64::from(r[0]) * (1.0 + m as f64) + 0.5 * f64::from(r[1]))
+            .collect()
+    }
+
+    async fn cycle(missions: &Missions, id: i64) {
+        let (trial, created) = missions.ask(id).await.expect("ask");
+        assert!(created);
+        let r = rewards(&trial);
+        missions
+            .observe(id, trial.number, r)
+            .await
+            .expect("observe");
+    }
+
+    fn grid() -> ModelRequest {
+        ModelRequest {
+            points: vec![vec![0.0, 0.0], vec![3.0, 4.0], vec![7.0, 7.0]],
+            normalised: false,
+            task: None,
+        }
+    }
+
+    /// The same read from a service that has cached nothing.
+    async fn uncached(missions: &Missions, id: i64, request: ModelRequest) -> ModelReport {
+        let fresh = Missions::new(missions.store().clone(), None);
+        let report = fresh.model(id, request).await.expect("fresh model");
+        assert_eq!(fresh.model_computations(), 1);
+        (*report).clone()
+    }
+
+    #[tokio::test]
+    async fn model_reads_are_answered_from_the_snapshot_until_the_maps_change() {
+        let (missions, _dir) = service("reads").await;
+        let id = missions.create(mission()).await.expect("create").id;
+        for _ in 0..3 {
+            cycle(&missions, id).await;
+        }
+        let first = missions.model(id, grid()).await.expect("model");
+        assert_eq!(missions.model_computations(), 1);
+        assert_eq!(first.tasks.len(), 2);
+        assert_eq!(first.tasks[0].observations, 3);
+        assert!(first.best.is_some());
+        let again = missions.model(id, grid()).await.expect("model");
+        assert!(
+            Arc::ptr_eq(&first, &again),
+            "the same read is not computed twice"
+        );
+        assert_eq!(missions.model_computations(), 1);
+
+        // Another read of the same snapshot is computed, and only the task asked for.
+        let other = ModelRequest {
+            points: vec![vec![0.5, 0.5]],
+            normalised: true,
+            task: Some("b".into()),
+        };
+        let b = missions.model(id, other.clone()).await.expect("model");
+        assert_eq!(missions.model_computations(), 2);
+        assert_eq!(b.tasks.len(), 1);
+        assert_eq!(b.tasks[0].task, "b");
+        assert_eq!(b.best, first.best, "one best allocation per snapshot");
+
+        // A suggestion leaves the maps as they were: still answered from the cache.
+        let (pending, created) = missions.ask(id).await.expect("ask");
+        assert!(created);
+        let after_ask = missions.model(id, grid()).await.expect("model");
+        assert!(Arc::ptr_eq(&first, &after_ask));
+        assert_eq!(missions.model_computations(), 2);
+        assert_eq!(*after_ask, uncached(&missions, id, grid()).await);
+
+        // An observation changes them: the next read is computed from the new snapshot.
+        let r = rewards(&pending);
+        missions
+            .observe(id, pending.number, r)
+            .await
+            .expect("observe");
+        let after_observe = missions.model(id, grid()).await.expect("model");
+        assert_eq!(missions.model_computations(), 3);
+        assert_eq!(after_observe.tasks[0].observations, 4);
+        assert_ne!(after_observe.tasks[0].mean, first.tasks[0].mean);
+        assert_eq!(*after_observe, uncached(&missions, id, grid()).await);
+        let b_now = missions.model(id, other.clone()).await.expect("model");
+        assert_eq!(missions.model_computations(), 4);
+        assert_eq!(*b_now, uncached(&missions, id, other).await);
+    }
+
+    #[tokio::test]
+    async fn every_write_that_changes_the_maps_or_the_team_empties_the_cache() {
+        let (missions, _dir) = service("writes").await;
+        let id = missions.create(mission()).await.expect("create").id;
+        cycle(&missions, id).await;
+        let mut computed = 0;
+        let mut read = async |missions: &Missions| {
+            let report = missions.model(id, grid()).await.expect("model");
+            computed += 1;
+            assert_eq!(
+                missions.model_computations(),
+                computed,
+                "read after a write computed anew"
+            );
+            assert_eq!(*report, uncached(missions, id, grid()).await);
+            report
+        };
+        let before = read(&missions).await;
+
+        missions
+            .external(id, vec![vec![2, 0], vec![1, 2]], vec![2.0, 3.0])
+            .await
+            .expect("external");
+        let external = read(&missions).await;
+        assert_eq!(
+            external.tasks[0].observations,
+            before.tasks[0].observations + 1
+        );
+
+        let demo = DemonstrationSpec {
+            traits: vec!["speed".into(), "payload".into()],
+            species: species([1, 1]),
+            allocation: vec![vec![1, 0], vec![0, 1]],
+            rewards: vec![1.0, 0.5],
+        };
+        let (added, _) = missions
+            .add_demonstrations(id, vec![demo])
+            .await
+            .expect("demonstrations");
+        assert_eq!(added, 1);
+        let demonstrated = read(&missions).await;
+        assert_ne!(demonstrated.tasks[0].mean, external.tasks[0].mean);
+
+        missions
+            .delete_demonstrations(id, None)
+            .await
+            .expect("delete demonstrations");
+        let undemonstrated = read(&missions).await;
+        assert_ne!(undemonstrated.tasks[0].mean, demonstrated.tasks[0].mean);
+
+        missions
+            .set_team(id, species([1, 1]))
+            .await
+            .expect("set team");
+        let smaller = read(&missions).await;
+        let (_, rows) = smaller.best.clone().expect("a best allocation");
+        for s in 0..2 {
+            let used: u32 = rows.iter().map(|r| r[s]).sum();
+            assert!(used <= 1, "the best allocation fits the new team: {rows:?}");
+        }
+    }
+
+    #[tokio::test]
+    async fn model_reads_wait_for_the_writes_in_flight_but_not_for_ever() {
+        let (missions, _dir) = service("yield").await;
+        let id = missions.create(mission()).await.expect("create").id;
+        cycle(&missions, id).await;
+        let write = missions.writing();
+        let read = missions.model(id, grid());
+        tokio::pin!(read);
+        assert!(
+            tokio::time::timeout(READ_YIELD / 5, &mut read)
+                .await
+                .is_err(),
+            "the read waits while a write is in flight"
+        );
+        drop(write);
+        tokio::time::timeout(std::time::Duration::from_secs(30), &mut read)
+            .await
+            .expect("the read goes on once the write is done")
+            .expect("model");
+        // A write that never ends delays a read by READ_YIELD at most (plus its own work).
+        let _stuck = missions.writing();
+        let start = Instant::now();
+        let other = ModelRequest {
+            task: Some("a".into()),
+            ..grid()
+        };
+        tokio::time::timeout(
+            std::time::Duration::from_secs(30),
+            missions.model(id, other),
+        )
+        .await
+        .expect("the read is not starved")
+        .expect("model");
+        assert!(start.elapsed() >= READ_YIELD);
+    }
+
+    #[tokio::test]
+    async fn model_reads_are_checked_against_the_snapshot() {
+        let (missions, _dir) = service("checks").await;
+        let id = missions.create(mission()).await.expect("create").id;
+        let wrong = ModelRequest {
+            points: vec![vec![1.0, 2.0], vec![1.0]],
+            normalised: false,
+            task: None,
+        };
+        match missions.model(id, wrong).await {
+            Err(ServiceError::Invalid { field, .. }) => assert_eq!(field, "points[1]"),
+            other => panic!("expected invalid points, got {other:?}"),
+        }
+        let unknown = ModelRequest {
+            task: Some("c".into()),
+            ..grid()
+        };
+        match missions.model(id, unknown).await {
+            Err(ServiceError::Invalid { field, .. }) => assert_eq!(field, "task"),
+            other => panic!("expected an unknown task, got {other:?}"),
+        }
+        assert!(matches!(
+            missions.model(id + 1, grid()).await,
+            Err(ServiceError::NotFound { .. })
+        ));
+        assert_eq!(missions.model_computations(), 0);
+    }
 }

@@ -7,14 +7,13 @@ use axum::Json;
 use axum::extract::{Path, State};
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
-use nalgebra::DMatrix;
 
 use super::AppState;
 use super::dto::*;
 use super::error::{ApiError, Problem};
 use super::extract::{ApiJson, ApiQuery};
 use crate::domain::SpeciesSpec;
-use crate::service::{CreateMission, Predicted};
+use crate::service::{CreateMission, ModelRequest, Predicted};
 use crate::store::{MissionRow, TeamRow, TrialFilter, TrialRow};
 use crate::strategy::StrategySpec;
 
@@ -568,8 +567,6 @@ pub async fn get_model(
     ApiQuery(query): ApiQuery<ModelQuery>,
 ) -> ApiResult<Json<ModelView>> {
     state.missions.mission(id).await?;
-    let engine = state.missions.engine(id).await?;
-    let team = engine.team().clone();
     let normalised = match query.space.as_deref() {
         None | Some("raw") => false,
         Some("normalised") => true,
@@ -589,78 +586,35 @@ pub async fn get_model(
             )
         })?,
     };
-    let active = team.active_traits().to_vec();
-    let width = if normalised {
-        active.len()
-    } else {
-        team.n_traits()
+    let report = state
+        .missions
+        .model(
+            id,
+            ModelRequest {
+                points,
+                normalised,
+                task: query.task,
+            },
+        )
+        .await?;
+    let view = ModelView {
+        traits: report.traits.clone(),
+        tasks: report
+            .tasks
+            .iter()
+            .map(|t| TaskModel {
+                task: t.task.clone(),
+                observations: t.observations,
+                signal_variance: t.signal_variance,
+                length_scales: t.length_scales.clone(),
+                noise_variance: t.noise_variance,
+                mean: t.mean.clone(),
+                std: t.std.clone(),
+            })
+            .collect(),
+        best_allocation: report.best.as_ref().map(|(_, rows)| rows.clone()),
+        best_predicted_total: report.best.as_ref().map(|(total, _)| *total),
     };
-    if let Some((i, p)) = points.iter().enumerate().find(|(_, p)| p.len() != width) {
-        return Err(ApiError::invalid(
-            format!("points[{i}]"),
-            format!("points[{i}]: expected {width} values, found {}", p.len()),
-        ));
-    }
-    let tasks: Vec<String> = engine
-        .config()
-        .tasks
-        .iter()
-        .map(|t| t.to_string())
-        .collect();
-    let selected: Vec<usize> = match &query.task {
-        None => (0..tasks.len()).collect(),
-        Some(t) => vec![
-            tasks
-                .iter()
-                .position(|x| x == t)
-                .ok_or_else(|| ApiError::invalid("task", format!("task: no task named {t:?}")))?,
-        ],
-    };
-    let view = tokio::task::spawn_blocking(move || -> Result<ModelView, ApiError> {
-        let x = DMatrix::from_fn(points.len(), active.len(), |i, k| {
-            if normalised {
-                points[i][k]
-            } else {
-                points[i][active[k]] / team.totals()[active[k]]
-            }
-        });
-        let mut out = Vec::new();
-        for &m in &selected {
-            let gp = engine.maps().gp(m);
-            let (mean, std) = if points.is_empty() {
-                (vec![], vec![])
-            } else {
-                engine
-                    .maps()
-                    .predict(m, &x)
-                    .map_err(|e| internal("model", e))?
-            };
-            let h = gp.hyperparameters();
-            out.push(TaskModel {
-                task: tasks[m].clone(),
-                observations: gp.n_observations(),
-                signal_variance: h.signal_variance,
-                length_scales: h.length_scales.clone(),
-                noise_variance: h.noise_variance,
-                mean,
-                std,
-            });
-        }
-        let best = engine
-            .best_believed(200_000)
-            .map_err(|e| internal("model", e))?;
-        Ok(ModelView {
-            traits: active
-                .iter()
-                .map(|&u| team.traits()[u].to_string())
-                .collect(),
-            tasks: out,
-            best_allocation: best.as_ref().map(|(_, a)| a.rows().to_vec()),
-            best_predicted_total: best.map(|(t, _)| t),
-        })
-    })
-    .await
-    .map_err(|e| internal("model task", e))??;
     Ok(Json(view))
 }
 

@@ -318,3 +318,35 @@ async fn a_new_team_keeps_the_maps_and_is_refused_while_trials_are_pending() {
     assert_eq!(status, 409, "still pending");
     app.stop().await;
 }
+
+#[tokio::test]
+async fn the_model_read_after_an_observation_is_never_the_one_from_before() {
+    let app = spawn_app().await;
+    let problem = paper_problem();
+    let id = app
+        .create_mission(&mission_body(&problem, "random", 11))
+        .await;
+    let path = format!("/v1/missions/{id}/model?space=normalised&points=[[0.2,0.4,0.6]]");
+    let mut previous: Option<serde_json::Value> = None;
+    for n in 1..=4 {
+        let (status, trial) = app.ask(id).await;
+        assert_eq!(status, 201, "{trial}");
+        // Read while the trial is pending (twice: the second is the same answer).
+        let (_, pending) = app.get_json(&path).await;
+        let (_, again) = app.get_json(&path).await;
+        assert_eq!(pending, again);
+        if let Some(previous) = &previous {
+            assert_eq!(&pending, previous, "a suggestion does not change the maps");
+        }
+        let (status, _) = app
+            .observe(id, n, &json!(rewards_of(&problem, &trial)))
+            .await;
+        assert_eq!(status, 200);
+        let (status, model) = app.get_json(&path).await;
+        assert_eq!(status, 200, "{model}");
+        assert_eq!(model["tasks"][0]["observations"], n);
+        assert_ne!(model["tasks"][0]["mean"], pending["tasks"][0]["mean"]);
+        previous = Some(model);
+    }
+    app.stop().await;
+}
