@@ -4,15 +4,16 @@
 //! Every write to a mission takes that mission's writer lock, computes on a copy of the engine
 //! in `spawn_blocking`, stores the trial and the new engine state in one transaction, and only
 //! then publishes the new engine as the mission's snapshot. Reads use the snapshot (or the
-//! database) and never wait for a writer. A crash at any point leaves the last committed state,
+//! database) and never take a writer lock. A crash at any point leaves the last committed state,
 //! from which the next suggestion is the one the uninterrupted process would have made.
 //!
 //! Read-side computation (the maps at given points and the best believed allocation, for
 //! `GET /model`) runs off the executor too, in a pool of its own that leaves at least one core
-//! to the writers; a read job starts once no write is in flight (or after [`READ_YIELD`], so
-//! that a steady stream of writes delays reads but never stops them); and its results are cached with the snapshot they were computed from: every
-//! write that changes the maps or the team publishes a snapshot with an empty cache, so no read
-//! after a write is answered from before it.
+//! to the writers. A read job starts once no write is in flight, or after [`READ_YIELD`] (a
+//! steady stream of writes delays reads but never stops them). Its results are cached with
+//! the snapshot they were computed from: every write that changes the maps or the team
+//! publishes a snapshot with an empty cache, so no read after a write is answered from before
+//! it.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, RwLock};

@@ -22,8 +22,11 @@
 //! aggregate, numbers written as the page writes them); and, in addition, the missions list
 //! (`GET /v1/missions`). The next poll starts a period after the last one ended, as with the
 //! page's `setTimeout`. The dashboards start staggered over one period, run on a thread and
-//! runtime of their own (a browser is not the daemon's executor), and between polled blocks
-//! they pause: the measured unpolled blocks start only when no dashboard request is in flight.
+//! runtime of their own (a browser is not the daemon's executor), and between polled stretches
+//! (two adjacent polled blocks) they pause: the unpolled blocks start only when no dashboard
+//! request is in flight, and for the dashboards time stands still while paused (their heat
+//! maps are refreshed when they would have been had the polling gone on), so the polled
+//! blocks see steady polling rather than a burst of refreshes at every resumption.
 
 use std::sync::Mutex;
 
@@ -399,6 +402,7 @@ async fn dashboard(i: usize, n: usize, addr: SocketAddr, id: i64, shared: Shared
         opened: false,
     };
     let mut control = shared.control.clone();
+    let mut paused_at: Option<Instant> = None;
     loop {
         let state = match control.wait_for(|c| *c != Control::Pause).await {
             Ok(c) => *c,
@@ -408,6 +412,10 @@ async fn dashboard(i: usize, n: usize, addr: SocketAddr, id: i64, shared: Shared
             break;
         }
         shared.paused.send_modify(|p| *p -= 1);
+        // Time stands still while paused: the heat maps are as old as when the pause began.
+        if let (Some(at), Some(since)) = (d.model_at.as_mut(), paused_at) {
+            *at += since.elapsed();
+        }
         let offset = POLL.mul_f64(i as f64 / n as f64);
         if sleep_running(&mut control, offset).await {
             loop {
@@ -418,6 +426,7 @@ async fn dashboard(i: usize, n: usize, addr: SocketAddr, id: i64, shared: Shared
             }
         }
         d.reap(true).await;
+        paused_at = Some(Instant::now());
         shared.paused.send_modify(|p| *p += 1);
     }
 }
@@ -649,7 +658,8 @@ async fn measure(
             before = after;
         }
         let seconds = start.elapsed().as_secs_f64();
-        if polled {
+        // Adjacent polled blocks are one stretch of polling.
+        if polled && !(b + 1 < BLOCKS && self::polled(b + 1)) {
             dashboards.pause().await?;
         }
         blocks.push(Block {
