@@ -122,7 +122,7 @@ pub type BestBelieved = Option<(f64, Vec<Vec<u32>>)>;
 /// Largest team box [`Mission::best_believed`] searches for a model read.
 const BEST_MAX_ROWS: usize = 200_000;
 /// Longest a read-side job waits for the writes in flight to finish before it starts.
-pub const READ_YIELD: std::time::Duration = std::time::Duration::from_millis(50);
+const READ_YIELD: std::time::Duration = std::time::Duration::from_millis(50);
 
 /// Model reports kept per snapshot (the most recent), and the most points one may hold.
 const CACHED_REPORTS: usize = 32;
@@ -202,7 +202,7 @@ pub struct Missions {
     permits: tokio::sync::Semaphore,
     /// Read-side jobs: one core fewer than the machine has (at least one).
     read_permits: tokio::sync::Semaphore,
-    /// Model reads computed (not answered from a cache), for the tests.
+    /// Model reads computed (not answered from a cache).
     model_computations: std::sync::atomic::AtomicU64,
     /// Writes in flight (waiting for their mission's writer lock or holding it).
     writing: tokio::sync::watch::Sender<usize>,
@@ -268,7 +268,8 @@ impl Missions {
     }
 
     /// Model reads computed so far (those answered from a snapshot's cache are not counted).
-    pub fn model_computations(&self) -> u64 {
+    #[cfg(test)]
+    fn model_computations(&self) -> u64 {
         self.model_computations
             .load(std::sync::atomic::Ordering::Relaxed)
     }
