@@ -142,7 +142,7 @@ enum BenchTarget {
     Gp,
     /// One strategy step (CMTAB and the baselines) at 400 observations.
     Strategy,
-    /// The daemon over HTTP: suggest latency and ask/observe throughput.
+    /// The daemon over HTTP: suggest latency, ask/observe throughput, polling dashboards.
     Http,
 }
 
