@@ -132,6 +132,12 @@ enum Command {
         /// Also write the figures as JSON to this file.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// `bench http`: dashboards polling in part C (0 skips it).
+        #[arg(long, default_value_t = 5)]
+        dashboards: usize,
+        /// `bench http`: run only this part.
+        #[arg(long, value_enum)]
+        only: Option<HttpPart>,
     },
 }
 
@@ -159,6 +165,16 @@ enum ProblemsCommand {
 }
 
 #[derive(Clone, Copy, ValueEnum)]
+enum HttpPart {
+    /// A: suggest latency at 400 observations.
+    Latency,
+    /// B: throughput over concurrent missions.
+    Throughput,
+    /// C: ask/observe latency with and without polling dashboards.
+    Dashboards,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
 enum LogFormat {
     Text,
     Json,
@@ -172,7 +188,7 @@ enum BenchTarget {
     Gp,
     /// One strategy step (CMTAB and the baselines) at 400 observations.
     Strategy,
-    /// The daemon over HTTP: suggest latency and ask/observe throughput.
+    /// The daemon over HTTP: suggest latency, ask/observe throughput, polling dashboards.
     Http,
     /// allocation-ucb on 8 tasks x 8 species x 4 traits with 120 robots, and CMTAB at that size.
     Scaling,
@@ -327,12 +343,26 @@ fn main() -> ExitCode {
             seed,
             instances,
             json,
+            dashboards,
+            only,
         } => {
             let result = match target {
                 BenchTarget::Solver => cocoa::bench::solver::run(seed, instances),
                 BenchTarget::Gp => cocoa::bench::gp::run(seed, instances),
                 BenchTarget::Strategy => cocoa::bench::strategy::run(seed, instances),
-                BenchTarget::Http => cocoa::bench::http::run(seed, instances),
+                BenchTarget::Http => {
+                    use cocoa::bench::http::{Options, Part};
+                    let options = Options {
+                        instances,
+                        dashboards,
+                        only: only.map(|p| match p {
+                            HttpPart::Latency => Part::Latency,
+                            HttpPart::Throughput => Part::Throughput,
+                            HttpPart::Dashboards => Part::Dashboards,
+                        }),
+                    };
+                    cocoa::bench::http::run(seed, &options)
+                }
                 BenchTarget::Scaling => cocoa::bench::scaling::run(seed, instances),
             };
             match result.and_then(|figures| {
