@@ -7,26 +7,28 @@
 //! on a random target allocation). `allocation-ucb` runs 400 trials against the noise-free
 //! ground truth, then `samples` proposals are timed (each followed by its observation). For
 //! CMTAB the default options are checked, and with the smallest coarse grid that admits 8 tasks
-//! the strict projections that build its initial balls are timed on a sample of `Y_D` and
-//! extrapolated to the whole set (the build is one uninterruptible loop).
+//! the strict projections that build its initial balls are timed on three points of `Y_D`, each
+//! capped at 20 s (CMTAB itself has no cap, only the node limit), and multiplied by `|Y_D|`: a
+//! lower bound on the build, which is one uninterruptible loop before the first proposal.
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::DMatrix;
 use serde_json::json;
 
-use crate::domain::{Allocation, Team};
+use crate::domain::Team;
 use crate::mission::Mission;
-use crate::model::{MapConfig, TraitRewardMaps};
 use crate::sim::generate::{Shape, generate_sized};
-use crate::solver::CoverPolicy;
-use crate::strategy::{Context, StrategySpec, cmtab, project};
+use crate::solver::{CoalitionProblem, CoverPolicy, SolveOptions, SolverError, solve};
+use crate::strategy::{PROJECTION_NODE_LIMIT, StrategySpec, cmtab};
 
 const TASKS: usize = 8;
 const COUNTS: [u32; 8] = [15; 8];
 const TRAITS: usize = 4;
 const WARMUP: usize = 400;
+/// Wall-clock cap of one timed CMTAB projection (its own runs have none: only a node limit).
+const PROBE_LIMIT_S: u64 = 20;
 
 fn quantile(v: &mut [f64], q: f64) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -136,19 +138,10 @@ fn cmtab_at_size(team: &Team) -> anyhow::Result<serde_json::Value> {
     let d = TASKS as i64 + 1;
     let tuples = cmtab::coarse_tuples(TASKS, d);
     let coarse = (tuples.len() as f64).powi(TRAITS as i32);
-    let maps = TraitRewardMaps::new(MapConfig::paper(), TASKS, TRAITS)?;
-    let counts = team.counts();
-    let ctx = Context {
-        team,
-        available: &counts,
-        n_tasks: TASKS,
-        horizon: WARMUP,
-        maps: &maps,
-        history: &[],
-    };
-    let probes = 12.min(coarse as usize);
-    let mut times = Vec::new();
-    let mut covered = 0;
+    let totals = team.active_totals();
+    let probes = 3.min(coarse as usize);
+    let limit = Duration::from_secs(PROBE_LIMIT_S);
+    let (mut times, mut settled) = (Vec::new(), 0);
     for k in 0..probes {
         // Spread the probes over Y_D (mixed radix over the traits, trait 0 slowest).
         let mut index = (k as f64 * coarse / probes as f64) as usize;
@@ -157,23 +150,39 @@ fn cmtab_at_size(team: &Team) -> anyhow::Result<serde_json::Value> {
             let t = &tuples[index % tuples.len()];
             index /= tuples.len();
             for m in 0..TASKS {
-                target[(m, u)] = t[m] as f64 / d as f64;
+                target[(m, u)] = t[m] as f64 / d as f64 * totals[u];
             }
         }
+        println!(
+            "cmtab: strict projection {} of {probes} (at most {PROBE_LIMIT_S} s) ...",
+            k + 1
+        );
+        let problem =
+            CoalitionProblem::new(team.active_q(), team.counts(), totals.clone(), target)?;
+        let options = SolveOptions {
+            cover: CoverPolicy::Require,
+            time_limit: Some(limit),
+            node_limit: Some(PROJECTION_NODE_LIMIT),
+        };
         let t0 = Instant::now();
-        let found: Option<Allocation> = project(&ctx, &target, CoverPolicy::Require)?;
+        let outcome = solve(&problem, &options);
         times.push(t0.elapsed().as_secs_f64());
-        covered += usize::from(found.is_some());
+        // Settled: proven optimal, or proven that nothing covers the target.
+        settled += usize::from(match &outcome {
+            Ok(solution) => solution.optimal,
+            Err(SolverError::NotCoverable) => true,
+            Err(_) => false,
+        });
     }
     let mean = times.iter().sum::<f64>() / times.len() as f64;
     let build = mean * coarse;
     println!(
-        "cmtab (coarse_intervals = {d}, the smallest that admits {TASKS} tasks): |Y_D| = {coarse:.0}; strict projection mean {:.1} ms over {probes} probes ({covered} coverable) => initial-ball build ~{build:.0} s before its first proposal",
-        mean * 1e3
+        "cmtab (coarse_intervals = {d}, the smallest that admits {TASKS} tasks): |Y_D| = {coarse:.0}; strict projections took {mean:.1} s on average ({settled} of {probes} settled within {PROBE_LIMIT_S} s) => building its initial balls takes at least {:.1} hours before the first proposal",
+        build / 3600.0
     );
     Ok(
         json!({"default_refusal": refusal, "coarse_intervals": d, "coarse_set_size": coarse,
-        "projection_mean_ms": mean * 1e3, "probes": probes, "probes_coverable": covered,
-        "estimated_build_s": build}),
+        "projection_mean_s": mean, "probe_limit_s": PROBE_LIMIT_S, "probes": probes,
+        "probes_settled": settled, "build_lower_bound_s": build}),
     )
 }

@@ -20,7 +20,7 @@ use thiserror::Error;
 pub use allocation_ucb::{AllocationUcb, AllocationUcbOptions};
 pub use baselines::{Fd, FdOptions, Ia, IaOptions, RandomAllocation, Us, UsOptions};
 pub use cmtab::{Cmtab, CmtabOptions, Projection, RescaleOver};
-pub use common::{believed_best, beta_schedule, project, zooming_radius};
+pub use common::{PROJECTION_NODE_LIMIT, believed_best, beta_schedule, project, zooming_radius};
 
 use crate::domain::{Allocation, Team};
 use crate::gp::GpError;
