@@ -473,6 +473,29 @@ struct Series {
 }
 
 impl Series {
+    /// Records one strict ask/observe cycle (client seconds `ask`, `observe`) from the metric
+    /// readings before and after it; the suggest count must have grown by exactly one.
+    fn record(
+        &mut self,
+        ask: f64,
+        observe: f64,
+        before: &Reading,
+        after: &Reading,
+    ) -> anyhow::Result<()> {
+        ensure!(
+            after.suggest_count - before.suggest_count == 1.0,
+            "cocoa_suggest_duration_seconds_count grew by {} over one ask",
+            after.suggest_count - before.suggest_count
+        );
+        self.ask.push(ask);
+        self.observe.push(observe);
+        self.suggest.push(after.suggest_sum - before.suggest_sum);
+        self.ask_handler.push(after.ask_sum - before.ask_sum);
+        self.observe_handler
+            .push(after.observe_sum - before.observe_sum);
+        Ok(())
+    }
+
     fn tail(&self, from: usize) -> Series {
         Series {
             ask: self.ask[from..].to_vec(),
@@ -552,19 +575,7 @@ async fn part_a(
         for (&id, part) in ids.iter().zip(out.iter_mut()) {
             let (a, o) = strict_cycle(client, problem, id, n as i64).await?;
             let (after, _) = read_metrics(metrics).await?;
-            ensure!(
-                after.suggest_count - before.suggest_count == 1.0,
-                "cocoa_suggest_duration_seconds_count grew by {} over one ask",
-                after.suggest_count - before.suggest_count
-            );
-            let series = &mut part.all;
-            series.ask.push(a);
-            series.observe.push(o);
-            series.suggest.push(after.suggest_sum - before.suggest_sum);
-            series.ask_handler.push(after.ask_sum - before.ask_sum);
-            series
-                .observe_handler
-                .push(after.observe_sum - before.observe_sum);
+            part.all.record(a, o, &before, &after)?;
             before = after;
             if n <= WARMUP {
                 part.warmup_seconds += a + o;

@@ -221,28 +221,15 @@ impl GroundTruth {
                     scale.is_finite() && *scale > 0.0,
                     "ground_truth.scale must be positive"
                 );
-                for (field, rows) in [("mu", mu), ("var", var)] {
-                    ensure!(
-                        rows.len() == n_tasks,
-                        "ground_truth.{field}: expected {n_tasks} rows (one per task), found {}",
-                        rows.len()
-                    );
-                    for (m, row) in rows.iter().enumerate() {
-                        ensure!(
-                            row.len() == n_traits,
-                            "ground_truth.{field}[{m}]: expected {n_traits} entries, found {}",
-                            row.len()
-                        );
-                        ensure!(
-                            row.iter().all(|v| v.is_finite()),
-                            "ground_truth.{field}[{m}]: entries must be finite"
-                        );
-                    }
-                }
-                ensure!(
-                    var.iter().flatten().all(|&v| v > 0.0),
-                    "ground_truth.var: entries must be positive"
-                );
+                check_matrix("mu", mu, n_tasks, n_traits, f64::is_finite, "finite")?;
+                check_matrix(
+                    "var",
+                    var,
+                    n_tasks,
+                    n_traits,
+                    |v| v.is_finite() && v > 0.0,
+                    "positive and finite",
+                )?;
                 Ok(())
             }
             GroundTruth::Threshold {

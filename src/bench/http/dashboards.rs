@@ -643,18 +643,7 @@ async fn measure(
             let number = (first_cycle + c) as i64;
             let (a, o) = strict_cycle(client, problem, id, number).await?;
             let (after, _) = read_metrics(metrics).await?;
-            ensure!(
-                after.suggest_count - before.suggest_count == 1.0,
-                "cocoa_suggest_duration_seconds_count grew by {} over one ask",
-                after.suggest_count - before.suggest_count
-            );
-            series.ask.push(a);
-            series.observe.push(o);
-            series.suggest.push(after.suggest_sum - before.suggest_sum);
-            series.ask_handler.push(after.ask_sum - before.ask_sum);
-            series
-                .observe_handler
-                .push(after.observe_sum - before.observe_sum);
+            series.record(a, o, &before, &after)?;
             before = after;
         }
         let seconds = start.elapsed().as_secs_f64();
