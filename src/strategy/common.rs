@@ -136,9 +136,16 @@ pub fn maximise_over_allocations(
     starts: impl FnOnce() -> Result<Vec<Vec<Vec<u32>>>, StrategyError>,
     score: &TaskScore<'_>,
 ) -> Result<SeparableMax, StrategyError> {
+    // The exact search prices the same box rows for every task: normalise them once (keyed by
+    // content, so a new batch that merely reuses an old one's memory is never mistaken for it).
+    let mut last: Option<(Allocation, DMatrix<f64>)> = None;
     let mut eval = |task: usize, rows: &[Vec<u32>]| {
-        let x = Allocation::from_rows_unchecked(rows.to_vec()).normalised_aggregate(ctx.team);
-        score(task, &x)
+        if last.as_ref().is_none_or(|(seen, _)| seen.rows() != rows) {
+            let seen = Allocation::from_rows_unchecked(rows.to_vec());
+            let x = seen.normalised_aggregate(ctx.team);
+            last = Some((seen, x));
+        }
+        score(task, &last.as_ref().expect("just set").1)
     };
     maximise_separable(
         ctx.available,
