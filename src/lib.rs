@@ -15,8 +15,10 @@
 //! - [`store`]: SQLite persistence.
 //! - [`http`], [`startup`]: the daemon.
 //! - [`cli`], [`bench`]: command-line tools and benchmarks.
+//! - [`cancel`]: cooperative cancellation of engine work (deadlines, clients gone, shutdown).
 
 pub mod bench;
+pub mod cancel;
 pub mod cli;
 pub mod domain;
 pub mod gp;

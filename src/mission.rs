@@ -35,6 +35,25 @@ pub enum MissionError {
     Strategy(#[from] StrategyError),
     #[error("model: {0}")]
     Model(#[from] GpError),
+    /// The work was cancelled (see [`crate::cancel`]).
+    #[error("{0}")]
+    Cancelled(#[from] crate::cancel::Cancelled),
+}
+
+impl MissionError {
+    /// Whether the error is a cancellation, however deep it was raised.
+    pub fn cancelled(&self) -> Option<crate::cancel::Cancelled> {
+        match self {
+            MissionError::Cancelled(c)
+            | MissionError::Model(GpError::Cancelled(c))
+            | MissionError::Strategy(StrategyError::Cancelled(c))
+            | MissionError::Strategy(StrategyError::Model(GpError::Cancelled(c)))
+            | MissionError::Strategy(StrategyError::Solver(
+                crate::solver::SolverError::Cancelled(c),
+            )) => Some(*c),
+            _ => None,
+        }
+    }
 }
 
 /// The fixed configuration of a mission.

@@ -22,6 +22,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::cancel::{Cancel, CancelOnDrop, Cancelled};
 use crate::domain::{Allocation, Demonstration, DemonstrationSpec, DomainError, SpeciesSpec, Team};
 use crate::mission::{Mission, MissionError};
 use crate::store::{MissionRow, NewMission, NewTrial, Store, StoreError, TrialFilter, TrialRow};
@@ -37,6 +38,9 @@ pub enum ServiceError {
     Conflict(String),
     #[error("storage: {0}")]
     Store(#[from] StoreError),
+    /// Engine work stopped before its end (deadline, client gone, shutdown); nothing was stored.
+    #[error("{0}")]
+    Cancelled(#[from] Cancelled),
     #[error("internal: {0}")]
     Internal(String),
 }
@@ -55,7 +59,10 @@ impl From<MissionError> for ServiceError {
         match err {
             MissionError::Domain(e) => e.into(),
             MissionError::Invalid { field, reason } => ServiceError::Invalid { field, reason },
-            other => ServiceError::Internal(other.to_string()),
+            other => match other.cancelled() {
+                Some(c) => ServiceError::Cancelled(c),
+                None => ServiceError::Internal(other.to_string()),
+            },
         }
     }
 }
@@ -196,11 +203,13 @@ pub struct Missions {
     slots: Mutex<HashMap<i64, Arc<Slot>>>,
     timer: Option<Arc<dyn SuggestTimer>>,
     /// Engine jobs of the writers: one per core.
-    permits: tokio::sync::Semaphore,
+    jobs: Jobs,
     /// Read-side jobs: one core fewer than the machine has (at least one).
-    read_permits: tokio::sync::Semaphore,
+    read_jobs: Jobs,
+    /// Cancels every engine job (at shutdown).
+    root: Cancel,
     /// Model reads computed (not answered from a cache).
-    model_computations: std::sync::atomic::AtomicU64,
+    model_computations: Arc<std::sync::atomic::AtomicU64>,
     /// Writes in flight (waiting for their mission's writer lock or holding it).
     writing: tokio::sync::watch::Sender<usize>,
 }
@@ -224,33 +233,139 @@ fn json<T: Serialize>(value: &T) -> String {
     serde_json::to_string(value).expect("plain data serialises")
 }
 
-/// Runs engine work off the async executor, at most `permits` jobs at once (one per core):
-/// a burst of suggestions queues instead of sharing the cores until all of them are slow.
-async fn blocking<T: Send + 'static>(
-    permits: &tokio::sync::Semaphore,
-    f: impl FnOnce() -> Result<T, ServiceError> + Send + 'static,
-) -> Result<T, ServiceError> {
-    let _permit = permits
-        .acquire()
-        .await
-        .map_err(|e| ServiceError::Internal(format!("engine pool closed: {e}")))?;
-    tokio::task::spawn_blocking(f)
-        .await
-        .map_err(|e| ServiceError::Internal(format!("engine task failed: {e}")))?
+/// Bounds of the work one request may start.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    /// Longest one engine job (a suggestion, a refit, a demonstration fit) may run; past it the
+    /// job is cancelled and the request answers 503.
+    pub engine_timeout: std::time::Duration,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            engine_timeout: std::time::Duration::from_secs(30),
+        }
+    }
+}
+
+/// The engine's blocking jobs: how many may run at once, the token that cancels them all, and
+/// how many are running (including those whose request has gone and that are stopping).
+struct Jobs {
+    permits: Arc<tokio::sync::Semaphore>,
+    root: Cancel,
+    running: Arc<std::sync::atomic::AtomicUsize>,
+    timeout: std::time::Duration,
+}
+
+/// Counts a job while its closure runs.
+struct Running(Arc<std::sync::atomic::AtomicUsize>);
+
+impl Running {
+    fn start(counter: &Arc<std::sync::atomic::AtomicUsize>) -> Self {
+        counter.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        Running(counter.clone())
+    }
+}
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, std::sync::atomic::Ordering::SeqCst);
+    }
+}
+
+impl Jobs {
+    fn new(permits: usize, root: Cancel, timeout: std::time::Duration) -> Self {
+        Jobs {
+            permits: Arc::new(tokio::sync::Semaphore::new(permits)),
+            root,
+            running: Arc::default(),
+            timeout,
+        }
+    }
+
+    /// Runs engine work off the async executor, at most one job per permit: a burst of
+    /// suggestions queues instead of sharing the cores until all of them are slow.
+    ///
+    /// The permit moves into the job and is released when the job has really ended, not when
+    /// the request gives up. The job runs under a cancellation token (see [`crate::cancel`])
+    /// cancelled by the deadline, by the daemon's shutdown, and by dropping the returned future
+    /// (a client that went away), so the work stops within one check of the engine's loops.
+    async fn run<T: Send + 'static>(
+        &self,
+        f: impl FnOnce() -> Result<T, ServiceError> + Send + 'static,
+    ) -> Result<T, ServiceError> {
+        let token = self
+            .root
+            .child(Some(std::time::Instant::now() + self.timeout));
+        let guard = CancelOnDrop::new(token.clone());
+        let permit = tokio::select! {
+            permit = self.permits.clone().acquire_owned() => permit
+                .map_err(|e| ServiceError::Internal(format!("engine pool closed: {e}")))?,
+            () = wait_cancelled(&token) => {
+                return Err(ServiceError::Cancelled(token.check().err().unwrap_or(Cancelled::Requested)));
+            }
+        };
+        let running = self.running.clone();
+        let job = tokio::task::spawn_blocking(move || {
+            let _permit = permit;
+            let _running = Running::start(&running);
+            token.check()?;
+            token.scope(f)
+        });
+        let out = job
+            .await
+            .map_err(|e| ServiceError::Internal(format!("engine task failed: {e}")))?;
+        guard.disarm();
+        out
+    }
+
+    fn running(&self) -> usize {
+        self.running.load(std::sync::atomic::Ordering::SeqCst)
+    }
+}
+
+/// Resolves once `token` is cancelled or past its deadline (polled: tokens are plain flags).
+async fn wait_cancelled(token: &Cancel) {
+    while token.check().is_ok() {
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
 }
 
 impl Missions {
     pub fn new(store: Store, timer: Option<Arc<dyn SuggestTimer>>) -> Self {
+        Self::with_limits(store, timer, Limits::default())
+    }
+
+    pub fn with_limits(store: Store, timer: Option<Arc<dyn SuggestTimer>>, limits: Limits) -> Self {
         let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+        let root = Cancel::new();
         Missions {
             store,
             slots: Mutex::new(HashMap::new()),
             timer,
-            permits: tokio::sync::Semaphore::new(cores),
-            read_permits: tokio::sync::Semaphore::new(cores.saturating_sub(1).max(1)),
-            model_computations: std::sync::atomic::AtomicU64::new(0),
+            jobs: Jobs::new(cores, root.clone(), limits.engine_timeout),
+            read_jobs: Jobs::new(
+                cores.saturating_sub(1).max(1),
+                root.clone(),
+                limits.engine_timeout,
+            ),
+            root,
+            model_computations: Arc::default(),
             writing: tokio::sync::watch::Sender::new(0),
         }
+    }
+
+    /// Cancels every engine job, running or queued, and every later one: the daemon is
+    /// stopping. Requests whose work is cancelled answer 503 and store nothing.
+    pub fn shutdown(&self) {
+        self.root.cancel();
+    }
+
+    /// Engine jobs (writes and reads) whose closure is running now, including those whose
+    /// request has already gone and that are stopping.
+    pub fn engine_jobs_running(&self) -> usize {
+        self.jobs.running() + self.read_jobs.running()
     }
 
     fn writing(&self) -> Writing<'_> {
@@ -299,8 +414,10 @@ impl Missions {
             return Ok(snapshot);
         }
         let (state, _) = self.store.state(id).await?.ok_or_else(|| not_found(id))?;
-        let engine: Mission =
-            blocking(&self.permits, move || stored("engine state", &state)).await?;
+        let engine: Mission = self
+            .jobs
+            .run(move || stored("engine state", &state))
+            .await?;
         let mut guard = slot.snapshot.write().expect("snapshot lock");
         Ok(guard
             .get_or_insert_with(|| Snapshot {
@@ -317,13 +434,14 @@ impl Missions {
         engine: Arc<Mission>,
         change: impl FnOnce(&mut Mission) -> Result<R, MissionError> + Send + 'static,
     ) -> Result<(Mission, String, R), ServiceError> {
-        blocking(&self.permits, move || {
-            let mut engine = (*engine).clone();
-            let out = change(&mut engine)?;
-            let state = json(&engine);
-            Ok((engine, state, out))
-        })
-        .await
+        self.jobs
+            .run(move || {
+                let mut engine = (*engine).clone();
+                let out = change(&mut engine)?;
+                let state = json(&engine);
+                Ok((engine, state, out))
+            })
+            .await
     }
 
     fn publish(&self, id: i64, engine: Mission, reads: Reads) {
@@ -397,26 +515,22 @@ impl Missions {
             return Ok(hit);
         }
         self.yield_to_writers().await;
-        let _permit = self
-            .read_permits
-            .acquire()
-            .await
-            .map_err(|e| ServiceError::Internal(format!("read pool closed: {e}")))?;
-        // The same read may have been computed while this one waited for the pool.
-        if let Some(hit) = reads.report(&key) {
-            return Ok(hit);
-        }
-        self.model_computations
-            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let cache = reads.clone();
-        let report = tokio::task::spawn_blocking(move || {
-            model_report(&engine, &cache, &request, &active, &tasks, &selected)
-        })
-        .await
-        .map_err(|e| ServiceError::Internal(format!("model task failed: {e}")))??;
-        let report = Arc::new(report);
-        reads.keep(key, report.clone());
-        Ok(report)
+        let computations = self.model_computations.clone();
+        self.read_jobs
+            .run(move || {
+                // The same read may have been computed while this one waited for the pool.
+                if let Some(hit) = cache.report(&key) {
+                    return Ok(hit);
+                }
+                computations.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let report = Arc::new(model_report(
+                    &engine, &cache, &request, &active, &tasks, &selected,
+                )?);
+                cache.keep(key, report.clone());
+                Ok(report)
+            })
+            .await
     }
 
     pub async fn create(&self, request: CreateMission) -> Result<MissionRow, ServiceError> {
@@ -437,17 +551,19 @@ impl Missions {
         let spec = json(&request);
         let team_json = json(&team);
         let req = request.clone();
-        let state = blocking(&self.permits, move || {
-            let engine = Mission::new(
-                &req.tasks,
-                team,
-                req.horizon,
-                req.seed,
-                req.strategy.clone(),
-            )?;
-            Ok(json(&engine))
-        })
-        .await?;
+        let state = self
+            .jobs
+            .run(move || {
+                let engine = Mission::new(
+                    &req.tasks,
+                    team,
+                    req.horizon,
+                    req.seed,
+                    req.strategy.clone(),
+                )?;
+                Ok(json(&engine))
+            })
+            .await?;
         let id = self
             .store
             .insert_mission(&NewMission {
@@ -852,7 +968,10 @@ fn model_report(
             points[i][active[k]] / totals[active[k]]
         }
     });
-    let model_error = |e: &dyn std::fmt::Display| ServiceError::Internal(format!("model: {e}"));
+    let model_error = |e: &crate::gp::GpError| match e {
+        crate::gp::GpError::Cancelled(c) => ServiceError::Cancelled(*c),
+        other => ServiceError::Internal(format!("model: {other}")),
+    };
     let mut out = Vec::with_capacity(selected.len());
     for &m in selected {
         let gp = engine.maps().gp(m);
@@ -876,7 +995,7 @@ fn model_report(
     let best = match known {
         Some(best) => best,
         None => {
-            let (total, allocation) = engine.best_believed().map_err(|e| model_error(&e))?;
+            let (total, allocation) = engine.best_believed()?;
             let best = (total, allocation.rows().to_vec());
             *cache.best.lock().expect("read cache lock") = Some(best.clone());
             best
@@ -924,12 +1043,7 @@ fn check_rewards(rewards: &[f64], n_tasks: usize) -> Result<(), ServiceError> {
             ),
         });
     }
-    if let Some(m) = rewards.iter().position(|r| !r.is_finite()) {
-        return Err(ServiceError::Invalid {
-            field: format!("rewards[{m}]"),
-            reason: "must be a finite number".into(),
-        });
-    }
+    crate::domain::limits::check_rewards(rewards, "rewards")?;
     Ok(())
 }
 

@@ -47,12 +47,7 @@ impl Demonstration {
                 found: spec.rewards.len(),
             });
         }
-        if let Some(m) = spec.rewards.iter().position(|r| !r.is_finite()) {
-            return Err(DomainError::InvalidValue {
-                field: format!("rewards[{m}]"),
-                reason: "must be a finite number".into(),
-            });
-        }
+        super::limits::check_rewards(&spec.rewards, "rewards")?;
         let own = allocation.aggregate(&team);
         let columns: Vec<Option<usize>> = mission_traits
             .iter()

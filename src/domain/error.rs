@@ -15,7 +15,7 @@ pub enum DomainError {
     InvalidTrait {
         field: String,
         value: f64,
-        reason: &'static str,
+        reason: String,
     },
     #[error("{field}: expected {expected} entries, found {found}")]
     DimensionMismatch {

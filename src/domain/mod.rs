@@ -15,6 +15,7 @@ mod allocation;
 mod demo_csv;
 mod demonstration;
 mod error;
+pub mod limits;
 mod name;
 mod team;
 

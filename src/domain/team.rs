@@ -8,7 +8,7 @@ use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 use std::collections::HashSet;
 
-use super::{DomainError, Name, unique_names};
+use super::{DomainError, Name, limits, unique_names};
 
 /// A species as a caller describes it (unvalidated).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -63,11 +63,8 @@ impl Team {
     /// Validates a team. `traits` names the columns of every species' trait vector.
     pub fn new<S: AsRef<str>>(traits: &[S], species: &[SpeciesSpec]) -> Result<Self, DomainError> {
         let traits = unique_names(traits, "traits")?;
-        if species.is_empty() {
-            return Err(DomainError::Empty {
-                field: "species".into(),
-            });
-        }
+        limits::check_len(traits.len(), limits::MAX_TRAITS, "traits")?;
+        limits::check_len(species.len(), limits::MAX_SPECIES, "species")?;
         let mut seen = HashSet::new();
         let mut parsed = Vec::with_capacity(species.len());
         for (s, spec) in species.iter().enumerate() {
@@ -85,23 +82,9 @@ impl Team {
                     found: spec.traits.len(),
                 });
             }
+            limits::check_count(spec.count, &format!("species[{s}].count"))?;
             for (u, &value) in spec.traits.iter().enumerate() {
-                let reason = if value.is_nan() {
-                    Some("not a number")
-                } else if value.is_infinite() {
-                    Some("infinite")
-                } else if value < 0.0 {
-                    Some("negative")
-                } else {
-                    None
-                };
-                if let Some(reason) = reason {
-                    return Err(DomainError::InvalidTrait {
-                        field: format!("species[{s}].traits[{u}]"),
-                        value,
-                        reason,
-                    });
-                }
+                limits::check_trait(value, &format!("species[{s}].traits[{u}]"))?;
             }
             parsed.push(Species {
                 name,

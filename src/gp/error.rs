@@ -56,6 +56,9 @@ pub enum GpError {
     /// No optimiser start produced a finite log marginal likelihood.
     #[error("hyper-parameter optimisation failed: {0}")]
     Optimization(String),
+    /// The work was cancelled (see [`crate::cancel`]).
+    #[error("{0}")]
+    Cancelled(#[from] crate::cancel::Cancelled),
 }
 
 #[cfg(test)]

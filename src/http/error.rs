@@ -6,6 +6,7 @@ use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 use utoipa::ToSchema;
 
+use crate::cancel::Cancelled;
 use crate::service::ServiceError;
 use crate::store::StoreError;
 
@@ -30,15 +31,29 @@ pub struct ApiError {
     code: &'static str,
     detail: String,
     field: Option<String>,
+    /// Seconds for a `Retry-After` header (503s).
+    retry_after: Option<u32>,
 }
 
 impl ApiError {
+    /// 503 with `Retry-After`: the work could not be done now and nothing was changed.
+    pub fn unavailable(code: &'static str, detail: impl Into<String>, retry_after: u32) -> Self {
+        ApiError {
+            status: StatusCode::SERVICE_UNAVAILABLE,
+            code,
+            detail: detail.into(),
+            field: None,
+            retry_after: Some(retry_after),
+        }
+    }
+
     pub fn invalid(field: impl Into<String>, detail: impl Into<String>) -> Self {
         ApiError {
             status: StatusCode::BAD_REQUEST,
             code: "invalid-request",
             detail: detail.into(),
             field: Some(field.into()),
+            retry_after: None,
         }
     }
 
@@ -48,6 +63,7 @@ impl ApiError {
             code: "malformed-body",
             detail: detail.into(),
             field,
+            retry_after: None,
         }
     }
 
@@ -57,6 +73,7 @@ impl ApiError {
             code: "not-found",
             detail: detail.into(),
             field: None,
+            retry_after: None,
         }
     }
 
@@ -66,6 +83,7 @@ impl ApiError {
             code,
             detail: detail.into(),
             field: None,
+            retry_after: None,
         }
     }
 
@@ -76,6 +94,7 @@ impl ApiError {
             code: "internal",
             detail: "internal error; see the server log".into(),
             field: None,
+            retry_after: None,
         }
     }
 }
@@ -95,10 +114,18 @@ impl From<ServiceError> for ApiError {
             ServiceError::Conflict(detail) => {
                 ApiError::status(StatusCode::CONFLICT, "conflict", detail)
             }
-            ServiceError::Store(StoreError::Sql(e)) if is_busy(&e) => ApiError::status(
-                StatusCode::SERVICE_UNAVAILABLE,
-                "busy",
-                "the database is busy; retry",
+            ServiceError::Store(StoreError::Sql(e)) if is_busy(&e) => {
+                ApiError::unavailable("busy", "the database is busy; retry", 1)
+            }
+            ServiceError::Cancelled(Cancelled::Deadline) => ApiError::unavailable(
+                "timeout",
+                "the engine work ran past its deadline and was stopped; nothing was stored",
+                5,
+            ),
+            ServiceError::Cancelled(Cancelled::Requested) => ApiError::unavailable(
+                "cancelled",
+                "the engine work was cancelled (the daemon is stopping); nothing was stored",
+                5,
             ),
             other => ApiError::internal(other.to_string()),
         }
@@ -135,6 +162,11 @@ impl IntoResponse for ApiError {
             header::CONTENT_TYPE,
             HeaderValue::from_static("application/problem+json"),
         );
+        if let Some(seconds) = self.retry_after {
+            response
+                .headers_mut()
+                .insert(header::RETRY_AFTER, HeaderValue::from(seconds));
+        }
         response
     }
 }

@@ -10,6 +10,7 @@ use axum::response::Response;
 use prometheus_client::encoding::text::encode;
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::Registry;
 
@@ -27,6 +28,7 @@ pub struct Metrics {
     requests: Family<Labels, Counter>,
     latency: Family<Labels, Histogram, fn() -> Histogram>,
     suggest: Histogram,
+    engine_jobs: Gauge,
 }
 
 impl Default for Metrics {
@@ -57,12 +59,25 @@ impl Metrics {
             "Time the engine spends computing one suggestion (excluding queueing and persistence)",
             suggest.clone(),
         );
+        let engine_jobs = Gauge::default();
+        registry.register(
+            "cocoa_engine_jobs_running",
+            "Engine jobs (suggestions, refits, model reads) running now, including cancelled ones still stopping",
+            engine_jobs.clone(),
+        );
         Metrics {
             registry: Mutex::new(registry),
             requests,
             latency,
             suggest,
+            engine_jobs,
         }
+    }
+
+    /// Sets the number of engine jobs running (read from the service when rendering).
+    pub fn set_engine_jobs(&self, running: usize) {
+        self.engine_jobs
+            .set(i64::try_from(running).unwrap_or(i64::MAX));
     }
 
     pub fn render(&self) -> String {

@@ -28,7 +28,7 @@ pub use dto::*;
 pub use error::{ApiError, Problem};
 pub use metrics::Metrics;
 
-use crate::service::Missions;
+use crate::service::{Limits, Missions};
 use crate::store::Store;
 
 /// Largest request body accepted, in bytes.
@@ -46,8 +46,16 @@ pub struct AppState {
 
 impl AppState {
     pub fn new(store: Store) -> Self {
+        Self::with_limits(store, Limits::default())
+    }
+
+    pub fn with_limits(store: Store, limits: Limits) -> Self {
         let metrics = Arc::new(Metrics::new());
-        let missions = Arc::new(Missions::new(store.clone(), Some(metrics.clone())));
+        let missions = Arc::new(Missions::with_limits(
+            store.clone(),
+            Some(metrics.clone()),
+            limits,
+        ));
         AppState {
             store,
             missions,
@@ -146,6 +154,9 @@ async fn healthz(State(state): State<AppState>) -> Result<Json<Health>, ApiError
 #[utoipa::path(get, path = "/metrics", tag = "service",
     responses((status = 200, description = "Prometheus text format", content_type = "text/plain")))]
 async fn metrics_text(State(state): State<AppState>) -> impl IntoResponse {
+    state
+        .metrics
+        .set_engine_jobs(state.missions.engine_jobs_running());
     (
         [(
             header::CONTENT_TYPE,

@@ -179,9 +179,11 @@ fn trial_view(names: &Names, row: TrialRow) -> ApiResult<TrialView> {
 /// Rewards given as an array in task order or an object by task name.
 fn parse_rewards(value: &serde_json::Value, tasks: &[String]) -> ApiResult<Vec<f64>> {
     let number = |v: &serde_json::Value, field: String| -> ApiResult<f64> {
-        v.as_f64().filter(|x| x.is_finite()).ok_or_else(|| {
+        let x = v.as_f64().ok_or_else(|| {
             ApiError::invalid(field.clone(), format!("{field}: must be a finite number"))
-        })
+        })?;
+        crate::domain::limits::check_reward(x, &field)
+            .map_err(|e| ApiError::invalid(field.clone(), e.to_string()))
     };
     match value {
         serde_json::Value::Array(items) => {

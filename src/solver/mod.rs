@@ -63,6 +63,9 @@ pub enum SolverError {
     /// A limit stopped the search before any allocation of the required mode was found.
     #[error("search limit reached before any allocation of the required mode was found")]
     NoIncumbent,
+    /// The work was cancelled (see [`crate::cancel`]).
+    #[error("{0}")]
+    Cancelled(#[from] crate::cancel::Cancelled),
 }
 
 /// How coverage of the targets (`X Q >= Y*`) is treated.

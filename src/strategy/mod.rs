@@ -85,6 +85,9 @@ pub enum StrategyError {
     Solver(#[from] SolverError),
     #[error("{0}")]
     Infeasible(String),
+    /// The work was cancelled (see [`crate::cancel`]).
+    #[error("{0}")]
+    Cancelled(#[from] crate::cancel::Cancelled),
 }
 
 /// The behaviour every strategy implements.
