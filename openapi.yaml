@@ -35,9 +35,9 @@ paths:
       operationId: metrics_text
       responses:
         '200':
-          description: Prometheus text format
+          description: OpenMetrics text format
           content:
-            text/plain: {}
+            application/openmetrics-text: {}
   /openapi.yaml:
     get:
       tags:
@@ -53,8 +53,26 @@ paths:
     get:
       tags:
       - missions
-      summary: Lists missions.
+      summary: Lists missions in id order, paged by `after`.
       operationId: list_missions
+      parameters:
+      - name: after
+        in: query
+        description: Only missions with an id above this (a cursor).
+        required: false
+        schema:
+          type: integer
+          format: int64
+          minimum: 0
+      - name: limit
+        in: query
+        description: At most this many (default 100, at most 1000).
+        required: false
+        schema:
+          type: integer
+          format: int64
+          maximum: 1000
+          minimum: 1
       responses:
         '200':
           description: OK
@@ -62,6 +80,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/MissionList'
+        '400':
+          description: 'Invalid request: the detail names the field'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
     post:
       tags:
       - missions
@@ -793,6 +817,12 @@ components:
           type: array
           items:
             $ref: '#/components/schemas/MissionSummary'
+        next_after:
+          type:
+          - integer
+          - 'null'
+          format: int64
+          description: Pass as `after` for the next page; absent on the last page.
     MissionSummary:
       type: object
       description: One line of the mission list.

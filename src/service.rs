@@ -23,6 +23,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::cancel::{Cancel, CancelOnDrop, Cancelled};
+use crate::domain::limits;
 use crate::domain::{Allocation, Demonstration, DemonstrationSpec, DomainError, SpeciesSpec, Team};
 use crate::mission::{Mission, MissionError};
 use crate::store::{MissionRow, NewMission, NewTrial, Store, StoreError, TrialFilter, TrialRow};
@@ -36,6 +37,9 @@ pub enum ServiceError {
     Invalid { field: String, reason: String },
     #[error("{0}")]
     Conflict(String),
+    /// More than a documented maximum in one request.
+    #[error("{0}")]
+    TooLarge(String),
     #[error("storage: {0}")]
     Store(#[from] StoreError),
     /// Engine work stopped before its end (deadline, client gone, shutdown); nothing was stored.
@@ -184,7 +188,7 @@ struct Snapshot {
 }
 
 struct Slot {
-    writer: tokio::sync::Mutex<()>,
+    writer: Arc<tokio::sync::Mutex<()>>,
     snapshot: RwLock<Option<Snapshot>>,
 }
 
@@ -212,6 +216,14 @@ pub struct Missions {
     model_computations: Arc<std::sync::atomic::AtomicU64>,
     /// Writes in flight (waiting for their mission's writer lock or holding it).
     writing: tokio::sync::watch::Sender<usize>,
+}
+
+/// An open write to one mission: its row as read under the writer lock, the lock, and the
+/// in-flight count.
+struct WriteGuard<'a> {
+    row: MissionRow,
+    _writer: tokio::sync::OwnedMutexGuard<()>,
+    _writing: Writing<'a>,
 }
 
 /// A write in flight, counted while it lives.
@@ -390,13 +402,51 @@ impl Missions {
         &self.store
     }
 
+    /// Opens a write to an existing mission: counts it as in flight, takes the mission's writer
+    /// lock and checks (under the lock) that the mission exists. A missing mission leaves no
+    /// lock entry behind.
+    async fn write(&self, id: i64) -> Result<WriteGuard<'_>, ServiceError> {
+        let writing = self.writing();
+        // Checked before a slot is made, so that requests to unknown ids create none; checked
+        // again under the lock, since a delete may have come in between.
+        self.mission(id).await?;
+        let slot = self.slot(id);
+        let writer = slot.writer.clone().lock_owned().await;
+        match self.store.mission(id).await? {
+            Some(row) => Ok(WriteGuard {
+                row,
+                _writer: writer,
+                _writing: writing,
+            }),
+            None => {
+                drop(writer);
+                self.forget(id, &slot);
+                Err(not_found(id))
+            }
+        }
+    }
+
+    /// Drops the slot of a mission that is gone, unless another request still holds it.
+    fn forget(&self, id: i64, slot: &Arc<Slot>) {
+        let mut slots = self.slots.lock().expect("slots lock");
+        if slots.get(&id).is_some_and(|s| Arc::ptr_eq(s, slot)) && Arc::strong_count(slot) <= 2 {
+            slots.remove(&id);
+        }
+    }
+
+    /// Slots held now (one per mission with a cached engine or a write in flight).
+    #[cfg(test)]
+    fn slots(&self) -> usize {
+        self.slots.lock().expect("slots lock").len()
+    }
+
     fn slot(&self, id: i64) -> Arc<Slot> {
         let mut slots = self.slots.lock().expect("slots lock");
         slots
             .entry(id)
             .or_insert_with(|| {
                 Arc::new(Slot {
-                    writer: tokio::sync::Mutex::new(()),
+                    writer: Arc::default(),
                     snapshot: RwLock::new(None),
                 })
             })
@@ -409,11 +459,14 @@ impl Missions {
     }
 
     async fn snapshot(&self, id: i64) -> Result<Snapshot, ServiceError> {
-        let slot = self.slot(id);
-        if let Some(snapshot) = slot.snapshot.read().expect("snapshot lock").clone() {
+        let known = self.slots.lock().expect("slots lock").get(&id).cloned();
+        if let Some(slot) = known
+            && let Some(snapshot) = slot.snapshot.read().expect("snapshot lock").clone()
+        {
             return Ok(snapshot);
         }
         let (state, _) = self.store.state(id).await?.ok_or_else(|| not_found(id))?;
+        let slot = self.slot(id);
         let engine: Mission = self
             .jobs
             .run(move || stored("engine state", &state))
@@ -484,6 +537,17 @@ impl Missions {
                 reason: format!("points[{i}]: expected {width} values, found {}", p.len()),
             });
         }
+        if request.points.len() > limits::MAX_MODEL_POINTS {
+            return Err(ServiceError::Invalid {
+                field: "points".into(),
+                reason: format!(
+                    "points: {} points; at most {} per read",
+                    request.points.len(),
+                    limits::MAX_MODEL_POINTS
+                ),
+            });
+        }
+        check_points(&request, team)?;
         let tasks: Vec<String> = engine
             .config()
             .tasks
@@ -535,18 +599,20 @@ impl Missions {
 
     pub async fn create(&self, request: CreateMission) -> Result<MissionRow, ServiceError> {
         let _writing = self.writing();
-        if request.name.trim().is_empty() {
-            return Err(ServiceError::Invalid {
-                field: "name".into(),
-                reason: "must not be empty".into(),
-            });
-        }
-        if request.max_pending == 0 {
+        let name = crate::domain::Name::parse(&request.name, "name")?;
+        if request.max_pending == 0 || request.max_pending > limits::MAX_PENDING {
             return Err(ServiceError::Invalid {
                 field: "max_pending".into(),
-                reason: "must be at least 1".into(),
+                reason: format!("must be between 1 and {}", limits::MAX_PENDING),
             });
         }
+        if request.horizon == 0 || request.horizon > limits::MAX_HORIZON {
+            return Err(ServiceError::Invalid {
+                field: "horizon".into(),
+                reason: format!("must be between 1 and {}", limits::MAX_HORIZON),
+            });
+        }
+        limits::check_len(request.tasks.len(), limits::MAX_TASKS, "tasks")?;
         let team = Team::new(&request.traits, &request.species)?;
         let spec = json(&request);
         let team_json = json(&team);
@@ -567,7 +633,7 @@ impl Missions {
         let id = self
             .store
             .insert_mission(&NewMission {
-                name: request.name.trim(),
+                name: name.as_str(),
                 strategy: request.strategy.name(),
                 horizon: request.horizon as i64,
                 max_pending: i64::from(request.max_pending),
@@ -585,13 +651,12 @@ impl Missions {
     }
 
     pub async fn delete(&self, id: i64) -> Result<(), ServiceError> {
-        let _writing = self.writing();
-        let slot = self.slot(id);
-        let _writer = slot.writer.lock().await;
+        let guard = self.write(id).await?;
         if !self.store.delete_mission(id).await? {
             return Err(not_found(id));
         }
         self.slots.lock().expect("slots lock").remove(&id);
+        drop(guard);
         Ok(())
     }
 
@@ -631,10 +696,7 @@ impl Missions {
     /// The next coalition: a new pending trial, or the oldest pending one when `max_pending`
     /// trials are already in flight. Returns the trial and whether it is new.
     pub async fn ask(&self, id: i64) -> Result<(TrialRow, bool), ServiceError> {
-        let _writing = self.writing();
-        let slot = self.slot(id);
-        let _writer = slot.writer.lock().await;
-        let row = self.mission(id).await?;
+        let WriteGuard { row, .. } = &self.write(id).await?;
         let pending = self.pending(id).await?;
         if pending.len() as i64 >= row.max_pending {
             return Ok((pending[0].clone(), false));
@@ -648,6 +710,12 @@ impl Missions {
             .zip(reserved.iter().chain(std::iter::repeat(&0)))
             .map(|(&n, &r)| n.saturating_sub(u32::try_from(r).unwrap_or(u32::MAX)))
             .collect();
+        if available.iter().all(|&n| n == 0) {
+            return Err(ServiceError::Conflict(format!(
+                "no robot is free: the {} pending trials hold the whole team; observe or abandon one first",
+                pending.len()
+            )));
+        }
         let (engine, state, (suggestion, seconds)) = self
             .change(engine, move |engine| {
                 let start = Instant::now();
@@ -658,6 +726,11 @@ impl Missions {
         if let Some(timer) = &self.timer {
             timer.observe(seconds);
         }
+        finite(
+            "prediction",
+            suggestion.predicted.iter().flat_map(|&(m, s)| [m, s]),
+        )?;
+        finite("aggregate", suggestion.aggregate.iter().flatten().copied())?;
         let predicted: Vec<Predicted> = suggestion
             .predicted
             .iter()
@@ -695,9 +768,7 @@ impl Missions {
         number: i64,
         rewards: Vec<f64>,
     ) -> Result<(TrialRow, bool), ServiceError> {
-        let _writing = self.writing();
-        let slot = self.slot(id);
-        let _writer = slot.writer.lock().await;
+        let _guard = self.write(id).await?;
         let trial = self.trial(id, number).await?;
         let engine = self.engine(id).await?;
         check_rewards(&rewards, engine.n_tasks())?;
@@ -742,9 +813,7 @@ impl Missions {
 
     /// Abandons a pending trial (no-op if already abandoned; conflict if completed).
     pub async fn abandon(&self, id: i64, number: i64) -> Result<TrialRow, ServiceError> {
-        let _writing = self.writing();
-        let slot = self.slot(id);
-        let _writer = slot.writer.lock().await;
+        let _guard = self.write(id).await?;
         let trial = self.trial(id, number).await?;
         match trial.status.as_str() {
             "pending" => Ok(self.store.abandon_trial(id, number).await?),
@@ -762,10 +831,7 @@ impl Missions {
         allocation: Vec<Vec<u32>>,
         rewards: Vec<f64>,
     ) -> Result<TrialRow, ServiceError> {
-        let _writing = self.writing();
-        let slot = self.slot(id);
-        let _writer = slot.writer.lock().await;
-        self.mission(id).await?;
+        let _guard = self.write(id).await?;
         let engine = self.engine(id).await?;
         check_rewards(&rewards, engine.n_tasks())?;
         let checked = Allocation::new(allocation.clone(), engine.team(), engine.n_tasks())?;
@@ -803,6 +869,7 @@ impl Missions {
                 Ok((predicted, observation.aggregate.clone()))
             })
             .await?;
+        finite("prediction", predicted.iter().flat_map(|p| [p.mean, p.std]))?;
         let per_task: Vec<(String, f64)> = names.into_iter().zip(rewards.iter().copied()).collect();
         let rewards_json = json(&rewards);
         let trial = self
@@ -834,10 +901,14 @@ impl Missions {
         id: i64,
         specs: Vec<DemonstrationSpec>,
     ) -> Result<(usize, usize), ServiceError> {
-        let _writing = self.writing();
-        let slot = self.slot(id);
-        let _writer = slot.writer.lock().await;
-        self.mission(id).await?;
+        let _guard = self.write(id).await?;
+        if specs.len() > limits::MAX_DEMONSTRATIONS_PER_UPLOAD {
+            return Err(ServiceError::TooLarge(format!(
+                "demonstrations: {} in one upload; at most {} (upload them in parts)",
+                specs.len(),
+                limits::MAX_DEMONSTRATIONS_PER_UPLOAD
+            )));
+        }
         let engine = self.engine(id).await?;
         let mut parsed = Vec::with_capacity(specs.len());
         for (i, spec) in specs.iter().enumerate() {
@@ -864,6 +935,17 @@ impl Missions {
         if fresh.is_empty() {
             return Ok((0, duplicates));
         }
+        if stored.len() + fresh.len() > limits::MAX_DEMONSTRATIONS {
+            return Err(ServiceError::Invalid {
+                field: "demonstrations".into(),
+                reason: format!(
+                    "the mission holds {} demonstrations and this upload adds {}; a mission holds at most {}",
+                    stored.len(),
+                    fresh.len(),
+                    limits::MAX_DEMONSTRATIONS
+                ),
+            });
+        }
         let (bodies, demos): (Vec<String>, Vec<Demonstration>) = fresh.into_iter().unzip();
         let (engine, state, ()) = self
             .change(engine, move |engine| engine.add_demonstrations(demos))
@@ -881,10 +963,7 @@ impl Missions {
         id: i64,
         demo: Option<i64>,
     ) -> Result<u64, ServiceError> {
-        let _writing = self.writing();
-        let slot = self.slot(id);
-        let _writer = slot.writer.lock().await;
-        self.mission(id).await?;
+        let _guard = self.write(id).await?;
         let rows = self.store.demonstrations(id).await?;
         if let Some(d) = demo
             && !rows.iter().any(|r| r.id == d)
@@ -919,10 +998,7 @@ impl Missions {
         id: i64,
         species: Vec<SpeciesSpec>,
     ) -> Result<MissionRow, ServiceError> {
-        let _writing = self.writing();
-        let slot = self.slot(id);
-        let _writer = slot.writer.lock().await;
-        self.mission(id).await?;
+        let _guard = self.write(id).await?;
         if !self.pending(id).await?.is_empty() {
             return Err(ServiceError::Conflict(
                 "trials are pending: observe or abandon them before changing the team".into(),
@@ -936,6 +1012,10 @@ impl Missions {
             .map(|t| t.to_string())
             .collect();
         let team = Team::new(&traits, &species)?;
+        if &team == engine.team() {
+            // The same team again: nothing changes (no new version, no new revision).
+            return self.mission(id).await;
+        }
         let team_json = json(&team);
         let (engine, state, ()) = self
             .change(engine, move |engine| engine.set_team(team))
@@ -1026,6 +1106,56 @@ fn reserved(pending: &[TrialRow]) -> Result<Vec<u64>, ServiceError> {
         }
     }
     Ok(held)
+}
+
+/// Model query points: finite, and (as shares of the team totals) at most
+/// [`limits::MAX_NORMALISED_POINT`] in magnitude, so that every kernel value stays finite.
+fn check_points(request: &ModelRequest, team: &Team) -> Result<(), ServiceError> {
+    let totals = team.totals();
+    for (i, point) in request.points.iter().enumerate() {
+        for (k, &v) in point.iter().enumerate() {
+            let field = format!("points[{i}][{k}]");
+            if !v.is_finite() {
+                return Err(ServiceError::Invalid {
+                    field,
+                    reason: "must be a finite number".into(),
+                });
+            }
+            let share = if request.normalised {
+                v
+            } else if totals[k] > 0.0 {
+                v / totals[k]
+            } else {
+                0.0
+            };
+            if share.abs() > limits::MAX_NORMALISED_POINT {
+                let unit = if request.normalised {
+                    String::new()
+                } else {
+                    format!(" of the team total {:e}", totals[k])
+                };
+                return Err(ServiceError::Invalid {
+                    field,
+                    reason: format!(
+                        "{v:e} is more than {:e} times{unit}; outside the range a map can be read at",
+                        limits::MAX_NORMALISED_POINT
+                    ),
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Refuses to store a non-finite number the engine computed (it would not read back): the
+/// request fails and changes nothing.
+fn finite(what: &str, values: impl IntoIterator<Item = f64>) -> Result<(), ServiceError> {
+    match values.into_iter().find(|v| !v.is_finite()) {
+        Some(v) => Err(ServiceError::Internal(format!(
+            "the engine computed a non-finite {what} ({v}); nothing was stored"
+        ))),
+        None => Ok(()),
+    }
 }
 
 /// Parses JSON the service itself stored; failing means a corrupt database.
@@ -1287,6 +1417,111 @@ mod tests {
         .expect("the read is not starved")
         .expect("model");
         assert!(start.elapsed() >= READ_YIELD);
+    }
+
+    #[tokio::test]
+    async fn requests_to_missing_missions_leave_no_lock_behind() {
+        let (missions, _dir) = service("slots").await;
+        let id = missions.create(mission()).await.expect("create").id;
+        cycle(&missions, id).await;
+        assert_eq!(missions.slots(), 1);
+        for ghost in [id + 1, id + 2, i64::MAX] {
+            assert!(matches!(
+                missions.ask(ghost).await,
+                Err(ServiceError::NotFound { .. })
+            ));
+            assert!(matches!(
+                missions.observe(ghost, 1, vec![1.0, 2.0]).await,
+                Err(ServiceError::NotFound { .. })
+            ));
+            assert!(matches!(
+                missions.abandon(ghost, 1).await,
+                Err(ServiceError::NotFound { .. })
+            ));
+            assert!(matches!(
+                missions.delete(ghost).await,
+                Err(ServiceError::NotFound { .. })
+            ));
+            assert!(matches!(
+                missions.model(ghost, grid()).await,
+                Err(ServiceError::NotFound { .. })
+            ));
+        }
+        assert_eq!(missions.slots(), 1, "only the real mission holds a slot");
+        missions.delete(id).await.expect("delete");
+        assert_eq!(missions.slots(), 0);
+    }
+
+    #[tokio::test]
+    async fn engine_jobs_stop_when_their_request_goes_and_release_their_permit_only_then() {
+        let (missions, _dir) = service("jobs").await;
+        let started = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let flag = started.clone();
+        let job = missions.jobs.run(move || {
+            flag.store(true, std::sync::atomic::Ordering::SeqCst);
+            // Busy engine work that checks the ambient token, as the engine's loops do.
+            loop {
+                crate::cancel::check()?;
+                std::thread::sleep(std::time::Duration::from_millis(1));
+            }
+            #[allow(unreachable_code)]
+            Ok(())
+        });
+        let result = tokio::time::timeout(std::time::Duration::from_millis(300), job).await;
+        assert!(result.is_err(), "the job runs until its request goes");
+        assert!(started.load(std::sync::atomic::Ordering::SeqCst));
+        // The request future was dropped: the job stops within a few checks.
+        let start = Instant::now();
+        while missions.engine_jobs_running() > 0 {
+            assert!(
+                start.elapsed() < std::time::Duration::from_millis(500),
+                "the job stops"
+            );
+            tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+        }
+        assert_eq!(
+            missions.jobs.permits.available_permits(),
+            std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get),
+            "the permit came back once the job ended"
+        );
+        // A shut-down service refuses new work with a cancellation.
+        missions.shutdown();
+        let refused = missions.jobs.run(|| Ok(())).await;
+        assert!(matches!(
+            refused,
+            Err(ServiceError::Cancelled(Cancelled::Requested))
+        ));
+    }
+
+    #[tokio::test]
+    async fn engine_jobs_past_their_deadline_are_cancelled() {
+        let dir =
+            std::env::temp_dir().join(format!("cocoa-service-deadline-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let store = Store::open(&dir.join("cocoa.db")).await.expect("store");
+        let missions = Missions::with_limits(
+            store,
+            None,
+            Limits {
+                engine_timeout: std::time::Duration::from_millis(100),
+            },
+        );
+        let start = Instant::now();
+        let out: Result<(), ServiceError> = missions
+            .jobs
+            .run(|| {
+                loop {
+                    crate::cancel::check()?;
+                    std::thread::sleep(std::time::Duration::from_millis(1));
+                }
+            })
+            .await;
+        assert!(matches!(
+            out,
+            Err(ServiceError::Cancelled(Cancelled::Deadline))
+        ));
+        assert!(start.elapsed() < std::time::Duration::from_secs(2));
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[tokio::test]

@@ -120,9 +120,15 @@ function startList(gen) {
 
 async function pollList(gen) {
   try {
-    const body = await getJson("/v1/missions");
+    const missions = [];
+    let after = null;
+    do {
+      const body = await getJson(`/v1/missions?limit=1000${after === null ? "" : `&after=${after}`}`);
+      missions.push(...body.missions);
+      after = body.next_after ?? null;
+    } while (after !== null);
     if (gen !== generation) return;
-    list.missions = body.missions;
+    list.missions = missions;
     renderList();
     setStatus(`updated ${new Date().toLocaleTimeString()}`);
   } catch (err) {

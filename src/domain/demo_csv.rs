@@ -12,8 +12,13 @@ use std::collections::BTreeMap;
 use super::{DemonstrationSpec, DomainError, Name, SpeciesSpec};
 
 fn bad(row: usize, column: &str, reason: impl Into<String>) -> DomainError {
+    let field = if row == 0 {
+        format!("header, column {column}")
+    } else {
+        format!("row {row}, column {column}")
+    };
     DomainError::InvalidValue {
-        field: format!("row {row}, column {column}"),
+        field,
         reason: reason.into(),
     }
 }
@@ -48,6 +53,10 @@ pub fn parse_demonstrations_csv(
         .iter()
         .map(str::to_string)
         .collect();
+    let mut seen = std::collections::HashSet::new();
+    if let Some(dup) = header.iter().find(|h| !seen.insert(h.as_str())) {
+        return Err(bad(0, dup, "the column appears twice"));
+    }
     let reference = header.iter().any(|h| h.starts_with("X_sp"));
     // Column -> (kind, a, b) with names resolved.
     enum Col {
@@ -85,7 +94,20 @@ pub fn parse_demonstrations_csv(
                         .ok_or_else(|| bad(0, h, format!("no task named {task:?}")))?;
                     Col::X(m, species.to_string())
                 }
-                ["q", species, t] => Col::Q(species.to_string(), t.to_string()),
+                ["q", species, t] => {
+                    if !traits.iter().any(|u| u.as_str() == *t) {
+                        let known: Vec<&str> = traits.iter().map(Name::as_str).collect();
+                        return Err(bad(
+                            0,
+                            h,
+                            format!(
+                                "no trait named {t:?} (the mission's traits: {})",
+                                known.join(", ")
+                            ),
+                        ));
+                    }
+                    Col::Q(species.to_string(), t.to_string())
+                }
                 ["reward", task] => Col::R(
                     tasks
                         .iter()
@@ -123,22 +145,16 @@ pub fn parse_demonstrations_csv(
                     let v: f64 = cell
                         .parse()
                         .map_err(|_| bad(row, name, format!("{cell:?} is not a number")))?;
-                    if !v.is_finite() || v < 0.0 {
-                        return Err(bad(
-                            row,
-                            name,
-                            "trait values must be finite and non-negative",
-                        ));
-                    }
+                    super::limits::check_trait(v, name)
+                        .map_err(|e| bad(row, name, e.to_string()))?;
                     species.entry(s.clone()).or_default().1.insert(t.clone(), v);
                 }
                 Col::R(m) => {
                     let v: f64 = cell
                         .parse()
                         .map_err(|_| bad(row, name, format!("{cell:?} is not a number")))?;
-                    if !v.is_finite() {
-                        return Err(bad(row, name, "rewards must be finite"));
-                    }
+                    super::limits::check_reward(v, name)
+                        .map_err(|e| bad(row, name, e.to_string()))?;
                     rewards[*m] = Some(v);
                 }
                 Col::Ignore => {}
@@ -236,7 +252,7 @@ mod tests {
         assert_eq!(err.field(), "row 2, column q.a.speed");
         let err = parse_demonstrations_csv("x.t9.a,q.a.speed,reward.t1\n1,2,3\n", &tasks, &traits)
             .unwrap_err();
-        assert_eq!(err.field(), "row 0, column x.t9.a");
+        assert_eq!(err.field(), "header, column x.t9.a");
         let err = parse_demonstrations_csv("x.t1.a,q.a.speed\n1,2\n", &tasks, &traits).unwrap_err();
         assert!(
             err.to_string().contains("every task needs its reward"),

@@ -108,6 +108,21 @@ pub struct MissionSummary {
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 pub struct MissionList {
     pub missions: Vec<MissionSummary>,
+    /// Pass as `after` for the next page; absent on the last page.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub next_after: Option<i64>,
+}
+
+#[derive(Debug, Clone, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct MissionQuery {
+    /// Only missions with an id above this (a cursor).
+    #[param(minimum = 0)]
+    pub after: Option<i64>,
+    /// At most this many (default 100, at most 1000).
+    #[param(minimum = 1, maximum = 1000)]
+    pub limit: Option<i64>,
 }
 
 /// Robots of one task, by species name.

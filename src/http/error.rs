@@ -114,6 +114,9 @@ impl From<ServiceError> for ApiError {
             ServiceError::Conflict(detail) => {
                 ApiError::status(StatusCode::CONFLICT, "conflict", detail)
             }
+            ServiceError::TooLarge(detail) => {
+                ApiError::status(StatusCode::PAYLOAD_TOO_LARGE, "payload-too-large", detail)
+            }
             ServiceError::Store(StoreError::Sql(e)) if is_busy(&e) => {
                 ApiError::unavailable("busy", "the database is busy; retry", 1)
             }

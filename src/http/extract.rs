@@ -10,7 +10,9 @@ use serde::de::DeserializeOwned;
 
 use super::error::ApiError;
 
-/// A JSON body; an empty body is treated as `{}`.
+/// A JSON object body; an empty body is treated as `{}`. A body that is not empty must say
+/// `Content-Type: application/json` (so that a web page cannot send one with a type-less or
+/// form-typed body) and be an object (serde would read a struct from an array too).
 pub struct ApiJson<T>(pub T);
 
 fn from_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
@@ -19,6 +21,9 @@ fn from_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
     } else {
         bytes
     };
+    if bytes.iter().find(|b| !b.is_ascii_whitespace()) != Some(&b'{') {
+        return Err(ApiError::malformed("the body must be a JSON object", None));
+    }
     let de = &mut serde_json::Deserializer::from_slice(bytes);
     serde_path_to_error::deserialize(de).map_err(|err| {
         let path = err.path().to_string();
@@ -36,16 +41,10 @@ impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for ApiJson<T> {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
-        if let Some(ct) = req.headers().get(axum::http::header::CONTENT_TYPE) {
-            let ct = ct.to_str().unwrap_or("");
-            if !ct.starts_with("application/json") && !ct.is_empty() {
-                return Err(ApiError::status(
-                    StatusCode::UNSUPPORTED_MEDIA_TYPE,
-                    "unsupported-media-type",
-                    format!("Content-Type must be application/json, not {ct:?}"),
-                ));
-            }
-        }
+        let content_type = req
+            .headers()
+            .get(axum::http::header::CONTENT_TYPE)
+            .map(|ct| ct.to_str().unwrap_or("").to_string());
         let bytes = Bytes::from_request(req, state)
             .await
             .map_err(|e: BytesRejection| {
@@ -60,7 +59,70 @@ impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for ApiJson<T> {
                     ApiError::status(status, "malformed-body", e.body_text())
                 }
             })?;
+        let empty = bytes.iter().all(u8::is_ascii_whitespace);
+        match content_type.as_deref() {
+            Some(ct) if is_json(ct) => {}
+            None if empty => {}
+            None => {
+                return Err(ApiError::status(
+                    StatusCode::UNSUPPORTED_MEDIA_TYPE,
+                    "unsupported-media-type",
+                    "Content-Type is missing: a JSON body must say application/json",
+                ));
+            }
+            Some(ct) => {
+                return Err(ApiError::status(
+                    StatusCode::UNSUPPORTED_MEDIA_TYPE,
+                    "unsupported-media-type",
+                    format!("Content-Type must be application/json, not {ct:?}"),
+                ));
+            }
+        }
         Ok(ApiJson(from_json(&bytes)?))
+    }
+}
+
+/// Whether a Content-Type names JSON (`application/json`, with or without parameters).
+pub fn is_json(content_type: &str) -> bool {
+    content_type
+        .split(';')
+        .next()
+        .is_some_and(|t| t.trim().eq_ignore_ascii_case("application/json"))
+}
+
+/// Path parameters parsed into `T`; a parameter that does not parse (`abc`, `1.5`, an id past
+/// `i64`) is a 400 problem naming it.
+pub struct ApiPath<T>(pub T);
+
+impl<S: Send + Sync, T: DeserializeOwned + Send> FromRequestParts<S> for ApiPath<T> {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
+        use axum::extract::path::ErrorKind;
+        match axum::extract::Path::<T>::from_request_parts(parts, state).await {
+            Ok(p) => Ok(ApiPath(p.0)),
+            Err(axum::extract::rejection::PathRejection::FailedToDeserializePathParams(e)) => {
+                let detail = e.body_text();
+                match e.into_kind() {
+                    ErrorKind::ParseErrorAtKey { key, value, .. } => Err(ApiError::invalid(
+                        key.clone(),
+                        format!(
+                            "{key}: {value:?} is not an integer between 1 and {}",
+                            i64::MAX
+                        ),
+                    )),
+                    ErrorKind::InvalidUtf8InPathParam { key } => Err(ApiError::invalid(
+                        key.clone(),
+                        format!("{key}: not valid UTF-8"),
+                    )),
+                    _ => Err(ApiError::invalid("path", format!("path: {detail}"))),
+                }
+            }
+            Err(e) => Err(ApiError::invalid(
+                "path",
+                format!("path: {}", e.body_text()),
+            )),
+        }
     }
 }
 

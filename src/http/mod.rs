@@ -8,17 +8,16 @@ mod dashboard;
 mod dto;
 mod error;
 mod extract;
+mod guard;
 mod metrics;
 mod routes;
 
 use std::sync::Arc;
-use std::time::Duration;
 
 use axum::extract::{DefaultBodyLimit, State};
 use axum::http::{StatusCode, header};
 use axum::response::IntoResponse;
 use axum::{Json, Router};
-use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
 use utoipa::OpenApi;
 use utoipa_axum::router::OpenApiRouter;
@@ -26,6 +25,7 @@ use utoipa_axum::routes;
 
 pub use dto::*;
 pub use error::{ApiError, Problem};
+pub use guard::{HostPolicy, REQUEST_TIMEOUT};
 pub use metrics::Metrics;
 
 use crate::service::{Limits, Missions};
@@ -33,8 +33,6 @@ use crate::store::Store;
 
 /// Largest request body accepted, in bytes.
 pub const BODY_LIMIT: usize = 1 << 20;
-/// Longest a request may take before the server answers 503.
-pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(120);
 
 /// Shared state of every handler.
 #[derive(Clone)]
@@ -42,6 +40,8 @@ pub struct AppState {
     pub store: Store,
     pub missions: Arc<Missions>,
     pub metrics: Arc<Metrics>,
+    /// The `Host` names served (see [`HostPolicy`]).
+    pub hosts: Arc<HostPolicy>,
 }
 
 impl AppState {
@@ -60,6 +60,7 @@ impl AppState {
             store,
             missions,
             metrics,
+            hosts: Arc::default(),
         }
     }
 }
@@ -111,20 +112,35 @@ pub fn openapi_yaml() -> String {
     openapi().to_yaml().expect("the document serialises")
 }
 
+impl AppState {
+    /// Serves these `Host` names (the default: loopback names only).
+    pub fn with_hosts(mut self, hosts: HostPolicy) -> Self {
+        self.hosts = Arc::new(hosts);
+        self
+    }
+}
+
 /// The whole router of the service.
 pub fn router(state: AppState) -> Router {
     let (router, _) = api().split_for_parts();
     router
         .merge(dashboard::routes())
         .fallback(|| async { ApiError::not_found("no such route") })
+        .method_not_allowed_fallback(|| async {
+            ApiError::status(
+                StatusCode::METHOD_NOT_ALLOWED,
+                "method-not-allowed",
+                "this route does not take that method",
+            )
+        })
         .layer(axum::middleware::from_fn_with_state(
             state.clone(),
             metrics::track,
         ))
         .layer(DefaultBodyLimit::max(BODY_LIMIT))
-        .layer(TimeoutLayer::with_status_code(
-            StatusCode::SERVICE_UNAVAILABLE,
-            REQUEST_TIMEOUT,
+        .layer(axum::middleware::from_fn_with_state(
+            state.clone(),
+            guard::guard,
         ))
         .layer(TraceLayer::new_for_http())
         .with_state(state)
@@ -152,7 +168,7 @@ async fn healthz(State(state): State<AppState>) -> Result<Json<Health>, ApiError
 
 /// Prometheus metrics: requests, latencies, suggestion timings.
 #[utoipa::path(get, path = "/metrics", tag = "service",
-    responses((status = 200, description = "Prometheus text format", content_type = "text/plain")))]
+    responses((status = 200, description = "OpenMetrics text format", content_type = "application/openmetrics-text")))]
 async fn metrics_text(State(state): State<AppState>) -> impl IntoResponse {
     state
         .metrics
@@ -160,7 +176,7 @@ async fn metrics_text(State(state): State<AppState>) -> impl IntoResponse {
     (
         [(
             header::CONTENT_TYPE,
-            "text/plain; version=0.0.4; charset=utf-8",
+            "application/openmetrics-text; version=1.0.0; charset=utf-8",
         )],
         state.metrics.render(),
     )

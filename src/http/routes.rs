@@ -4,14 +4,14 @@
 use std::collections::BTreeMap;
 
 use axum::Json;
-use axum::extract::{Path, State};
+use axum::extract::State;
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 
 use super::AppState;
 use super::dto::*;
 use super::error::{ApiError, Problem};
-use super::extract::{ApiJson, ApiQuery};
+use super::extract::{ApiJson, ApiPath as Path, ApiQuery};
 use crate::domain::SpeciesSpec;
 use crate::service::{CreateMission, ModelRequest, Predicted};
 use crate::store::{MissionRow, TeamRow, TrialFilter, TrialRow};
@@ -253,6 +253,14 @@ pub async fn create_mission(
         ));
     }
     let mut tagged = serde_json::json!({"name": name});
+    if let Some(options) = &body.strategy_options
+        && !options.is_object()
+    {
+        return Err(ApiError::invalid(
+            "strategy_options",
+            "strategy_options: must be an object",
+        ));
+    }
     if let Some(options) = body.strategy_options {
         if name == "random" && options != serde_json::json!({}) {
             return Err(ApiError::invalid(
@@ -275,12 +283,6 @@ pub async fn create_mission(
         ApiError::invalid(field.clone(), format!("{field}: {}", e.into_inner()))
     })?;
     let horizon = body.horizon.unwrap_or(400);
-    if horizon == 0 || horizon > 1_000_000 {
-        return Err(ApiError::invalid(
-            "horizon",
-            "horizon: must be between 1 and 1000000",
-        ));
-    }
     let request = CreateMission {
         name: body.name,
         tasks: body.tasks,
@@ -296,10 +298,33 @@ pub async fn create_mission(
     Ok((StatusCode::CREATED, Json(mission_view(&state, row).await?)))
 }
 
-/// Lists missions.
-#[utoipa::path(get, path = "/v1/missions", tag = "missions", responses((status = 200, description = "OK", body = MissionList)))]
-pub async fn list_missions(State(state): State<AppState>) -> ApiResult<Json<MissionList>> {
-    let rows = state.missions.store().missions().await?;
+/// Lists missions in id order, paged by `after`.
+#[utoipa::path(get, path = "/v1/missions", tag = "missions", params(MissionQuery),
+    responses((status = 200, description = "OK", body = MissionList),
+              (status = 400, description = "Invalid request: the detail names the field", body = Problem, content_type = "application/problem+json")))]
+pub async fn list_missions(
+    State(state): State<AppState>,
+    ApiQuery(query): ApiQuery<MissionQuery>,
+) -> ApiResult<Json<MissionList>> {
+    let limit = query.limit.unwrap_or(100);
+    if !(1..=1000).contains(&limit) {
+        return Err(ApiError::invalid(
+            "limit",
+            "limit: must be between 1 and 1000",
+        ));
+    }
+    let after = query.after.unwrap_or(0);
+    if after < 0 {
+        return Err(ApiError::invalid("after", "after: must be at least 0"));
+    }
+    let mut rows = state.missions.store().missions(after, limit + 1).await?;
+    let more = rows.len() as i64 > limit;
+    rows.truncate(limit as usize);
+    let next_after = if more {
+        rows.last().map(|r| r.id)
+    } else {
+        None
+    };
     let mut missions = Vec::with_capacity(rows.len());
     for row in rows {
         let teams = state.missions.store().teams(row.id).await?;
@@ -323,7 +348,10 @@ pub async fn list_missions(State(state): State<AppState>) -> ApiResult<Json<Miss
             updated_at: row.updated_at,
         });
     }
-    Ok(Json(MissionList { missions }))
+    Ok(Json(MissionList {
+        missions,
+        next_after,
+    }))
 }
 
 /// One mission.
@@ -574,7 +602,7 @@ pub async fn get_model(
     state.missions.mission(id).await?;
     let normalised = match query.space.as_deref() {
         None | Some("raw") => false,
-        Some("normalised") => true,
+        Some("normalised" | "normalized") => true,
         Some(other) => {
             return Err(ApiError::invalid(
                 "space",
@@ -583,6 +611,9 @@ pub async fn get_model(
         }
     };
     let points: Vec<Vec<f64>> = match &query.points {
+        Some(text) if text.len() > 1 << 20 => {
+            return Err(ApiError::invalid("points", "points: longer than 1 MiB"));
+        }
         None => Vec::new(),
         Some(text) => serde_json::from_str(text).map_err(|e| {
             ApiError::invalid(
@@ -680,7 +711,7 @@ pub async fn upload_demonstrations(
     let content_type = headers
         .get(header::CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())
-        .unwrap_or("application/json")
+        .unwrap_or("")
         .to_string();
     let specs = if content_type.starts_with("text/csv") {
         let names = names(&state, id).await?;
@@ -720,7 +751,11 @@ pub async fn upload_demonstrations(
         return Err(ApiError::status(
             StatusCode::UNSUPPORTED_MEDIA_TYPE,
             "unsupported-media-type",
-            format!("Content-Type must be application/json or text/csv, not {content_type:?}"),
+            if content_type.is_empty() {
+                "Content-Type is missing: send application/json or text/csv".to_string()
+            } else {
+                format!("Content-Type must be application/json or text/csv, not {content_type:?}")
+            },
         ));
     };
     if specs.is_empty() {

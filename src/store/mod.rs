@@ -213,10 +213,13 @@ impl Store {
         .await?)
     }
 
-    pub async fn missions(&self) -> Result<Vec<MissionRow>, StoreError> {
+    /// Missions with an id above `after`, in id order, at most `limit`.
+    pub async fn missions(&self, after: i64, limit: i64) -> Result<Vec<MissionRow>, StoreError> {
         Ok(sqlx::query_as(dynamic(format!(
-            "SELECT {MISSION_COLUMNS} FROM missions ORDER BY id"
+            "SELECT {MISSION_COLUMNS} FROM missions WHERE id > $1 ORDER BY id LIMIT $2"
         )))
+        .bind(after)
+        .bind(limit)
         .fetch_all(&self.pool)
         .await?)
     }

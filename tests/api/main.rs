@@ -3,6 +3,7 @@
 mod demonstrations;
 mod health;
 mod helpers;
+mod hostile;
 mod missions;
 mod openapi;
 mod restart;

@@ -14,8 +14,11 @@ async fn cycles(
         let (status, trial) = app.ask(id).await;
         assert!(status == 201 || status == 200, "{trial}");
         let number = trial["number"].as_i64().unwrap();
-        app.observe(id, number, &json!(rewards_of(problem, &trial)))
+        let (status, observed) = app
+            .observe(id, number, &json!(rewards_of(problem, &trial)))
             .await;
+        assert_eq!(status, 200, "{observed}");
+        assert_eq!(observed["status"], "completed", "{observed}");
         out.push(trial["allocation"].clone());
     }
     out
@@ -58,8 +61,11 @@ async fn restart_mid_mission(strategy: &str) {
     assert_eq!(status, 200);
     assert_eq!(again["number"], pending["number"]);
     let number = again["number"].as_i64().unwrap();
-    app.observe(id, number, &json!(rewards_of(&problem, &again)))
+    let (status, observed) = app
+        .observe(id, number, &json!(rewards_of(&problem, &again)))
         .await;
+    assert_eq!(status, 200, "{observed}");
+    assert_eq!(observed["status"], "completed", "{observed}");
     got.push(again["allocation"].clone());
     got.extend(cycles(&app, id, &problem, 7).await);
     assert_eq!(
