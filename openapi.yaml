@@ -635,17 +635,22 @@ components:
           type:
           - integer
           - 'null'
-          description: Planned number of trials (default 400); drives the strategy's schedules.
-          minimum: 0
+          description: Planned number of trials (default 400, 1 to 1,000,000); drives the strategy's schedules.
+          maximum: 1000000
+          minimum: 1
         max_pending:
           type:
           - integer
           - 'null'
           format: int32
-          description: Trials that may be pending at once (default 1); their robots are reserved.
-          minimum: 0
+          description: Trials that may be pending at once (default 1, at most 1000); their robots are reserved.
+          maximum: 1000
+          minimum: 1
         name:
           type: string
+          description: 1 to 128 printable characters.
+          maxLength: 128
+          minLength: 1
         seed:
           type:
           - integer
@@ -657,6 +662,9 @@ components:
           type: array
           items:
             $ref: '#/components/schemas/SpeciesBody'
+          description: 1 to 256 species.
+          maxItems: 256
+          minItems: 1
         strategy:
           type:
           - string
@@ -671,12 +679,16 @@ components:
           type: array
           items:
             type: string
-          description: Names of the concurrent tasks.
+          description: Names of the concurrent tasks (1 to 256).
+          maxItems: 256
+          minItems: 1
         traits:
           type: array
           items:
             type: string
-          description: Names of the traits, in the order of every species' `traits`.
+          description: Names of the traits, in the order of every species' `traits` (1 to 64).
+          maxItems: 64
+          minItems: 1
       additionalProperties: false
       example:
         horizon: 100
@@ -727,8 +739,7 @@ components:
         rewards:
           type: array
           items:
-            type: number
-            format: double
+            $ref: '#/components/schemas/Reward'
           description: The observed reward of every task.
         species:
           type: array
@@ -975,7 +986,9 @@ components:
       properties:
         rewards:
           type: object
-          description: 'The observed reward of every task: an array in task order, or an object by task name.'
+          description: |-
+            The observed reward of every task: an array in task order, or an object by task name;
+            each between -1e15 and 1e15.
       additionalProperties: false
       example:
         rewards:
@@ -1008,6 +1021,12 @@ components:
         type:
           type: string
           description: Stable machine-readable kind, e.g. `/problems/invalid-request`.
+    Reward:
+      type: number
+      format: double
+      description: 'A task reward, in any unit: between -1e15 and 1e15.'
+      maximum: 1000000000000000
+      minimum: -1000000000000000
     SpeciesBody:
       type: object
       description: 'A species of robot: how many, and each robot''s trait values (in the mission''s trait order).'
@@ -1019,20 +1038,26 @@ components:
         count:
           type: integer
           format: int32
+          description: At most 1,000,000 robots.
           example: 3
+          maximum: 1000000
           minimum: 0
         name:
           type: string
+          description: 1 to 128 printable characters.
           example: drone
+          maxLength: 128
+          minLength: 1
         traits:
           type: array
           items:
-            type: number
-            format: double
+            $ref: '#/components/schemas/TraitValue'
+          description: 'One per trait: 0, or between 1e-9 and 1e12.'
           example:
           - 30.0
           - 400.0
           - 40.0
+          maxItems: 64
       additionalProperties: false
     StoredDemonstration:
       type: object
@@ -1164,6 +1189,12 @@ components:
         version:
           type: integer
           format: int64
+    TraitValue:
+      type: number
+      format: double
+      description: 'A trait value of one robot: 0, or between 1e-9 and 1e12.'
+      maximum: 1000000000000
+      minimum: 0
     TrialPage:
       type: object
       description: A page of trials.
@@ -1206,7 +1237,7 @@ components:
           type:
           - object
           - 'null'
-          description: Per task, in task order or by task name.
+          description: Per task, in task order or by task name; each between -1e15 and 1e15.
       additionalProperties: false
       example: {}
     TrialView:

@@ -5,15 +5,65 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
+/// A number with a range, for the schema only (`minimum`/`maximum` on array items).
+fn ranged(
+    description: &str,
+    minimum: f64,
+    maximum: f64,
+) -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+    use utoipa::openapi::schema::{KnownFormat, ObjectBuilder, SchemaFormat, Type};
+    ObjectBuilder::new()
+        .schema_type(Type::Number)
+        .format(Some(SchemaFormat::KnownFormat(KnownFormat::Double)))
+        .minimum(Some(minimum))
+        .maximum(Some(maximum))
+        .description(Some(description))
+        .into()
+}
+
+/// A trait value of one robot (schema only): 0, or between 1e-9 and 1e12.
+pub struct TraitValue;
+
+impl utoipa::PartialSchema for TraitValue {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        ranged(
+            "A trait value of one robot: 0, or between 1e-9 and 1e12.",
+            0.0,
+            crate::domain::limits::MAX_TRAIT,
+        )
+    }
+}
+
+impl ToSchema for TraitValue {}
+
+/// A task reward (schema only): between -1e15 and 1e15, in any unit.
+pub struct Reward;
+
+impl utoipa::PartialSchema for Reward {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        let max = crate::domain::limits::MAX_REWARD;
+        ranged(
+            "A task reward, in any unit: between -1e15 and 1e15.",
+            -max,
+            max,
+        )
+    }
+}
+
+impl ToSchema for Reward {}
+
 /// A species of robot: how many, and each robot's trait values (in the mission's trait order).
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SpeciesBody {
-    #[schema(example = "drone")]
+    /// 1 to 128 printable characters.
+    #[schema(example = "drone", min_length = 1, max_length = 128)]
     pub name: String,
-    #[schema(example = 3)]
+    /// At most 1,000,000 robots.
+    #[schema(example = 3, minimum = 0, maximum = 1000000)]
     pub count: u32,
-    #[schema(example = json!([30.0, 400.0, 40.0]))]
+    /// One per trait: 0, or between 1e-9 and 1e12.
+    #[schema(example = json!([30.0, 400.0, 40.0]), value_type = Vec<TraitValue>, max_items = 64)]
     pub traits: Vec<f64>,
 }
 
@@ -33,11 +83,17 @@ pub struct SpeciesBody {
     "seed": 7
 }))]
 pub struct CreateMissionBody {
+    /// 1 to 128 printable characters.
+    #[schema(min_length = 1, max_length = 128)]
     pub name: String,
-    /// Names of the concurrent tasks.
+    /// Names of the concurrent tasks (1 to 256).
+    #[schema(min_items = 1, max_items = 256)]
     pub tasks: Vec<String>,
-    /// Names of the traits, in the order of every species' `traits`.
+    /// Names of the traits, in the order of every species' `traits` (1 to 64).
+    #[schema(min_items = 1, max_items = 64)]
     pub traits: Vec<String>,
+    /// 1 to 256 species.
+    #[schema(min_items = 1, max_items = 256)]
     pub species: Vec<SpeciesBody>,
     /// `allocation-ucb` (default), `cmtab`, `fd`, `ia`, `us` or `random`.
     #[serde(default)]
@@ -46,14 +102,16 @@ pub struct CreateMissionBody {
     #[serde(default)]
     #[schema(value_type = Option<Object>)]
     pub strategy_options: Option<serde_json::Value>,
-    /// Planned number of trials (default 400); drives the strategy's schedules.
+    /// Planned number of trials (default 400, 1 to 1,000,000); drives the strategy's schedules.
     #[serde(default)]
+    #[schema(minimum = 1, maximum = 1000000)]
     pub horizon: Option<usize>,
     /// Seed of every random choice (default: drawn once and stored).
     #[serde(default)]
     pub seed: Option<u64>,
-    /// Trials that may be pending at once (default 1); their robots are reserved.
+    /// Trials that may be pending at once (default 1, at most 1000); their robots are reserved.
     #[serde(default)]
+    #[schema(minimum = 1, maximum = 1000)]
     pub max_pending: Option<u32>,
 }
 
@@ -174,7 +232,7 @@ pub struct TrialRequest {
     /// Rows = tasks, columns = species.
     #[serde(default)]
     pub allocation: Option<Vec<Vec<u32>>>,
-    /// Per task, in task order or by task name.
+    /// Per task, in task order or by task name; each between -1e15 and 1e15.
     #[serde(default)]
     #[schema(value_type = Option<Object>)]
     pub rewards: Option<serde_json::Value>,
@@ -185,7 +243,8 @@ pub struct TrialRequest {
 #[serde(deny_unknown_fields)]
 #[schema(example = json!({"rewards": {"search": 12.5, "debris": 8.0, "supply": 3.25}}))]
 pub struct ObservationBody {
-    /// The observed reward of every task: an array in task order, or an object by task name.
+    /// The observed reward of every task: an array in task order, or an object by task name;
+    /// each between -1e15 and 1e15.
     #[schema(value_type = Object)]
     pub rewards: serde_json::Value,
 }
@@ -289,6 +348,7 @@ pub struct DemonstrationBody {
     /// Rows = the mission's tasks in order, columns = the demonstration's species.
     pub allocation: Vec<Vec<u32>>,
     /// The observed reward of every task.
+    #[schema(value_type = Vec<Reward>)]
     pub rewards: Vec<f64>,
 }
 
