@@ -81,7 +81,25 @@ paths:
               schema:
                 $ref: '#/components/schemas/MissionList'
         '400':
-          description: 'Invalid request: the detail names the field'
+          description: 'Invalid path or query: the detail names the field.'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: No such mission, trial or demonstration.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '421':
+          description: The `Host` is not one this daemon serves (see `--allowed-host`).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
           content:
             application/problem+json:
               schema:
@@ -105,7 +123,49 @@ paths:
               schema:
                 $ref: '#/components/schemas/MissionView'
         '400':
-          description: Invalid request
+          description: 'Invalid request: the detail names the field.'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A write from another origin (a web page) is refused.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: No such mission, trial or demonstration.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '409':
+          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: The body, or the number of items in it, is over the limit.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '415':
+          description: The body's `Content-Type` is missing or not accepted.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '421':
+          description: The `Host` is not one this daemon serves (see `--allowed-host`).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
           content:
             application/problem+json:
               schema:
@@ -130,8 +190,26 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/MissionView'
+        '400':
+          description: 'Invalid path or query: the detail names the field.'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission or trial
+          description: No such mission, trial or demonstration.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '421':
+          description: The `Host` is not one this daemon serves (see `--allowed-host`).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
           content:
             application/problem+json:
               schema:
@@ -151,8 +229,50 @@ paths:
       responses:
         '204':
           description: Deleted
+        '400':
+          description: 'Invalid request: the detail names the field.'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A write from another origin (a web page) is refused.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission or trial
+          description: No such mission, trial or demonstration.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '409':
+          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: The body, or the number of items in it, is over the limit.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '415':
+          description: The body's `Content-Type` is missing or not accepted.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '421':
+          description: The `Host` is not one this daemon serves (see `--allowed-host`).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
           content:
             application/problem+json:
               schema:
@@ -177,8 +297,26 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/DemonstrationList'
+        '400':
+          description: 'Invalid path or query: the detail names the field.'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission
+          description: No such mission, trial or demonstration.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '421':
+          description: The `Host` is not one this daemon serves (see `--allowed-host`).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
           content:
             application/problem+json:
               schema:
@@ -214,25 +352,49 @@ paths:
               schema:
                 $ref: '#/components/schemas/DemonstrationUploadResult'
         '400':
-          description: 'Invalid request: the detail names the item or the row and column'
+          description: 'Invalid request: the detail names the field.'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A write from another origin (a web page) is refused.
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission
+          description: No such mission, trial or demonstration.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '409':
+          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '413':
-          description: Body over the limit
+          description: The body, or the number of items in it, is over the limit.
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '415':
-          description: Neither JSON nor CSV
+          description: The body's `Content-Type` is missing or not accepted.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '421':
+          description: The `Host` is not one this daemon serves (see `--allowed-host`).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
           content:
             application/problem+json:
               schema:
@@ -252,8 +414,50 @@ paths:
       responses:
         '204':
           description: Deleted
+        '400':
+          description: 'Invalid request: the detail names the field.'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A write from another origin (a web page) is refused.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission
+          description: No such mission, trial or demonstration.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '409':
+          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: The body, or the number of items in it, is over the limit.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '415':
+          description: The body's `Content-Type` is missing or not accepted.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '421':
+          description: The `Host` is not one this daemon serves (see `--allowed-host`).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
           content:
             application/problem+json:
               schema:
@@ -280,8 +484,50 @@ paths:
       responses:
         '204':
           description: Deleted
+        '400':
+          description: 'Invalid request: the detail names the field.'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A write from another origin (a web page) is refused.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission or demonstration
+          description: No such mission, trial or demonstration.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '409':
+          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: The body, or the number of items in it, is over the limit.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '415':
+          description: The body's `Content-Type` is missing or not accepted.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '421':
+          description: The `Host` is not one this daemon serves (see `--allowed-host`).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
           content:
             application/problem+json:
               schema:
@@ -328,13 +574,25 @@ paths:
               schema:
                 $ref: '#/components/schemas/ModelView'
         '400':
-          description: 'Invalid request: the detail names the field'
+          description: 'Invalid path or query: the detail names the field.'
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission or trial
+          description: No such mission, trial or demonstration.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '421':
+          description: The `Host` is not one this daemon serves (see `--allowed-host`).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
           content:
             application/problem+json:
               schema:
@@ -368,19 +626,49 @@ paths:
               schema:
                 $ref: '#/components/schemas/MissionView'
         '400':
-          description: 'Invalid request: the detail names the field'
+          description: 'Invalid request: the detail names the field.'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A write from another origin (a web page) is refused.
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission or trial
+          description: No such mission, trial or demonstration.
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '409':
-          description: Conflict with the current state
+          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: The body, or the number of items in it, is over the limit.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '415':
+          description: The body's `Content-Type` is missing or not accepted.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '421':
+          description: The `Host` is not one this daemon serves (see `--allowed-host`).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
           content:
             application/problem+json:
               schema:
@@ -433,13 +721,25 @@ paths:
           content:
             text/csv: {}
         '400':
-          description: 'Invalid request: the detail names the field'
+          description: 'Invalid path or query: the detail names the field.'
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission or trial
+          description: No such mission, trial or demonstration.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '421':
+          description: The `Host` is not one this daemon serves (see `--allowed-host`).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
           content:
             application/problem+json:
               schema:
@@ -481,19 +781,49 @@ paths:
               schema:
                 $ref: '#/components/schemas/TrialView'
         '400':
-          description: 'Invalid request: the detail names the field'
+          description: 'Invalid request: the detail names the field.'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A write from another origin (a web page) is refused.
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission or trial
+          description: No such mission, trial or demonstration.
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '409':
-          description: Conflict with the current state
+          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: The body, or the number of items in it, is over the limit.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '415':
+          description: The body's `Content-Type` is missing or not accepted.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '421':
+          description: The `Host` is not one this daemon serves (see `--allowed-host`).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
           content:
             application/problem+json:
               schema:
@@ -524,8 +854,26 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/TrialView'
+        '400':
+          description: 'Invalid path or query: the detail names the field.'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission or trial
+          description: No such mission, trial or demonstration.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '421':
+          description: The `Host` is not one this daemon serves (see `--allowed-host`).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
           content:
             application/problem+json:
               schema:
@@ -556,14 +904,50 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/TrialView'
+        '400':
+          description: 'Invalid request: the detail names the field.'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A write from another origin (a web page) is refused.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission or trial
+          description: No such mission, trial or demonstration.
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '409':
-          description: Conflict with the current state
+          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: The body, or the number of items in it, is over the limit.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '415':
+          description: The body's `Content-Type` is missing or not accepted.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '421':
+          description: The `Host` is not one this daemon serves (see `--allowed-host`).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
           content:
             application/problem+json:
               schema:
@@ -603,19 +987,49 @@ paths:
               schema:
                 $ref: '#/components/schemas/TrialView'
         '400':
-          description: 'Invalid request: the detail names the field'
+          description: 'Invalid request: the detail names the field.'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A write from another origin (a web page) is refused.
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission or trial
+          description: No such mission, trial or demonstration.
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '409':
-          description: Conflict with the current state
+          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: The body, or the number of items in it, is over the limit.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '415':
+          description: The body's `Content-Type` is missing or not accepted.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '421':
+          description: The `Host` is not one this daemon serves (see `--allowed-host`).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
           content:
             application/problem+json:
               schema:

@@ -25,6 +25,54 @@ pub struct Problem {
     pub field: Option<String>,
 }
 
+/// The errors a read route may answer (for the OpenAPI document).
+#[derive(utoipa::IntoResponses)]
+#[allow(dead_code)]
+pub enum ReadErrors {
+    /// Invalid path or query: the detail names the field.
+    #[response(status = 400, content_type = "application/problem+json")]
+    Invalid(Problem),
+    /// No such mission, trial or demonstration.
+    #[response(status = 404, content_type = "application/problem+json")]
+    NotFound(Problem),
+    /// The `Host` is not one this daemon serves (see `--allowed-host`).
+    #[response(status = 421, content_type = "application/problem+json")]
+    Misdirected(Problem),
+    /// Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.
+    #[response(status = 503, content_type = "application/problem+json")]
+    Unavailable(Problem),
+}
+
+/// The errors a write route may answer (for the OpenAPI document). Every one changes nothing.
+#[derive(utoipa::IntoResponses)]
+#[allow(dead_code)]
+pub enum WriteErrors {
+    /// Invalid request: the detail names the field.
+    #[response(status = 400, content_type = "application/problem+json")]
+    Invalid(Problem),
+    /// A write from another origin (a web page) is refused.
+    #[response(status = 403, content_type = "application/problem+json")]
+    CrossOrigin(Problem),
+    /// No such mission, trial or demonstration.
+    #[response(status = 404, content_type = "application/problem+json")]
+    NotFound(Problem),
+    /// Conflict with the mission's state (e.g. a completed trial, no robot free).
+    #[response(status = 409, content_type = "application/problem+json")]
+    Conflict(Problem),
+    /// The body, or the number of items in it, is over the limit.
+    #[response(status = 413, content_type = "application/problem+json")]
+    TooLarge(Problem),
+    /// The body's `Content-Type` is missing or not accepted.
+    #[response(status = 415, content_type = "application/problem+json")]
+    UnsupportedMediaType(Problem),
+    /// The `Host` is not one this daemon serves (see `--allowed-host`).
+    #[response(status = 421, content_type = "application/problem+json")]
+    Misdirected(Problem),
+    /// Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.
+    #[response(status = 503, content_type = "application/problem+json")]
+    Unavailable(Problem),
+}
+
 #[derive(Debug)]
 pub struct ApiError {
     status: StatusCode,

@@ -111,6 +111,26 @@ impl<S: Send + Sync, T: DeserializeOwned + Send> FromRequestParts<S> for ApiPath
                             i64::MAX
                         ),
                     )),
+                    ErrorKind::ParseErrorAtIndex { index, value, .. } => {
+                        let key = parameter_name(parts, index);
+                        Err(ApiError::invalid(
+                            key.clone(),
+                            format!(
+                                "{key}: {value:?} is not an integer between 1 and {}",
+                                i64::MAX
+                            ),
+                        ))
+                    }
+                    ErrorKind::ParseError { value, .. } => {
+                        let key = parameter_name(parts, 0);
+                        Err(ApiError::invalid(
+                            key.clone(),
+                            format!(
+                                "{key}: {value:?} is not an integer between 1 and {}",
+                                i64::MAX
+                            ),
+                        ))
+                    }
                     ErrorKind::InvalidUtf8InPathParam { key } => Err(ApiError::invalid(
                         key.clone(),
                         format!("{key}: not valid UTF-8"),
@@ -124,6 +144,21 @@ impl<S: Send + Sync, T: DeserializeOwned + Send> FromRequestParts<S> for ApiPath
             )),
         }
     }
+}
+
+/// The name of the `index`-th parameter of the matched route (`{id}`, `{number}`, ...).
+fn parameter_name(parts: &Parts, index: usize) -> String {
+    parts
+        .extensions
+        .get::<axum::extract::MatchedPath>()
+        .and_then(|p| {
+            p.as_str()
+                .split('/')
+                .filter_map(|seg| seg.strip_prefix('{')?.strip_suffix('}'))
+                .nth(index)
+                .map(String::from)
+        })
+        .unwrap_or_else(|| "path".into())
 }
 
 /// A query string parsed into `T`.

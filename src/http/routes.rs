@@ -10,7 +10,7 @@ use axum::response::{IntoResponse, Response};
 
 use super::AppState;
 use super::dto::*;
-use super::error::{ApiError, Problem};
+use super::error::{ApiError, ReadErrors, WriteErrors};
 use super::extract::{ApiJson, ApiPath as Path, ApiQuery};
 use crate::domain::SpeciesSpec;
 use crate::service::{CreateMission, ModelRequest, Predicted};
@@ -233,8 +233,7 @@ fn parse_rewards(value: &serde_json::Value, tasks: &[String]) -> ApiResult<Vec<f
 
 /// Creates a mission.
 #[utoipa::path(post, path = "/v1/missions", tag = "missions", request_body = CreateMissionBody,
-    responses((status = 201, description = "Created", body = MissionView),
-              (status = 400, description = "Invalid request", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 201, description = "Created", body = MissionView), WriteErrors))]
 pub async fn create_mission(
     State(state): State<AppState>,
     ApiJson(body): ApiJson<CreateMissionBody>,
@@ -300,8 +299,7 @@ pub async fn create_mission(
 
 /// Lists missions in id order, paged by `after`.
 #[utoipa::path(get, path = "/v1/missions", tag = "missions", params(MissionQuery),
-    responses((status = 200, description = "OK", body = MissionList),
-              (status = 400, description = "Invalid request: the detail names the field", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "OK", body = MissionList), ReadErrors))]
 pub async fn list_missions(
     State(state): State<AppState>,
     ApiQuery(query): ApiQuery<MissionQuery>,
@@ -356,7 +354,7 @@ pub async fn list_missions(
 
 /// One mission.
 #[utoipa::path(get, path = "/v1/missions/{id}", tag = "missions", params(("id" = i64, Path)),
-    responses((status = 200, description = "OK", body = MissionView), (status = 404, description = "No such mission or trial", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "OK", body = MissionView), ReadErrors))]
 pub async fn get_mission(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -367,7 +365,7 @@ pub async fn get_mission(
 
 /// Deletes a mission and everything it recorded.
 #[utoipa::path(delete, path = "/v1/missions/{id}", tag = "missions", params(("id" = i64, Path)),
-    responses((status = 204, description = "Deleted"), (status = 404, description = "No such mission or trial", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 204, description = "Deleted"), WriteErrors))]
 pub async fn delete_mission(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -381,11 +379,7 @@ pub async fn delete_mission(
 /// oldest of them (200) instead of a new one (201).
 #[utoipa::path(post, path = "/v1/missions/{id}/trials", tag = "trials", params(("id" = i64, Path)),
     request_body(content = Option<TrialRequest>, description = "Empty to ask; allocation + rewards to record"),
-    responses((status = 201, description = "A new trial", body = TrialView),
-              (status = 200, description = "The pending trial, again", body = TrialView),
-              (status = 400, description = "Invalid request: the detail names the field", body = Problem, content_type = "application/problem+json"),
-              (status = 404, description = "No such mission or trial", body = Problem, content_type = "application/problem+json"),
-              (status = 409, description = "Conflict with the current state", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 201, description = "A new trial", body = TrialView), (status = 200, description = "The pending trial, again", body = TrialView), WriteErrors))]
 pub async fn post_trial(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -424,10 +418,7 @@ pub async fn post_trial(
 /// Lists trials (paged by `after`, filtered by `status` or `since_revision`); CSV with
 /// `Accept: text/csv`.
 #[utoipa::path(get, path = "/v1/missions/{id}/trials", tag = "trials", params(("id" = i64, Path), TrialQuery),
-    responses((status = 200, description = "OK", body = TrialPage, content_type = "application/json"),
-              (status = 200, description = "CSV export", content_type = "text/csv"),
-              (status = 400, description = "Invalid request: the detail names the field", body = Problem, content_type = "application/problem+json"),
-              (status = 404, description = "No such mission or trial", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "OK", body = TrialPage, content_type = "application/json"), (status = 200, description = "CSV export", content_type = "text/csv"), ReadErrors))]
 pub async fn list_trials(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -521,7 +512,7 @@ fn csv_export(names: &Names, rows: Vec<TrialRow>) -> ApiResult<Response> {
 
 /// One trial.
 #[utoipa::path(get, path = "/v1/missions/{id}/trials/{number}", tag = "trials", params(("id" = i64, Path), ("number" = i64, Path)),
-    responses((status = 200, description = "OK", body = TrialView), (status = 404, description = "No such mission or trial", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "OK", body = TrialView), ReadErrors))]
 pub async fn get_trial(
     State(state): State<AppState>,
     Path((id, number)): Path<(i64, i64)>,
@@ -537,10 +528,7 @@ pub async fn get_trial(
 /// no-op; other rewards for a completed trial are a conflict.
 #[utoipa::path(post, path = "/v1/missions/{id}/trials/{number}/observations", tag = "trials",
     params(("id" = i64, Path), ("number" = i64, Path)), request_body = ObservationBody,
-    responses((status = 200, description = "OK", body = TrialView),
-              (status = 400, description = "Invalid request: the detail names the field", body = Problem, content_type = "application/problem+json"),
-              (status = 404, description = "No such mission or trial", body = Problem, content_type = "application/problem+json"),
-              (status = 409, description = "Conflict with the current state", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "OK", body = TrialView), WriteErrors))]
 pub async fn observe(
     State(state): State<AppState>,
     Path((id, number)): Path<(i64, i64)>,
@@ -555,9 +543,7 @@ pub async fn observe(
 /// Abandons a pending trial: its robots are released and it will never be observed.
 #[utoipa::path(post, path = "/v1/missions/{id}/trials/{number}/abandon", tag = "trials",
     params(("id" = i64, Path), ("number" = i64, Path)),
-    responses((status = 200, description = "OK", body = TrialView),
-              (status = 404, description = "No such mission or trial", body = Problem, content_type = "application/problem+json"),
-              (status = 409, description = "Conflict with the current state", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "OK", body = TrialView), WriteErrors))]
 pub async fn abandon(
     State(state): State<AppState>,
     Path((id, number)): Path<(i64, i64)>,
@@ -572,10 +558,7 @@ pub async fn abandon(
 /// Replaces the team composition (counts, species added or removed; same traits). The
 /// trait-reward maps carry over.
 #[utoipa::path(put, path = "/v1/missions/{id}/team", tag = "missions", params(("id" = i64, Path)), request_body = TeamBody,
-    responses((status = 200, description = "OK", body = MissionView),
-              (status = 400, description = "Invalid request: the detail names the field", body = Problem, content_type = "application/problem+json"),
-              (status = 404, description = "No such mission or trial", body = Problem, content_type = "application/problem+json"),
-              (status = 409, description = "Conflict with the current state", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "OK", body = MissionView), WriteErrors))]
 pub async fn put_team(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -591,9 +574,7 @@ pub async fn put_team(
 /// The trait-reward maps: posterior mean and std at given trait points, and the allocation the
 /// model believes best now.
 #[utoipa::path(get, path = "/v1/missions/{id}/model", tag = "missions", params(("id" = i64, Path), ModelQuery),
-    responses((status = 200, description = "OK", body = ModelView),
-              (status = 400, description = "Invalid request: the detail names the field", body = Problem, content_type = "application/problem+json"),
-              (status = 404, description = "No such mission or trial", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "OK", body = ModelView), ReadErrors))]
 pub async fn get_model(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -686,11 +667,7 @@ fn demo_body(spec: crate::domain::DemonstrationSpec) -> DemonstrationBody {
 /// upload; demonstrations already stored are recognised and not counted twice.
 #[utoipa::path(post, path = "/v1/missions/{id}/demonstrations", tag = "demonstrations", params(("id" = i64, Path)),
     request_body(content = DemonstrationBody, description = "A demonstration, an array of them, or a CSV body with Content-Type text/csv"),
-    responses((status = 201, description = "Stored", body = DemonstrationUploadResult),
-              (status = 400, description = "Invalid request: the detail names the item or the row and column", body = Problem, content_type = "application/problem+json"),
-              (status = 404, description = "No such mission", body = Problem, content_type = "application/problem+json"),
-              (status = 413, description = "Body over the limit", body = Problem, content_type = "application/problem+json"),
-              (status = 415, description = "Neither JSON nor CSV", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 201, description = "Stored", body = DemonstrationUploadResult), WriteErrors))]
 pub async fn upload_demonstrations(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -778,8 +755,7 @@ pub async fn upload_demonstrations(
 
 /// Lists a mission's demonstrations.
 #[utoipa::path(get, path = "/v1/missions/{id}/demonstrations", tag = "demonstrations", params(("id" = i64, Path)),
-    responses((status = 200, description = "OK", body = DemonstrationList),
-              (status = 404, description = "No such mission", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "OK", body = DemonstrationList), ReadErrors))]
 pub async fn list_demonstrations(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -802,7 +778,7 @@ pub async fn list_demonstrations(
 
 /// Deletes every demonstration of a mission; the maps are rebuilt without them.
 #[utoipa::path(delete, path = "/v1/missions/{id}/demonstrations", tag = "demonstrations", params(("id" = i64, Path)),
-    responses((status = 204, description = "Deleted"), (status = 404, description = "No such mission", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 204, description = "Deleted"), WriteErrors))]
 pub async fn delete_demonstrations(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -814,7 +790,7 @@ pub async fn delete_demonstrations(
 /// Deletes one demonstration; the maps are rebuilt without it.
 #[utoipa::path(delete, path = "/v1/missions/{id}/demonstrations/{demonstration}", tag = "demonstrations",
     params(("id" = i64, Path), ("demonstration" = i64, Path)),
-    responses((status = 204, description = "Deleted"), (status = 404, description = "No such mission or demonstration", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 204, description = "Deleted"), WriteErrors))]
 pub async fn delete_demonstration(
     State(state): State<AppState>,
     Path((id, demonstration)): Path<(i64, i64)>,
