@@ -605,7 +605,7 @@ function renderHeat(state) {
   box.replaceChildren(...state.heat.tasks.map((tm, m) =>
     el("div", { class: "heat", "data-task": tm.task },
       el("h3", null, `${tm.task} (${tm.observations} observations)`),
-      el("div", { style: "display:flex;gap:8px" },
+      el("div", { class: "heat-pair" },
         heatSvg(state, tm.mean, m, "mean"),
         heatSvg(state, tm.std, m, "std")))));
 }

@@ -463,7 +463,7 @@ async fn the_dashboard_carries_the_security_headers() {
         let h = response.headers();
         assert_eq!(
             h["content-security-policy"],
-            "default-src 'self'; frame-ancestors 'none'"
+            "default-src 'self'; img-src 'self' data:; frame-ancestors 'none'"
         );
         assert_eq!(h["x-content-type-options"], "nosniff");
     }
