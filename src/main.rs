@@ -4,6 +4,7 @@ use std::io::Read;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use tracing_subscriber::EnvFilter;
@@ -32,14 +33,42 @@ enum Command {
         /// Log format.
         #[arg(long, env = "COCOA_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
         log_format: LogFormat,
+        /// Seconds a client has to send a request's headers, counted from the connection's
+        /// opening (first request) or from the first byte of a later request on a kept-alive
+        /// connection; a client still sending them then is disconnected (slowloris guard).
+        #[arg(long, env = "COCOA_HEADER_TIMEOUT", value_name = "SECONDS", default_value = "10", value_parser = positive_seconds)]
+        header_timeout: Duration,
+        /// Seconds a client has to send a request's whole body, counted from its headers; past
+        /// them the request is answered 408 and the connection closed.
+        #[arg(long, env = "COCOA_BODY_TIMEOUT", value_name = "SECONDS", default_value = "30", value_parser = positive_seconds)]
+        body_timeout: Duration,
+        /// Seconds a kept-alive connection may sit idle between two requests before the server
+        /// closes it.
+        #[arg(long, env = "COCOA_IDLE_TIMEOUT", value_name = "SECONDS", default_value = "60", value_parser = positive_seconds)]
+        idle_timeout: Duration,
+        /// Most client connections served at once; past it a new connection is answered 503
+        /// (with Retry-After) and closed. Keep it below the process's file-descriptor limit.
+        #[arg(long, env = "COCOA_MAX_CONNECTIONS", value_name = "N", default_value_t = cocoa::startup::DEFAULT_MAX_CONNECTIONS, value_parser = at_least_one)]
+        max_connections: usize,
+        /// Seconds one engine job (a suggestion, a model refit, a demonstration fit) may run;
+        /// past them it is cancelled and its request answered 503 (nothing is stored).
+        #[arg(long, env = "COCOA_SUGGEST_TIMEOUT", value_name = "SECONDS", default_value = "30", value_parser = positive_seconds)]
+        suggest_timeout: Duration,
+        /// Seconds the daemon takes at most to stop after SIGTERM or Ctrl-C: it stops
+        /// accepting, cancels engine work (those requests answer 503), lets requests in flight
+        /// finish, cuts the connections still open when the grace is nearly over, and closes
+        /// the database.
+        #[arg(long, env = "COCOA_SHUTDOWN_GRACE", value_name = "SECONDS", default_value = "10", value_parser = seconds)]
+        shutdown_grace: Duration,
     },
     /// Solve one coalition request (JSON on stdin) and print the allocation (JSON on stdout).
     Allocate,
     /// Run strategies on benchmark problems; write per-trial CSV, a summary and SVG plots.
     Simulate {
-        /// Problem file (JSON; format in the README).
-        #[arg(long, default_value = "data/paper-problems.json")]
-        problems: PathBuf,
+        /// Problem file (JSON; format in the README) [default: the paper's problems
+        /// (data/paper-problems.json), built into the binary].
+        #[arg(long)]
+        problems: Option<PathBuf>,
         /// Run on N problems generated from --generate-seed (every shape in turn, as
         /// `cocoa problems generate`) instead of a file; they are saved as OUT/problems.json.
         #[arg(long, value_name = "N", conflicts_with = "problems")]
@@ -78,9 +107,9 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         demonstrations: usize,
         /// Quality band of the demonstrations, in standard deviations of random allocations'
-        /// totals above their mean: LO,HI.
-        #[arg(long, value_delimiter = ',', num_args = 2, default_values_t = [1.0, 2.0])]
-        demo_band: Vec<f64>,
+        /// totals above their mean: LO,HI (e.g. 1,2).
+        #[arg(long, value_name = "LO,HI", default_value = "1,2", value_parser = band)]
+        demo_band: (f64, f64),
         /// Demonstrations run by this problem's team (same file, same ground truth) for every
         /// mission, as the paper's code does with team 0 (default: each problem's own team).
         #[arg(long)]
@@ -95,16 +124,19 @@ enum Command {
     },
     /// Write demonstration logs for a benchmark problem (JSON, or CSV in the reference layout).
     Demos {
-        #[arg(long, default_value = "data/paper-problems.json")]
-        problems: PathBuf,
+        /// Problem file (JSON; format in the README) [default: the paper's problems
+        /// (data/paper-problems.json), built into the binary].
+        #[arg(long)]
+        problems: Option<PathBuf>,
         /// The problem whose team runs the demonstrations.
         #[arg(long, default_value = "paper-team-0")]
         team: String,
         #[arg(long, default_value_t = 100)]
         count: usize,
-        /// Quality band in standard deviations of random allocations' totals above their mean.
-        #[arg(long, value_delimiter = ',', num_args = 2, default_values_t = [1.0, 2.0])]
-        band: Vec<f64>,
+        /// Quality band in standard deviations of random allocations' totals above their mean:
+        /// LO,HI (e.g. 1,2).
+        #[arg(long, value_name = "LO,HI", default_value = "1,2", value_parser = band)]
+        band: (f64, f64),
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Write CSV (the reference code's column layout) instead of JSON.
@@ -194,6 +226,58 @@ enum BenchTarget {
     Scaling,
 }
 
+/// A duration given as seconds, fractions allowed (`0.5`), zero allowed.
+fn seconds(text: &str) -> Result<Duration, String> {
+    let value: f64 = text
+        .trim()
+        .parse()
+        .map_err(|_| format!("{text:?} is not a number of seconds"))?;
+    if !value.is_finite() || value < 0.0 {
+        return Err(format!(
+            "{text:?}: seconds must be a finite number, 0 or more"
+        ));
+    }
+    Duration::try_from_secs_f64(value).map_err(|e| format!("{text:?}: {e}"))
+}
+
+/// A duration given as seconds, fractions allowed, above zero.
+fn positive_seconds(text: &str) -> Result<Duration, String> {
+    let d = seconds(text)?;
+    if d.is_zero() {
+        return Err(format!("{text:?}: must be more than 0 seconds"));
+    }
+    Ok(d)
+}
+
+/// A count of 1 or more.
+fn at_least_one(text: &str) -> Result<usize, String> {
+    match text.trim().parse::<usize>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err(format!("{text:?}: expected a whole number, 1 or more")),
+    }
+}
+
+/// A quality band `LO,HI`: two numbers, LO below HI.
+fn band(text: &str) -> Result<(f64, f64), String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let [lo, hi] = parts[..] else {
+        return Err(format!(
+            "{text:?}: expected two numbers LO,HI separated by a comma, e.g. 1,2"
+        ));
+    };
+    let number = |s: &str| {
+        s.parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| format!("{text:?}: {s:?} is not a number"))
+    };
+    let (lo, hi) = (number(lo)?, number(hi)?);
+    if lo >= hi {
+        return Err(format!("{text:?}: LO must be below HI"));
+    }
+    Ok((lo, hi))
+}
+
 fn init_tracing(format: LogFormat) {
     let filter = EnvFilter::try_from_env("COCOA_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
     let builder = tracing_subscriber::fmt()
@@ -213,9 +297,25 @@ fn main() -> ExitCode {
             addr,
             db,
             log_format,
+            header_timeout,
+            body_timeout,
+            idle_timeout,
+            max_connections,
+            suggest_timeout,
+            shutdown_grace,
         } => {
             init_tracing(log_format);
-            match serve(cocoa::startup::Settings { addr, db }) {
+            let settings = cocoa::startup::Settings {
+                addr,
+                db,
+                header_timeout,
+                body_timeout,
+                idle_timeout,
+                max_connections,
+                suggest_timeout,
+                shutdown_grace,
+            };
+            match serve(settings) {
                 Ok(()) => ExitCode::SUCCESS,
                 Err(err) => {
                     tracing::error!(error = %format!("{err:#}"), "daemon stopped with an error");
@@ -277,7 +377,7 @@ fn main() -> ExitCode {
                 out,
                 progress: !quiet,
                 demonstrations,
-                demo_band: (demo_band[0], demo_band[1]),
+                demo_band,
                 demo_team,
                 pretrain: pretrain_team.zip(pretrain_trials),
             };
@@ -302,7 +402,7 @@ fn main() -> ExitCode {
                 problems,
                 team,
                 count,
-                band: (band[0], band[1]),
+                band,
                 seed,
                 csv,
                 out,
@@ -385,9 +485,13 @@ fn serve(settings: cocoa::startup::Settings) -> anyhow::Result<()> {
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
-    runtime.block_on(async move {
+    let result = runtime.block_on(async move {
         let app = cocoa::startup::Application::build(&settings).await?;
         tracing::info!(addr = %app.local_addr()?, db = %settings.db.display(), "cocoa listening");
         app.run_until_stopped().await
-    })
+    });
+    // Engine jobs were cancelled and stop within milliseconds; do not wait on a straggler
+    // (dropping the runtime would wait for every blocking thread).
+    runtime.shutdown_timeout(Duration::from_millis(200));
+    result
 }

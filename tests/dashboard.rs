@@ -50,10 +50,7 @@ async fn fetch(client: &reqwest::Client, url: String) -> Served {
 #[tokio::test]
 async fn the_dashboard_is_served_with_its_assets() {
     let dir = TempDir::new();
-    let settings = Settings {
-        addr: "127.0.0.1:0".parse().unwrap(),
-        db: dir.0.join("cocoa.db"),
-    };
+    let settings = Settings::new("127.0.0.1:0".parse().unwrap(), dir.0.join("cocoa.db"));
     let app = Application::build(&settings)
         .await
         .expect("application builds");

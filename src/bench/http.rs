@@ -50,7 +50,7 @@ use tokio::io::{AsyncBufReadExt, AsyncReadExt, AsyncWriteExt, BufReader};
 use tokio::net::TcpStream;
 
 use crate::domain::Allocation;
-use crate::sim::{Problem, load_problems};
+use crate::sim::{Problem, paper_problems};
 use crate::startup::{Application, Settings};
 
 mod dashboards;
@@ -77,8 +77,6 @@ pub struct Options {
     pub only: Option<Part>,
 }
 
-/// The paper's problems, relative to the crate root (the benchmark runs from there).
-const PROBLEM_FILE: &str = "data/paper-problems.json";
 /// Observations before the measured cycles of part A.
 const WARMUP: usize = 400;
 /// Measured cycles of part A.
@@ -1160,10 +1158,7 @@ struct Daemon {
 
 impl Daemon {
     async fn start(db: PathBuf) -> anyhow::Result<Self> {
-        let settings = Settings {
-            addr: "127.0.0.1:0".parse().expect("a socket address"),
-            db,
-        };
+        let settings = Settings::new("127.0.0.1:0".parse().expect("a socket address"), db);
         let app = Application::build(&settings).await?;
         let addr = app.local_addr()?;
         ensure!(
@@ -1207,12 +1202,10 @@ pub fn run(seed: u64, options: &Options) -> anyhow::Result<Value> {
         "nothing to run: part C needs at least one dashboard"
     );
     let names: Vec<String> = (1..=6).map(|i| format!("paper-team-{i}")).collect();
-    let problems: Vec<Arc<Problem>> =
-        load_problems(std::path::Path::new(PROBLEM_FILE), Some(&names))
-            .context("the benchmark runs from the crate root")?
-            .into_iter()
-            .map(Arc::new)
-            .collect();
+    let problems: Vec<Arc<Problem>> = paper_problems(Some(&names))?
+        .into_iter()
+        .map(Arc::new)
+        .collect();
     let dir = TempDir::new()?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

@@ -9,11 +9,12 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::domain::DemonstrationSpec;
-use crate::sim::{demos::generate, load_problems};
+use crate::sim::{demos::generate, load_problems_or_paper};
 
 #[derive(Debug, Clone)]
 pub struct DemosOptions {
-    pub problems: PathBuf,
+    /// Problem file; `None`: the paper's, built into the binary.
+    pub problems: Option<PathBuf>,
     pub team: String,
     pub count: usize,
     pub band: (f64, f64),
@@ -26,8 +27,11 @@ pub fn run(options: &DemosOptions) -> anyhow::Result<()> {
     if options.band.0 >= options.band.1 {
         bail!("--band: LO must be below HI");
     }
-    let problem =
-        load_problems(&options.problems, Some(std::slice::from_ref(&options.team)))?.remove(0);
+    let problem = load_problems_or_paper(
+        options.problems.as_deref(),
+        Some(std::slice::from_ref(&options.team)),
+    )?
+    .remove(0);
     let demos = generate(
         &problem,
         options.count,

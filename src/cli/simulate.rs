@@ -7,13 +7,14 @@ use anyhow::{Context, bail};
 
 use crate::sim::generate::{Shape, generate};
 use crate::sim::report::{summarise, table, write_all};
-use crate::sim::{Problem, RunConfig, load_problems, run_experiment, select_problems};
+use crate::sim::{Problem, RunConfig, load_problems_or_paper, run_experiment, select_problems};
 use crate::strategy::StrategySpec;
 
 /// Everything `cocoa simulate` takes.
 #[derive(Debug, Clone)]
 pub struct SimulateOptions {
-    pub problems: PathBuf,
+    /// Problem file; `None`: the paper's, built into the binary.
+    pub problems: Option<PathBuf>,
     /// Instead of reading `problems`: this many problems generated from this seed (every
     /// shape in turn, as `cocoa problems generate`); the file is written to `out` as
     /// `problems.json`.
@@ -64,7 +65,7 @@ pub fn run(options: &SimulateOptions) -> anyhow::Result<()> {
         bail!("no strategy to run: name some with --strategies or --strategy-file");
     }
     let problems = match options.generate {
-        None => load_problems(&options.problems, options.teams.as_deref())?,
+        None => load_problems_or_paper(options.problems.as_deref(), options.teams.as_deref())?,
         Some((count, seed)) => {
             if count == 0 {
                 bail!("--generate must be at least 1");
@@ -134,7 +135,7 @@ fn same_truth_problem(
     name: &str,
     flag: &str,
 ) -> anyhow::Result<Problem> {
-    let source = load_problems(&options.problems, Some(&[name.to_string()]))
+    let source = load_problems_or_paper(options.problems.as_deref(), Some(&[name.to_string()]))
         .with_context(|| format!("{flag} {name}"))?
         .remove(0);
     for problem in problems {

@@ -15,6 +15,7 @@ pub mod report;
 pub mod runner;
 
 pub use problem::{
-    GroundTruth, Problem, ProblemFile, ProblemSpec, exact_optimum, load_problems, select_problems,
+    GroundTruth, Problem, ProblemFile, ProblemSpec, exact_optimum, load_problems,
+    load_problems_or_paper, paper_problems, select_problems,
 };
 pub use runner::{RunConfig, RunResult, TrialRecord, run_experiment, run_one};

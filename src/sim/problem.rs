@@ -472,6 +472,32 @@ impl Problem {
     }
 }
 
+/// The paper's problem file (`data/paper-problems.json`), built into the binary so that the
+/// tools work from any directory.
+pub const PAPER_PROBLEMS: &str = include_str!("../../data/paper-problems.json");
+
+/// How errors name the built-in problem file.
+const PAPER_PROBLEMS_ORIGIN: &str = "the built-in data/paper-problems.json";
+
+/// The paper's problems (the built-in [`PAPER_PROBLEMS`]) that `names` selects, as
+/// [`load_problems`].
+pub fn paper_problems(names: Option<&[String]>) -> anyhow::Result<Vec<Problem>> {
+    let file: ProblemFile = serde_json::from_str(PAPER_PROBLEMS)
+        .with_context(|| format!("{PAPER_PROBLEMS_ORIGIN} is not a valid problem file"))?;
+    select_problems(&file, names, PAPER_PROBLEMS_ORIGIN)
+}
+
+/// The problems of the file at `path`, or of the built-in paper file when there is none.
+pub fn load_problems_or_paper(
+    path: Option<&std::path::Path>,
+    names: Option<&[String]>,
+) -> anyhow::Result<Vec<Problem>> {
+    match path {
+        Some(path) => load_problems(path, names),
+        None => paper_problems(names),
+    }
+}
+
 /// Reads a problem file; `names` selects problems by name (`None`: the file's
 /// `protocol.reported_teams` if it has one, else every problem).
 pub fn load_problems(

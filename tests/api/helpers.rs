@@ -43,10 +43,7 @@ pub async fn spawn_app() -> TestApp {
 }
 
 pub async fn spawn_on(db: PathBuf, dir: TempDir) -> TestApp {
-    let settings = Settings {
-        addr: "127.0.0.1:0".parse().unwrap(),
-        db: db.clone(),
-    };
+    let settings = Settings::new("127.0.0.1:0".parse().unwrap(), db.clone());
     let app = Application::build(&settings)
         .await
         .expect("application builds");

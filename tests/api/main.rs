@@ -6,4 +6,5 @@ mod helpers;
 mod missions;
 mod openapi;
 mod restart;
+mod transport;
 mod trials;
