@@ -270,3 +270,120 @@ fn simulate_transfers_from_another_team_and_refuses_teams_of_other_tasks() {
         );
     }
 }
+
+/// Runs `cocoa` in `dir` (not the crate root: the built-in problems must be enough).
+fn cocoa_in(dir: &std::path::Path, args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_cocoa"))
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .expect("cocoa runs");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).to_string(),
+        String::from_utf8_lossy(&out.stderr).to_string(),
+    )
+}
+
+/// An empty directory of its own under the target's temporary directory.
+fn empty_dir(tag: &str) -> std::path::PathBuf {
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(tag);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn demos_takes_its_band_as_lo_comma_hi_and_runs_from_any_directory() {
+    let dir = empty_dir("demos-anywhere");
+    let (code, stdout, stderr) = cocoa_in(
+        &dir,
+        &[
+            "demos",
+            "--team",
+            "paper-team-1",
+            "--count",
+            "3",
+            "--band",
+            "1,2",
+        ],
+    );
+    assert_eq!(code, 0, "{stderr}");
+    let demos: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(demos.as_array().unwrap().len(), 3);
+    // The default band is the same 1,2; the same seed gives the same demonstrations.
+    let (code, default_band, stderr) =
+        cocoa_in(&dir, &["demos", "--team", "paper-team-1", "--count", "3"]);
+    assert_eq!(code, 0, "{stderr}");
+    assert_eq!(default_band, stdout);
+    // Fractions and spaces.
+    let (code, _, stderr) = cocoa_in(&dir, &["demos", "--count", "2", "--band", "0.5, 1.5"]);
+    assert_eq!(code, 0, "{stderr}");
+    // Bad bands are refused by name.
+    for bad in ["2,1", "1", "1,2,3", "a,2", "1 2"] {
+        let (code, _, stderr) = cocoa_in(&dir, &["demos", "--count", "2", "--band", bad]);
+        assert_eq!(code, 2, "--band {bad}: {stderr}");
+        assert!(stderr.contains("--band"), "--band {bad}: {stderr}");
+    }
+    // Another file is still read with --problems.
+    let paper = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/paper-problems.json");
+    let (code, from_file, stderr) = cocoa_in(
+        &dir,
+        &[
+            "demos",
+            "--team",
+            "paper-team-1",
+            "--count",
+            "3",
+            "--problems",
+            paper.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(code, 0, "{stderr}");
+    assert_eq!(
+        from_file, stdout,
+        "the built-in file is data/paper-problems.json"
+    );
+    let (code, _, stderr) = cocoa_in(&dir, &["demos", "--problems", "no-such.json"]);
+    assert_eq!(code, 1);
+    assert!(stderr.contains("no-such.json"), "{stderr}");
+    assert_eq!(
+        std::fs::read_dir(&dir).unwrap().count(),
+        0,
+        "nothing written"
+    );
+}
+
+#[test]
+fn simulate_takes_its_demo_band_as_lo_comma_hi_and_runs_from_any_directory() {
+    let dir = empty_dir("simulate-anywhere");
+    let (code, stdout, stderr) = cocoa_in(
+        &dir,
+        &[
+            "simulate",
+            "--teams",
+            "paper-team-1",
+            "--strategies",
+            "random",
+            "--demonstrations",
+            "3",
+            "--demo-band",
+            "1,2",
+            "--rounds",
+            "1",
+            "--iterations",
+            "2",
+            "--jobs",
+            "1",
+            "--quiet",
+            "--out",
+            "out",
+        ],
+    );
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stdout.contains("random"), "{stdout}");
+    assert!(dir.join("out/trials.csv").exists());
+    let (code, _, stderr) = cocoa_in(&dir, &["simulate", "--demo-band", "3,1"]);
+    assert_eq!(code, 2, "{stderr}");
+    assert!(stderr.contains("--demo-band"), "{stderr}");
+}
