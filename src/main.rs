@@ -492,6 +492,6 @@ fn serve(settings: cocoa::startup::Settings) -> anyhow::Result<()> {
     });
     // Engine jobs were cancelled and stop within milliseconds; do not wait on a straggler
     // (dropping the runtime would wait for every blocking thread).
-    runtime.shutdown_timeout(Duration::from_millis(200));
+    runtime.shutdown_timeout(cocoa::startup::EXIT_MARGIN / 2);
     result
 }

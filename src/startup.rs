@@ -80,6 +80,8 @@ pub const DEFAULT_SHUTDOWN_GRACE: Duration = Duration::from_secs(10);
 pub const MAX_REFUSING: usize = 64;
 /// Pause after an accept error that is not one connection's own (e.g. `EMFILE`).
 pub const ACCEPT_BACKOFF: Duration = Duration::from_millis(100);
+/// Part of the shutdown grace left for the process to exit once the store is closed.
+pub const EXIT_MARGIN: Duration = Duration::from_millis(250);
 /// `Retry-After` of the over-capacity answer, in seconds.
 const REFUSED_RETRY_AFTER: u32 = 1;
 
@@ -215,7 +217,8 @@ impl Application {
             grace_s = transport.shutdown_grace.as_secs_f64(),
             "stopped accepting; engine jobs cancelled; draining connections"
         );
-        // The drain gets most of the grace; closing the store (a WAL checkpoint) the rest.
+        // The drain gets most of the grace; closing the store (a WAL checkpoint) the rest, less
+        // a margin for the process's own exit (the runtime's teardown).
         let close_share = (transport.shutdown_grace / 4).min(Duration::from_secs(1));
         let cut = stop.drain(deadline - close_share).await;
         if cut == 0 {
@@ -227,12 +230,12 @@ impl Application {
             tracing::warn!(
                 cut,
                 elapsed_ms = started.elapsed().as_millis() as u64,
-                "shutdown grace over: connections cut"
+                "shutdown grace nearly over: connections cut"
             );
         }
-        match tokio::time::timeout_at(deadline.max(Instant::now() + close_share), store.close())
-            .await
-        {
+        let close_by =
+            (deadline - EXIT_MARGIN.min(close_share / 2)).max(Instant::now() + close_share / 2);
+        match tokio::time::timeout_at(close_by, store.close()).await {
             Ok(()) => tracing::info!(
                 elapsed_ms = started.elapsed().as_millis() as u64,
                 "store closed"
