@@ -1,9 +1,15 @@
 # Build stage: compile the release binary with the committed lock file.
+# Every file the build reads is copied here, and only those: .ci/run builds the crate from
+# exactly what these COPY lines name (keep it that way when adding an include_str! or the like).
 FROM rust:1.95-bookworm AS build
 WORKDIR /src
 COPY Cargo.toml Cargo.lock build.rs ./
 COPY src ./src
 COPY migrations ./migrations
+# Embedded in the binary: the dashboard (include_str!) and the paper's problems (the default
+# of `cocoa demos` and `cocoa simulate`).
+COPY assets ./assets
+COPY data/paper-problems.json ./data/paper-problems.json
 RUN cargo build --release --locked --bin cocoa
 
 # Runtime stage: the binary alone on a slim base; the database lives on a volume.
