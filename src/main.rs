@@ -204,6 +204,8 @@ enum HttpPart {
     Throughput,
     /// C: ask/observe latency with and without polling dashboards.
     Dashboards,
+    /// D: a live mission's latency and the engine's load while clients give up on heavy asks.
+    Cancel,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -459,6 +461,7 @@ fn main() -> ExitCode {
                             HttpPart::Latency => Part::Latency,
                             HttpPart::Throughput => Part::Throughput,
                             HttpPart::Dashboards => Part::Dashboards,
+                            HttpPart::Cancel => Part::Cancel,
                         }),
                     };
                     cocoa::bench::http::run(seed, &options)

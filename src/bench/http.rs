@@ -29,6 +29,11 @@
 //! with `N` simulated dashboards polling the mission as the page does (see [`dashboards`]), on
 //! a daemon and database of its own.
 //!
+//! (D) Cancelled requests. Asks on a heavy mission whose clients give up after 2 s, beside a
+//! light mission's paced ask/observe cycles: the light ask latency with and without the attack,
+//! and the engine jobs still running a second after the last client gave up (see [`cancel`]),
+//! on a daemon and database of its own.
+//!
 //! The client is a minimal HTTP/1.1 keep-alive client over `tokio::net::TcpStream` (neither
 //! `hyper` nor `reqwest` is a dependency of the library, and the point is to go through the
 //! daemon's real listener): one write per request with `Content-Length`, answers read by
@@ -53,6 +58,7 @@ use crate::domain::Allocation;
 use crate::sim::{Problem, paper_problems};
 use crate::startup::{Application, Settings};
 
+mod cancel;
 mod dashboards;
 
 /// The parts of the benchmark.
@@ -64,6 +70,8 @@ pub enum Part {
     Throughput,
     /// (C) ask/observe latency with and without polling dashboards.
     Dashboards,
+    /// (D) a live mission's latency and the engine's load while clients give up on heavy asks.
+    Cancel,
 }
 
 /// What to run.
@@ -1197,8 +1205,9 @@ pub fn run(seed: u64, options: &Options) -> anyhow::Result<Value> {
     let wants = |part: Part| options.only.is_none_or(|only| only == part);
     let (run_a, run_b) = (wants(Part::Latency), wants(Part::Throughput));
     let run_c = wants(Part::Dashboards) && options.dashboards > 0;
+    let run_d = wants(Part::Cancel);
     ensure!(
-        run_a || run_b || run_c,
+        run_a || run_b || run_c || run_d,
         "nothing to run: part C needs at least one dashboard"
     );
     let names: Vec<String> = (1..=6).map(|i| format!("paper-team-{i}")).collect();
@@ -1285,9 +1294,27 @@ pub fn run(seed: u64, options: &Options) -> anyhow::Result<Value> {
             c = Some(result?);
             stopped?;
         }
-        Ok::<_, anyhow::Error>((a, b, c, connections))
+        let mut d = None;
+        if run_d {
+            let daemon = Daemon::start(dir.0.join("cancel.db")).await?;
+            let addr = daemon.addr;
+            println!(
+                "D. {} cycles on {} with cmtab, then a heavy mission's asks given up after 2 s beside its paced cycles",
+                20, team1.name
+            );
+            let result = async {
+                let mut client = Client::new(addr);
+                let mut metrics = Client::new(addr);
+                cancel::part_d(addr, &mut client, &mut metrics, team1, seed.wrapping_add(3)).await
+            }
+            .await;
+            let stopped = daemon.stop().await;
+            d = Some(result?);
+            stopped?;
+        }
+        Ok::<_, anyhow::Error>((a, b, c, d, connections))
     });
-    let (a, b, c, connections) = figures?;
+    let (a, b, c, d, connections) = figures?;
     let db_bytes = file_sizes(&dir.0);
     drop(dir);
     let load_end = load_average();
@@ -1322,6 +1349,12 @@ pub fn run(seed: u64, options: &Options) -> anyhow::Result<Value> {
         println!();
         dashboards::print_part_c(&c_json);
         out["part_c"] = c_json;
+    }
+    if let Some(d) = &d {
+        let d_json = cancel::part_d_json(d);
+        println!();
+        cancel::print_part_d(&d_json);
+        out["part_d"] = d_json;
     }
     let seconds = total.elapsed().as_secs_f64();
     println!(
