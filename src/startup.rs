@@ -295,6 +295,8 @@ struct Server {
     refusing: Arc<Semaphore>,
     /// Connections being served (their tasks running).
     open: Arc<AtomicUsize>,
+    /// Connections refused so far (logged at 1, 2, 4, 8, ... and every 1000th).
+    refused: AtomicUsize,
 }
 
 /// The server once its accept loop has stopped: the connections still running.
@@ -338,6 +340,7 @@ impl Server {
             permits: Arc::new(Semaphore::new(transport.max_connections)),
             refusing: Arc::new(Semaphore::new(MAX_REFUSING)),
             open: Arc::default(),
+            refused: AtomicUsize::new(0),
         }
     }
 
@@ -385,14 +388,17 @@ impl Server {
         let Ok(permit) = self.permits.clone().try_acquire_owned() else {
             match self.refusing.clone().try_acquire_owned() {
                 Ok(refusing) => {
-                    tracing::warn!(%peer, max = self.transport.max_connections, "too many connections: answering 503");
+                    let n = self.refused.fetch_add(1, Ordering::Relaxed);
+                    if n.is_power_of_two() || n.is_multiple_of(1000) {
+                        tracing::warn!(%peer, max = self.transport.max_connections, refused = n + 1, "too many connections: answering 503");
+                    }
                     tasks.spawn(async move {
                         refuse(stream).await;
                         drop(refusing);
                     });
                 }
                 Err(_) => {
-                    tracing::warn!(%peer, "too many connections: closing at once");
+                    tracing::debug!(%peer, "too many connections: closing at once");
                     drop(stream);
                 }
             }

@@ -30,7 +30,7 @@ const PACE: Duration = Duration::from_millis(100);
 /// Observations of the heavy mission before the attack (its first `initial_random` asks are
 /// random and cheap).
 const HEAVY_OBSERVED: usize = 3;
-const HEAVY_STARTS: u64 = 2000;
+const HEAVY_STARTS: u64 = 10_000;
 const HEAVY_ROWS: u64 = 20_000_000;
 /// Longest wait for the engine to become idle after the attack.
 const IDLE_PATIENCE: Duration = Duration::from_secs(120);
@@ -71,7 +71,8 @@ struct Cycles {
     observe: Vec<f64>,
 }
 
-/// One abandoned ask: its status if it was answered within [`GIVE_UP`], and its client time.
+/// One abandoned ask: its status if it was answered within [`GIVE_UP`] (a trial answered in
+/// time is abandoned at once, so that the next ask computes again), and its client time.
 #[derive(Debug, Clone)]
 pub(super) struct Attack {
     answered: Option<u16>,
@@ -202,7 +203,21 @@ pub(super) async fn part_d(
                 )
                 .await;
                 let answered = match answered {
-                    Ok(Ok(answer)) => Some(answer.status),
+                    Ok(Ok(answer)) => {
+                        // Answered in time: abandon the trial, so that the next ask computes
+                        // again instead of handing out this pending one.
+                        if answer.status == 201
+                            && let Some(number) =
+                                answer.json().ok().and_then(|t| t["number"].as_i64())
+                        {
+                            let _ = impatient
+                                .post_empty(&format!(
+                                    "/v1/missions/{heavy}/trials/{number}/abandon"
+                                ))
+                                .await;
+                        }
+                        Some(answer.status)
+                    }
                     Ok(Err(_)) => Some(0),
                     Err(_) => None,
                 };
