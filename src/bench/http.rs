@@ -29,6 +29,11 @@
 //! with `N` simulated dashboards polling the mission as the page does (see [`dashboards`]), on
 //! a daemon and database of its own.
 //!
+//! (D) Cancelled requests. Asks on a heavy mission whose clients give up after 2 s, beside a
+//! light mission's paced ask/observe cycles: the light ask latency with and without the attack,
+//! and the engine jobs still running a second after the last client gave up (see [`cancel`]),
+//! on a daemon and database of its own.
+//!
 //! The client is a minimal HTTP/1.1 keep-alive client over `tokio::net::TcpStream` (neither
 //! `hyper` nor `reqwest` is a dependency of the library, and the point is to go through the
 //! daemon's real listener): one write per request with `Content-Length`, answers read by
@@ -50,9 +55,10 @@ use tokio::io::{AsyncBufReadExt, AsyncReadExt, AsyncWriteExt, BufReader};
 use tokio::net::TcpStream;
 
 use crate::domain::Allocation;
-use crate::sim::{Problem, load_problems};
+use crate::sim::{Problem, paper_problems};
 use crate::startup::{Application, Settings};
 
+mod cancel;
 mod dashboards;
 
 /// The parts of the benchmark.
@@ -64,6 +70,8 @@ pub enum Part {
     Throughput,
     /// (C) ask/observe latency with and without polling dashboards.
     Dashboards,
+    /// (D) a live mission's latency and the engine's load while clients give up on heavy asks.
+    Cancel,
 }
 
 /// What to run.
@@ -77,8 +85,6 @@ pub struct Options {
     pub only: Option<Part>,
 }
 
-/// The paper's problems, relative to the crate root (the benchmark runs from there).
-const PROBLEM_FILE: &str = "data/paper-problems.json";
 /// Observations before the measured cycles of part A.
 const WARMUP: usize = 400;
 /// Measured cycles of part A.
@@ -1160,10 +1166,7 @@ struct Daemon {
 
 impl Daemon {
     async fn start(db: PathBuf) -> anyhow::Result<Self> {
-        let settings = Settings {
-            addr: "127.0.0.1:0".parse().expect("a socket address"),
-            db,
-        };
+        let settings = Settings::new("127.0.0.1:0".parse().expect("a socket address"), db);
         let app = Application::build(&settings).await?;
         let addr = app.local_addr()?;
         ensure!(
@@ -1202,17 +1205,16 @@ pub fn run(seed: u64, options: &Options) -> anyhow::Result<Value> {
     let wants = |part: Part| options.only.is_none_or(|only| only == part);
     let (run_a, run_b) = (wants(Part::Latency), wants(Part::Throughput));
     let run_c = wants(Part::Dashboards) && options.dashboards > 0;
+    let run_d = wants(Part::Cancel);
     ensure!(
-        run_a || run_b || run_c,
+        run_a || run_b || run_c || run_d,
         "nothing to run: part C needs at least one dashboard"
     );
     let names: Vec<String> = (1..=6).map(|i| format!("paper-team-{i}")).collect();
-    let problems: Vec<Arc<Problem>> =
-        load_problems(std::path::Path::new(PROBLEM_FILE), Some(&names))
-            .context("the benchmark runs from the crate root")?
-            .into_iter()
-            .map(Arc::new)
-            .collect();
+    let problems: Vec<Arc<Problem>> = paper_problems(Some(&names))?
+        .into_iter()
+        .map(Arc::new)
+        .collect();
     let dir = TempDir::new()?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -1292,9 +1294,27 @@ pub fn run(seed: u64, options: &Options) -> anyhow::Result<Value> {
             c = Some(result?);
             stopped?;
         }
-        Ok::<_, anyhow::Error>((a, b, c, connections))
+        let mut d = None;
+        if run_d {
+            let daemon = Daemon::start(dir.0.join("cancel.db")).await?;
+            let addr = daemon.addr;
+            println!(
+                "D. {} cycles on {} with cmtab, then a heavy mission's asks given up after 2 s beside its paced cycles",
+                20, team1.name
+            );
+            let result = async {
+                let mut client = Client::new(addr);
+                let mut metrics = Client::new(addr);
+                cancel::part_d(addr, &mut client, &mut metrics, team1, seed.wrapping_add(3)).await
+            }
+            .await;
+            let stopped = daemon.stop().await;
+            d = Some(result?);
+            stopped?;
+        }
+        Ok::<_, anyhow::Error>((a, b, c, d, connections))
     });
-    let (a, b, c, connections) = figures?;
+    let (a, b, c, d, connections) = figures?;
     let db_bytes = file_sizes(&dir.0);
     drop(dir);
     let load_end = load_average();
@@ -1329,6 +1349,12 @@ pub fn run(seed: u64, options: &Options) -> anyhow::Result<Value> {
         println!();
         dashboards::print_part_c(&c_json);
         out["part_c"] = c_json;
+    }
+    if let Some(d) = &d {
+        let d_json = cancel::part_d_json(d);
+        println!();
+        cancel::print_part_d(&d_json);
+        out["part_d"] = d_json;
     }
     let seconds = total.elapsed().as_secs_f64();
     println!(

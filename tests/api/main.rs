@@ -7,4 +7,5 @@ mod hostile;
 mod missions;
 mod openapi;
 mod restart;
+mod transport;
 mod trials;
