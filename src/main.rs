@@ -60,6 +60,17 @@ enum Command {
         /// the database.
         #[arg(long, env = "COCOA_SHUTDOWN_GRACE", value_name = "SECONDS", default_value = "10", value_parser = seconds)]
         shutdown_grace: Duration,
+        /// Another host name requests may carry in `Host` (repeat, or separate with commas),
+        /// e.g. the name a proxy or the Docker host is reached by. The loopback names and the
+        /// bound address are always served; any other `Host` is answered 421 (a defence against
+        /// DNS rebinding).
+        #[arg(
+            long = "allowed-host",
+            env = "COCOA_ALLOWED_HOSTS",
+            value_name = "HOST",
+            value_delimiter = ','
+        )]
+        allowed_hosts: Vec<String>,
     },
     /// Solve one coalition request (JSON on stdin) and print the allocation (JSON on stdout).
     Allocate,
@@ -305,6 +316,7 @@ fn main() -> ExitCode {
             max_connections,
             suggest_timeout,
             shutdown_grace,
+            allowed_hosts,
         } => {
             init_tracing(log_format);
             let settings = cocoa::startup::Settings {
@@ -316,6 +328,7 @@ fn main() -> ExitCode {
                 max_connections,
                 suggest_timeout,
                 shutdown_grace,
+                allowed_hosts,
             };
             match serve(settings) {
                 Ok(()) => ExitCode::SUCCESS,

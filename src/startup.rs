@@ -59,7 +59,7 @@ use tokio::time::Instant;
 use tower_http::timeout::{DeadlineBody, TimeoutError};
 use tower_service::Service;
 
-use crate::http::{ApiError, AppState, router};
+use crate::http::{ApiError, AppState, HostPolicy, router};
 use crate::service::Limits;
 use crate::store::Store;
 
@@ -103,6 +103,8 @@ pub struct Settings {
     pub suggest_timeout: Duration,
     /// Longest the daemon takes to stop after the shutdown signal, whatever is in flight.
     pub shutdown_grace: Duration,
+    /// Host names served besides the loopback names and the bound address ([`HostPolicy`]).
+    pub allowed_hosts: Vec<String>,
 }
 
 impl Settings {
@@ -117,6 +119,7 @@ impl Settings {
             max_connections: DEFAULT_MAX_CONNECTIONS,
             suggest_timeout: DEFAULT_SUGGEST_TIMEOUT,
             shutdown_grace: DEFAULT_SHUTDOWN_GRACE,
+            allowed_hosts: Vec::new(),
         }
     }
 }
@@ -147,6 +150,7 @@ pub struct Application {
     store: Store,
     transport: Transport,
     limits: Limits,
+    hosts: HostPolicy,
 }
 
 impl Application {
@@ -167,6 +171,7 @@ impl Application {
         let listener = TcpListener::bind(settings.addr)
             .await
             .map_err(|e| anyhow::anyhow!("cannot listen on {}: {e}", settings.addr))?;
+        let listener_addr = listener.local_addr().ok();
         Ok(Application {
             listener,
             store,
@@ -180,6 +185,7 @@ impl Application {
             limits: Limits {
                 engine_timeout: settings.suggest_timeout,
             },
+            hosts: HostPolicy::new(listener_addr, &settings.allowed_hosts),
         })
     }
 
@@ -200,8 +206,9 @@ impl Application {
             store,
             transport,
             limits,
+            hosts,
         } = self;
-        let state = AppState::with_limits(store.clone(), limits);
+        let state = AppState::with_limits(store.clone(), limits).with_hosts(hosts);
         let missions = state.missions.clone();
         let app = router(state);
         let server = Server::new(app, transport);

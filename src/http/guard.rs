@@ -1,13 +1,14 @@
 //! What every request passes before a handler sees it, and what every response carries.
 //!
 //! - **Host allow-list** (DNS rebinding): a browser tricked into resolving an attacker's name to
-//!   127.0.0.1 still sends the attacker's name as `Host`. Only the loopback names, the bound
-//!   address and the names given with `--allowed-host` are served; others get 421.
+//!   127.0.0.1 still sends the attacker's name as `Host`. Only `localhost`, IP addresses (a
+//!   rebinding attack needs a name) and the names given with `--allowed-host` are served;
+//!   other names get 421.
 //! - **Cross-origin writes**: a browser sends `Origin` with every cross-origin POST, PUT or
 //!   DELETE, also the "simple" ones that need no preflight. A write whose `Origin` is not the
 //!   daemon's own is refused with 403, so no web page can drive a daemon on localhost.
 //! - **Security headers** on every response: the dashboard loads only its own script and style
-//!   (`Content-Security-Policy: default-src 'self'; frame-ancestors 'none'`), nothing is
+//!   (`Content-Security-Policy: default-src 'self'; img-src 'self' data:; frame-ancestors 'none'`), nothing is
 //!   sniffed, nothing is framed.
 //! - **A deadline per request** that answers 503 problem+json with `Retry-After` (dropping the
 //!   handler cancels its engine work).
@@ -53,15 +54,18 @@ impl HostPolicy {
         HostPolicy { names }
     }
 
-    /// Whether a `Host` header value (`name` or `name:port`) is allowed. Any address in
-    /// 127.0.0.0/8 is loopback too.
+    /// Whether a `Host` header value (`name` or `name:port`) is allowed: an allowed name, or
+    /// an IP address (v4, or v6 in brackets).
     pub fn allows(&self, host: &str) -> bool {
         let name = host_of(host).to_ascii_lowercase();
         if self.names.contains(&name) {
             return true;
         }
-        name.parse::<std::net::Ipv4Addr>()
-            .is_ok_and(|ip| ip.is_loopback())
+        let bare = name
+            .strip_prefix('[')
+            .and_then(|n| n.strip_suffix(']'))
+            .unwrap_or(&name);
+        bare.parse::<std::net::IpAddr>().is_ok()
     }
 }
 
@@ -177,6 +181,8 @@ mod tests {
             "127.5.0.1",
             "[::1]:8080",
             "10.1.2.3:8080",
+            "10.1.2.4",
+            "[fe80::1]:80",
             "cocoa.example.org",
             "COCOA.example.org:443",
         ] {
@@ -185,7 +191,7 @@ mod tests {
         for bad in [
             "evil.example",
             "evil.example:8080",
-            "10.1.2.4",
+            "10.1.2.3.evil",
             "localhost.evil",
             "",
         ] {

@@ -47,7 +47,7 @@ impl Daemon {
     }
 }
 
-const HEALTH: &[u8] = b"GET /healthz HTTP/1.1\r\nHost: cocoa\r\n\r\n";
+const HEALTH: &[u8] = b"GET /healthz HTTP/1.1\r\nHost: localhost\r\n\r\n";
 
 /// Reads one answer (head, then a `content-length` body); returns the head and body as text,
 /// or `None` if the connection closed (or was reset) before a whole answer.
@@ -250,7 +250,7 @@ async fn a_body_that_does_not_arrive_in_time_is_answered_408() {
     let mut stream = TcpStream::connect(daemon.addr).await.unwrap();
     stream
         .write_all(
-            b"POST /v1/missions HTTP/1.1\r\nHost: cocoa\r\nContent-Type: application/json\r\nContent-Length: 100\r\n\r\n{\"name\"",
+            b"POST /v1/missions HTTP/1.1\r\nHost: localhost\r\nContent-Type: application/json\r\nContent-Length: 100\r\n\r\n{\"name\"",
         )
         .await
         .unwrap();
@@ -296,4 +296,33 @@ async fn shutdown_cuts_connections_still_open_after_the_grace() {
             .await
             .is_some()
     );
+}
+
+#[tokio::test]
+async fn names_given_with_allowed_host_are_served_other_names_are_misdirected() {
+    let daemon = Daemon::start(|s| s.allowed_hosts = vec!["cocoa.example.org".into()]).await;
+    let ask = async |host: &str| {
+        let mut stream = TcpStream::connect(daemon.addr).await.unwrap();
+        let request = format!("GET /healthz HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n");
+        stream.write_all(request.as_bytes()).await.unwrap();
+        read_answer(&mut stream)
+            .await
+            .expect("an answer")
+            .to_ascii_lowercase()
+    };
+    for host in [
+        "cocoa.example.org:8080",
+        "localhost",
+        "127.0.0.1:1",
+        "10.0.0.7",
+    ] {
+        let answer = ask(host).await;
+        assert!(answer.starts_with("http/1.1 200"), "{host}: {answer}");
+    }
+    for host in ["other.example.org", "cocoa.example.org.evil"] {
+        let answer = ask(host).await;
+        assert!(answer.starts_with("http/1.1 421"), "{host}: {answer}");
+        assert!(answer.contains("application/problem+json"), "{answer}");
+    }
+    daemon.stop().await;
 }
