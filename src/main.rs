@@ -61,9 +61,9 @@ enum Command {
         #[arg(long, env = "COCOA_SHUTDOWN_GRACE", value_name = "SECONDS", default_value = "10", value_parser = seconds)]
         shutdown_grace: Duration,
         /// Another host name requests may carry in `Host` (repeat, or separate with commas),
-        /// e.g. the name a proxy or the Docker host is reached by. The loopback names and the
-        /// bound address are always served; any other `Host` is answered 421 (a defence against
-        /// DNS rebinding).
+        /// e.g. the name a proxy or the Docker host is reached by. `localhost` and IP addresses
+        /// are always served; any other name is answered 421 (a defence against DNS
+        /// rebinding).
         #[arg(
             long = "allowed-host",
             env = "COCOA_ALLOWED_HOSTS",
