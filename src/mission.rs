@@ -5,6 +5,11 @@
 //! and `n`, so the whole state is the serialisable [`Mission`] value and a restored mission
 //! continues exactly as the original would have. It accepts observations of allocations it did
 //! not propose. It performs no I/O.
+//!
+//! Every operation runs under the ambient cancellation token ([`crate::cancel`]): a cancelled
+//! `ask`, `tell` or demonstration upload returns an error for which [`MissionError::cancelled`]
+//! is `Some`, and leaves the mission as it was (`ask` still counts nothing, `tell` and the
+//! uploads work on copies).
 
 use nalgebra::DMatrix;
 use rand::SeedableRng;
@@ -13,7 +18,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::domain::{Allocation, Demonstration, DomainError, Name, Team, unique_names};
-use crate::gp::{GaussianProcess, GpError, PriorMean};
+use crate::gp::{GpError, PriorMean};
 use crate::model::TraitRewardMaps;
 use crate::strategy::{
     Context, Observation, Proposal, Strategy, StrategyError, StrategySpec, StrategyState,
@@ -164,7 +169,13 @@ impl Mission {
     /// from it. Demonstrations thus shape where the model expects reward before and between
     /// online trials, while online data — the current team, the current environment — override
     /// them wherever they exist; a poor or outdated demonstration cannot pin the posterior.
+    ///
+    /// Cost is bounded whatever the number of demonstrations: each prior conditions on at most
+    /// [`prior_points`] of them (a deterministic even stride through all of them, newest
+    /// included) and fits its hyper-parameters on at most `refit.max_fit_points` of those.
+    /// Every demonstration is kept (and used again when the maps are next rebuilt).
     pub fn add_demonstrations(&mut self, demos: Vec<Demonstration>) -> Result<(), MissionError> {
+        crate::cancel::check()?;
         for (i, d) in demos.iter().enumerate() {
             if d.aggregate.len() != self.n_tasks()
                 || d.rewards.len() != self.n_tasks()
@@ -194,6 +205,7 @@ impl Mission {
         &mut self,
         demos: Vec<Demonstration>,
     ) -> Result<(), MissionError> {
+        crate::cancel::check()?;
         let mut rng = self.rng(UPDATE_STREAM + self.updates);
         let maps = self.rebuilt_maps(&self.team, &demos, &mut rng)?;
         self.maps = maps;
@@ -219,11 +231,13 @@ impl Mission {
         };
         let mut priors = Vec::new();
         if !demos.is_empty() {
-            let config = self.maps.config().gp.clone();
+            let config = self.maps.config();
+            let cap = prior_points(self.n_tasks(), config.refit.max_fit_points);
             for m in 0..self.n_tasks() {
+                crate::cancel::check()?;
                 let x = inputs(&demos.iter().map(|d| &d.aggregate[m]).collect::<Vec<_>>());
                 let y: Vec<f64> = demos.iter().map(|d| d.rewards[m]).collect();
-                let gp = GaussianProcess::fit(&config, &x, &y, PriorMean::Zero, None, rng)?;
+                let gp = TraitRewardMaps::fit_prior(config, &x, &y, cap, rng)?;
                 priors.push(PriorMean::Gp(Box::new(gp)));
             }
         }
@@ -264,6 +278,7 @@ impl Mission {
     /// The next coalition using at most `available` robots per species (the others are
     /// reserved by pending trials).
     pub fn ask_within(&mut self, available: &[u32]) -> Result<Suggestion, MissionError> {
+        crate::cancel::check()?;
         if available.len() != self.team.n_species()
             || available
                 .iter()
@@ -284,11 +299,15 @@ impl Mission {
             maps: &self.maps,
             history: &self.history,
         };
-        let proposal = self.strategy.propose(&ctx, &mut rng)?;
+        // Propose on a copy of the strategy's state, so that a failed (e.g. cancelled) ask
+        // leaves the mission exactly as it was.
+        let mut strategy = self.strategy.clone();
+        let proposal = strategy.propose(&ctx, &mut rng)?;
         debug_assert!(proposal.allocation.fits(available));
-        self.proposals += 1;
         let aggregate = rows_of(&proposal.allocation.aggregate(&self.team));
         let predicted = self.predict_allocation(&proposal.allocation)?;
+        self.strategy = strategy;
+        self.proposals += 1;
         Ok(Suggestion {
             proposal,
             aggregate,
@@ -336,6 +355,7 @@ impl Mission {
         rows: Vec<Vec<u32>>,
         rewards: &[f64],
     ) -> Result<&Observation, MissionError> {
+        crate::cancel::check()?;
         let allocation = Allocation::new(rows, &self.team, self.n_tasks())?;
         if rewards.len() != self.n_tasks() {
             return Err(DomainError::DimensionMismatch {
@@ -401,6 +421,21 @@ impl Mission {
         self.strategy.team_changed();
         Ok(())
     }
+}
+
+/// Work budget of the demonstration priors: the sum over tasks of the cube of the number of
+/// demonstrations each prior conditions on (the Cholesky factor is `O(n^3)`). `1e9` lets a
+/// mission of 8 tasks condition on 500 demonstrations per task (1,000 for one task), so that an
+/// upload reaching the maximum of 10,000 demonstrations answers in about a second (release
+/// build), and so does every later restore of the mission's maps.
+pub const PRIOR_WORK_BUDGET: f64 = 1e9;
+
+/// How many demonstrations each task's prior conditions on (an even stride through them, see
+/// [`crate::model::strided`]): `cbrt(PRIOR_WORK_BUDGET / tasks)`, but never fewer than the
+/// hyper-parameter fit uses (`max_fit_points`).
+pub fn prior_points(n_tasks: usize, max_fit_points: usize) -> usize {
+    let per_task = ((PRIOR_WORK_BUDGET / n_tasks.max(1) as f64).cbrt() + 1e-6).floor() as usize;
+    per_task.max(max_fit_points).max(2)
 }
 
 fn rows_of(m: &DMatrix<f64>) -> Vec<Vec<f64>> {

@@ -6,12 +6,23 @@
 //! refits, new observations are appended to the Cholesky factor (`O(n^2)`), which gives exactly
 //! the posterior a from-scratch build with the same hyper-parameters would give. Everything here
 //! is deterministic for a given RNG stream. The maps know nothing of strategies or robots.
+//!
+//! An observation is never lost to a numerical failure: when a refit fails (the optimiser finds
+//! no finite likelihood, or the refitted kernel matrix is not positive definite) the task keeps
+//! its previous hyper-parameters, conditioned on all data, and retries the refit on the next
+//! observation; when even appending under the previous hyper-parameters fails, the factor is
+//! rebuilt with jitter up to [`FALLBACK_MAX_JITTER`]. Only cancellation ([`crate::cancel`]) and
+//! invalid input are errors. The token is checked once per task.
 
 use nalgebra::DMatrix;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use crate::gp::{GaussianProcess, GpConfig, GpError, Hyperparameters, KernelKind, PriorMean};
+
+/// Largest diagonal jitter (normalised-`y` units) tried when an observation cannot be appended
+/// under the configured `max_jitter`: the posterior then smooths more, but stays usable.
+pub const FALLBACK_MAX_JITTER: f64 = 1.0;
 
 /// When hyper-parameters are re-optimised.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -142,6 +153,7 @@ impl TraitRewardMaps {
         let mut maps = TraitRewardMaps::new(config, data.len(), dim)?;
         maps.priors = priors;
         for (m, (x, y)) in data.iter().enumerate() {
+            crate::cancel::check()?;
             let (x0, y0) = Self::initial_data(&maps.config, dim);
             let x_all = stack(&x0, x);
             let y_all: Vec<f64> = y0.iter().chain(y).copied().collect();
@@ -154,7 +166,25 @@ impl TraitRewardMaps {
                     maps.config.gp.initial_hyperparameters(dim),
                 )?
             } else {
-                maps.fit(m, &x_all, &y_all, None, rng)?
+                match maps.fit(m, &x_all, &y_all, None, rng) {
+                    Ok(gp) => gp,
+                    // The initial hyper-parameters, with as much jitter as it takes.
+                    Err(e) if refit_can_fall_back(&e) => {
+                        crate::cancel::check()?;
+                        let config = GpConfig {
+                            max_jitter: maps.config.gp.max_jitter.max(FALLBACK_MAX_JITTER),
+                            ..maps.config.gp.clone()
+                        };
+                        GaussianProcess::with_hyperparameters(
+                            &config,
+                            &x_all,
+                            &y_all,
+                            maps.prior(m),
+                            maps.config.gp.initial_hyperparameters(dim),
+                        )?
+                    }
+                    Err(e) => return Err(e),
+                }
             };
             maps.fitted_at[m] = y_all.len();
         }
@@ -185,8 +215,15 @@ impl TraitRewardMaps {
         rng: &mut R,
     ) -> Result<(), GpError> {
         for (m, &reward) in rewards.iter().enumerate().take(self.gps.len()) {
+            crate::cancel::check()?;
             let x: Vec<f64> = inputs.row(m).iter().copied().collect();
-            self.gps[m].push(&x, reward)?;
+            match self.gps[m].push(&x, reward) {
+                Ok(()) => {}
+                Err(GpError::NotPositiveDefinite { .. }) => {
+                    self.gps[m] = self.with_more_jitter(m, &x, reward)?;
+                }
+                Err(e) => return Err(e),
+            }
             let n = self.gps[m].n_observations();
             let schedule = &self.config.refit;
             if n <= schedule.dense_until || n - self.fitted_at[m] >= schedule.every.max(1) {
@@ -194,11 +231,44 @@ impl TraitRewardMaps {
                 let warm = schedule
                     .warm_start
                     .then(|| self.gps[m].hyperparameters().clone());
-                self.gps[m] = self.fit(m, &x_all, &y_all, warm.as_ref(), rng)?;
-                self.fitted_at[m] = n;
+                match self.fit(m, &x_all, &y_all, warm.as_ref(), rng) {
+                    Ok(gp) => {
+                        self.gps[m] = gp;
+                        self.fitted_at[m] = n;
+                    }
+                    // Keep the previous hyper-parameters (the model already holds the new point)
+                    // and try again on the next observation.
+                    Err(e) if refit_can_fall_back(&e) => {}
+                    Err(e) => return Err(e),
+                }
             }
         }
         Ok(())
+    }
+
+    /// Task `m`'s model with `(x, reward)` appended under its current hyper-parameters, the
+    /// factor rebuilt with jitter up to [`FALLBACK_MAX_JITTER`].
+    fn with_more_jitter(
+        &self,
+        m: usize,
+        x: &[f64],
+        reward: f64,
+    ) -> Result<GaussianProcess, GpError> {
+        let gp = &self.gps[m];
+        let config = GpConfig {
+            max_jitter: gp.config().max_jitter.max(FALLBACK_MAX_JITTER),
+            ..gp.config().clone()
+        };
+        let x_all = stack(&gp.x_train(), &DMatrix::from_row_slice(1, x.len(), x));
+        let mut y_all = gp.y_train().to_vec();
+        y_all.push(reward);
+        GaussianProcess::with_hyperparameters(
+            &config,
+            &x_all,
+            &y_all,
+            gp.prior_mean().clone(),
+            gp.hyperparameters().clone(),
+        )
     }
 
     /// The prior mean of task `m`.
@@ -214,25 +284,57 @@ impl TraitRewardMaps {
         warm: Option<&Hyperparameters>,
         rng: &mut R,
     ) -> Result<GaussianProcess, GpError> {
-        let n = y.len();
-        let cap = self.config.refit.max_fit_points.max(2);
-        if n <= cap {
-            return GaussianProcess::fit(&self.config.gp, x, y, self.prior(m), warm, rng);
-        }
-        // An even stride through the data that always includes the newest observation.
-        let picks: Vec<usize> = (0..cap)
-            .map(|k| n - 1 - ((cap - 1 - k) * (n - 1)) / (cap - 1))
-            .collect();
-        let xs = DMatrix::from_fn(cap, x.ncols(), |i, j| x[(picks[i], j)]);
-        let ys: Vec<f64> = picks.iter().map(|&i| y[i]).collect();
-        let sub = GaussianProcess::fit(&self.config.gp, &xs, &ys, self.prior(m), warm, rng)?;
-        GaussianProcess::with_hyperparameters(
+        fit_subsampled(
             &self.config.gp,
+            self.config.refit.max_fit_points,
             x,
             y,
             self.prior(m),
-            sub.hyperparameters().clone(),
+            warm,
+            rng,
         )
+    }
+
+    /// The prior-mean GP of one task from demonstrations (`x` normalised aggregates, `y`
+    /// rewards), at bounded cost: it conditions on at most `max_points` of them (an even
+    /// stride, see [`strided`]) and fits its hyper-parameters on at most
+    /// `refit.max_fit_points` of those, as online refits do. When the fit fails numerically it
+    /// falls back to the initial hyper-parameters with jitter up to [`FALLBACK_MAX_JITTER`].
+    /// With at most `max_fit_points` demonstrations this is exactly a full fit on all of them.
+    pub fn fit_prior<R: Rng>(
+        config: &MapConfig,
+        x: &DMatrix<f64>,
+        y: &[f64],
+        max_points: usize,
+        rng: &mut R,
+    ) -> Result<GaussianProcess, GpError> {
+        let (x, y) = subsample(x, y, max_points);
+        match fit_subsampled(
+            &config.gp,
+            config.refit.max_fit_points,
+            &x,
+            &y,
+            PriorMean::Zero,
+            None,
+            rng,
+        ) {
+            Ok(gp) => Ok(gp),
+            Err(e) if refit_can_fall_back(&e) => {
+                crate::cancel::check()?;
+                let gp_config = GpConfig {
+                    max_jitter: config.gp.max_jitter.max(FALLBACK_MAX_JITTER),
+                    ..config.gp.clone()
+                };
+                GaussianProcess::with_hyperparameters(
+                    &gp_config,
+                    &x,
+                    &y,
+                    PriorMean::Zero,
+                    config.gp.initial_hyperparameters(x.ncols()),
+                )
+            }
+            Err(e) => Err(e),
+        }
     }
 
     /// Posterior mean and standard deviation of task `m` at the rows of `points`.
@@ -243,6 +345,57 @@ impl TraitRewardMaps {
     ) -> Result<(Vec<f64>, Vec<f64>), GpError> {
         self.gps[m].predict(points, self.config.include_noise_in_std)
     }
+}
+
+/// `cap` indices of `0..n` in an even stride that always includes the last (newest) one; all
+/// of `0..n` when `n <= cap`. Deterministic.
+pub fn strided(n: usize, cap: usize) -> Vec<usize> {
+    let cap = cap.max(2);
+    if n <= cap {
+        return (0..n).collect();
+    }
+    (0..cap)
+        .map(|k| n - 1 - ((cap - 1 - k) * (n - 1)) / (cap - 1))
+        .collect()
+}
+
+/// The rows of `(x, y)` picked by [`strided`] (all of them when there are at most `cap`).
+fn subsample(x: &DMatrix<f64>, y: &[f64], cap: usize) -> (DMatrix<f64>, Vec<f64>) {
+    let picks = strided(y.len(), cap);
+    if picks.len() == y.len() {
+        return (x.clone(), y.to_vec());
+    }
+    let xs = DMatrix::from_fn(picks.len(), x.ncols(), |i, j| x[(picks[i], j)]);
+    let ys = picks.iter().map(|&i| y[i]).collect();
+    (xs, ys)
+}
+
+/// Fits hyper-parameters on at most `max_fit_points` of the data (see [`strided`]), then
+/// conditions on all of it with them.
+fn fit_subsampled<R: Rng>(
+    config: &GpConfig,
+    max_fit_points: usize,
+    x: &DMatrix<f64>,
+    y: &[f64],
+    prior: PriorMean,
+    warm: Option<&Hyperparameters>,
+    rng: &mut R,
+) -> Result<GaussianProcess, GpError> {
+    if y.len() <= max_fit_points.max(2) {
+        return GaussianProcess::fit(config, x, y, prior, warm, rng);
+    }
+    let (xs, ys) = subsample(x, y, max_fit_points);
+    let sub = GaussianProcess::fit(config, &xs, &ys, prior.clone(), warm, rng)?;
+    GaussianProcess::with_hyperparameters(config, x, y, prior, sub.hyperparameters().clone())
+}
+
+/// Whether a failed hyper-parameter fit may be replaced by the previous (or initial)
+/// hyper-parameters: numerical failures may, cancellation and invalid input may not.
+fn refit_can_fall_back(e: &GpError) -> bool {
+    matches!(
+        e,
+        GpError::Optimization(_) | GpError::NotPositiveDefinite { .. } | GpError::NonFinite { .. }
+    )
 }
 
 fn stack(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {

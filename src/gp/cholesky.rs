@@ -81,11 +81,19 @@ fn factor_row(prev: &[f64], i: usize, row: &mut [f64]) -> bool {
     true
 }
 
+/// Rows factorised between two polls of the cancellation token.
+const CANCEL_CHECK_ROWS: usize = 64;
+
 /// Factorise, in place, a packed row-major lower triangle of an `n x n` symmetric matrix.
 /// On failure returns the row whose pivot was not positive (the contents are then garbage).
+/// A cancelled token ([`crate::cancel`]) also fails it (callers that must tell the two apart
+/// check the token after a failure).
 pub(crate) fn factor_in_place(data: &mut [f64], n: usize) -> Result<(), usize> {
     debug_assert_eq!(data.len(), row_start(n));
     for i in 0..n {
+        if i % CANCEL_CHECK_ROWS == CANCEL_CHECK_ROWS - 1 && crate::cancel::check().is_err() {
+            return Err(i);
+        }
         let (prev, rest) = data.split_at_mut(row_start(i));
         if !factor_row(prev, i, &mut rest[..i + 1]) {
             return Err(i);

@@ -22,8 +22,9 @@ use serde::{Deserialize, Serialize};
 use super::cholesky::{PackedCholesky, dot, jitter_levels, row_start};
 use super::kernel::Kernel;
 use super::likelihood::{LmlData, LmlWorkspace, log_marginal_likelihood};
-use super::optimize::{Minimum, minimize_in_box};
+use super::optimize::{Minimum, OptimizeError, minimize_in_box};
 use super::{GpConfig, GpError, Hyperparameters};
+use crate::cancel::{self, Cancelled};
 
 /// `ln(2 pi)`.
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
@@ -67,11 +68,11 @@ impl PriorMean {
     }
 
     /// `m` at `count` row-major points of dimension `dim` (already validated).
-    fn values(&self, points: &[f64], count: usize) -> Vec<f64> {
+    fn values(&self, points: &[f64], count: usize) -> Result<Vec<f64>, Cancelled> {
         match self {
-            PriorMean::Zero => vec![0.0; count],
-            PriorMean::Constant(v) => vec![*v; count],
-            PriorMean::Gp(gp) => gp.posterior(points, count, None).0,
+            PriorMean::Zero => Ok(vec![0.0; count]),
+            PriorMean::Constant(v) => Ok(vec![*v; count]),
+            PriorMean::Gp(gp) => Ok(gp.posterior(points, count, None)?.0),
         }
     }
 }
@@ -262,11 +263,26 @@ fn factor_first_success(
         if let Some(chol) = factor_with(kernel, x, dim, n, alpha, jitter) {
             return Ok((chol, jitter));
         }
+        // A cancelled factorisation fails too: say so rather than trying more jitter.
+        cancel::check()?;
     }
     Err(GpError::NotPositiveDefinite {
         n,
         max_jitter: tried,
     })
+}
+
+/// Targets whose mean or spread overflows cannot be modelled (far outside any reward range the
+/// service accepts, e.g. `1e308` and `-1e308` together).
+fn check_normalisation(mean: f64, std: f64) -> Result<(), GpError> {
+    if mean.is_finite() && std.is_finite() {
+        Ok(())
+    } else {
+        Err(GpError::NonFinite {
+            what: "target mean or spread (the targets are too large)",
+            index: 0,
+        })
+    }
 }
 
 /// `(mean, std)` used to normalise residuals (scikit-learn `normalize_y` semantics).
@@ -325,9 +341,10 @@ impl GaussianProcess {
         };
 
         let n = y.len();
-        let prior_at_x = prior.values(&flat, n);
+        let prior_at_x = prior.values(&flat, n)?;
         let residuals: Vec<f64> = y.iter().zip(&prior_at_x).map(|(v, m)| v - m).collect();
         let (mean, std) = normalisation(&residuals, config.normalize_y);
+        check_normalisation(mean, std)?;
         let z: Vec<f64> = residuals.iter().map(|r| (r - mean) / std).collect();
         let data = LmlData {
             x: &flat,
@@ -353,6 +370,7 @@ impl GaussianProcess {
         let mut best: Option<Minimum> = None;
         let mut last_error = None;
         for start in &starts {
+            cancel::check()?;
             let objective = |theta: &[f64], grad: Option<&mut [f64]>| match grad {
                 Some(g) => {
                     let lml = log_marginal_likelihood(&data, theta, &mut ws, Some(&mut *g));
@@ -371,7 +389,8 @@ impl GaussianProcess {
                     }
                 }
                 Ok(_) => last_error = Some("non-finite log marginal likelihood".to_string()),
-                Err(e) => last_error = Some(e),
+                Err(OptimizeError::Cancelled(c)) => return Err(c.into()),
+                Err(OptimizeError::Failed(e)) => last_error = Some(e),
             }
         }
         let Some(best) = best else {
@@ -468,7 +487,7 @@ impl GaussianProcess {
             });
         }
         check_finite(&y, "targets", 0)?;
-        let prior_at_x = prior.values(&x, y.len());
+        let prior_at_x = prior.values(&x, y.len())?;
         Self::build_with_prior_values(config, dim, x, y, prior, prior_at_x, hyper, jitter)
     }
 
@@ -517,6 +536,8 @@ impl GaussianProcess {
             lml: 0.0,
         };
         gp.refresh_targets();
+        check_normalisation(gp.y_mean, gp.y_std)?;
+        check_finite(&gp.weights, "model weights", 0)?;
         Ok(gp)
     }
 
@@ -556,7 +577,16 @@ impl GaussianProcess {
         }
         check_finite(point, "pushed point", 0)?;
         check_finite(&[y], "pushed target", 0)?;
-        let prior_value = self.prior.values(point, 1)[0];
+        let prior_value = self.prior.values(point, 1)?[0];
+        let residuals: Vec<f64> = self
+            .y
+            .iter()
+            .zip(&self.prior_at_x)
+            .map(|(v, m)| v - m)
+            .chain(std::iter::once(y - prior_value))
+            .collect();
+        let (mean, std) = normalisation(&residuals, self.config.normalize_y);
+        check_normalisation(mean, std)?;
         let n = self.n_observations();
         let mut row = Vec::with_capacity(n + 1);
         gram_row(
@@ -603,8 +633,11 @@ impl GaussianProcess {
         }
         self.check_points(points)?;
         let flat = flatten(points, "prediction points")?;
-        let (mean, std) = self.posterior(&flat, points.nrows(), Some(include_noise));
-        Ok((mean, std.unwrap_or_default()))
+        let (mean, std) = self.posterior(&flat, points.nrows(), Some(include_noise))?;
+        let std = std.unwrap_or_default();
+        check_finite(&mean, "predicted means", 0)?;
+        check_finite(&std, "predicted standard deviations", 0)?;
+        Ok((mean, std))
     }
 
     /// Posterior mean only (skips the triangular solve).
@@ -614,7 +647,9 @@ impl GaussianProcess {
         }
         self.check_points(points)?;
         let flat = flatten(points, "prediction points")?;
-        Ok(self.posterior(&flat, points.nrows(), None).0)
+        let mean = self.posterior(&flat, points.nrows(), None)?.0;
+        check_finite(&mean, "predicted means", 0)?;
+        Ok(mean)
     }
 
     /// Posterior `(mean, std)` at one point (same bits as the batch path).
@@ -627,8 +662,11 @@ impl GaussianProcess {
             });
         }
         check_finite(point, "prediction point", 0)?;
-        let (mean, std) = self.posterior(point, 1, Some(include_noise));
-        Ok((mean[0], std.map_or(0.0, |s| s[0])))
+        let (mean, std) = self.posterior(point, 1, Some(include_noise))?;
+        let (mean, std) = (mean[0], std.map_or(0.0, |s| s[0]));
+        check_finite(&[mean], "predicted mean", 0)?;
+        check_finite(&[std], "predicted standard deviation", 0)?;
+        Ok((mean, std))
     }
 
     fn check_points(&self, points: &DMatrix<f64>) -> Result<(), GpError> {
@@ -645,13 +683,14 @@ impl GaussianProcess {
     /// Core posterior on validated row-major points; `std` computed when `noise` is given.
     /// Batches of at least [`GEMM_MIN_POINTS`] points (with at least [`GEMM_MIN_TRAIN`]
     /// observations) use the GEMM-blocked solve; smaller ones the per-point-exact block path.
-    /// Both compute the mean identically.
+    /// Both compute the mean identically. Checks the cancellation token per block of points
+    /// (per training point on the GEMM path) and stops with `Err` once it fires.
     fn posterior(
         &self,
         points: &[f64],
         count: usize,
         noise: Option<bool>,
-    ) -> (Vec<f64>, Option<Vec<f64>>) {
+    ) -> Result<(Vec<f64>, Option<Vec<f64>>), Cancelled> {
         if count >= GEMM_MIN_POINTS && self.n_observations() >= GEMM_MIN_TRAIN {
             self.posterior_gemm(points, count, noise)
         } else {
@@ -675,10 +714,10 @@ impl GaussianProcess {
         points: &[f64],
         count: usize,
         noise: Option<bool>,
-    ) -> (Vec<f64>, Option<Vec<f64>>) {
+    ) -> Result<(Vec<f64>, Option<Vec<f64>>), Cancelled> {
         let dim = self.dim;
         let n = self.n_observations();
-        let prior = self.prior.values(points, count);
+        let prior = self.prior.values(points, count)?;
         let mut mean = Vec::with_capacity(count);
         let mut std = noise.map(|_| Vec::with_capacity(count));
         let block = PREDICT_BLOCK.min(count.max(1));
@@ -687,6 +726,7 @@ impl GaussianProcess {
         let mut sq = vec![0.0; block];
         let mut start = 0;
         while start < count {
+            cancel::check()?;
             let b = block.min(count - start);
             let ks = &mut kstar[..n * b];
             for i in 0..n {
@@ -723,7 +763,7 @@ impl GaussianProcess {
             }
             start += b;
         }
-        (mean, std)
+        Ok((mean, std))
     }
 
     fn posterior_gemm(
@@ -731,13 +771,14 @@ impl GaussianProcess {
         points: &[f64],
         count: usize,
         noise: Option<bool>,
-    ) -> (Vec<f64>, Option<Vec<f64>>) {
+    ) -> Result<(Vec<f64>, Option<Vec<f64>>), Cancelled> {
         let dim = self.dim;
         let n = self.n_observations();
-        let prior = self.prior.values(points, count);
+        let prior = self.prior.values(points, count)?;
         // Column i holds k(x_i, point_p) for every point p.
         let mut w = DMatrix::<f64>::zeros(count, n);
         for (i, col) in w.as_mut_slice().chunks_exact_mut(count).enumerate() {
+            cancel::check()?;
             let xi = self.point_unchecked(i);
             for (p, slot) in col.iter_mut().enumerate() {
                 *slot = self.kernel.signal(xi, &points[p * dim..(p + 1) * dim]);
@@ -751,6 +792,7 @@ impl GaussianProcess {
         }
         let mut sq = vec![0.0; count];
         if noise.is_some() {
+            cancel::check()?;
             self.chol.solve_lower_rows_blocked(&mut w);
             for col in w.as_slice().chunks_exact(count) {
                 for (s, &v) in sq.iter_mut().zip(col) {
@@ -767,7 +809,7 @@ impl GaussianProcess {
                 std.push(s);
             }
         }
-        (mean, std)
+        Ok((mean, std))
     }
 
     #[inline]
@@ -1391,5 +1433,37 @@ mod tests {
         assert_eq!(gp.x_train(), x);
         assert_eq!(gp.point(1).unwrap(), &[x[(1, 0)], x[(1, 1)], x[(1, 2)]]);
         assert!(gp.point(30).is_none());
+    }
+
+    #[test]
+    fn overflowing_targets_are_an_error_not_a_panic() {
+        // The spread of these targets overflows the normalisation: no start has a finite LML.
+        let x = DMatrix::from_row_slice(3, 1, &[0.0, 0.5, 1.0]);
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let r = GaussianProcess::fit(
+            &GpConfig::default(),
+            &x,
+            &[1e308, -1e308, 0.0],
+            PriorMean::Zero,
+            None,
+            &mut rng,
+        );
+        assert!(r.is_err(), "{r:?}");
+    }
+
+    #[test]
+    fn a_cancelled_fit_or_prediction_is_cancelled() {
+        let (x, y) = synthetic(20, 2, 3);
+        let token = crate::cancel::Cancel::new();
+        token.cancel();
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let config = GpConfig::default();
+        let r =
+            token.scope(|| GaussianProcess::fit(&config, &x, &y, PriorMean::Zero, None, &mut rng));
+        assert!(matches!(r, Err(GpError::Cancelled(_))), "{r:?}");
+        let gp = GaussianProcess::with_hyperparameters(&config, &x, &y, PriorMean::Zero, hyper(2))
+            .unwrap();
+        let r = token.scope(|| gp.predict(&grid(10, 2, 1), true));
+        assert!(matches!(r, Err(GpError::Cancelled(_))), "{r:?}");
     }
 }

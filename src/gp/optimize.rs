@@ -9,9 +9,14 @@
 //! one scikit-learn takes; `argmin` offers no bounded quasi-Newton method. The objective may
 //! return `+inf` (a soft reject, e.g. a non-positive-definite kernel matrix): the line search
 //! backs off. This file must never know about kernels or data, and never panic: a solver
-//! error becomes `Err(String)`.
+//! error, or a run in which no point had a finite cost, becomes [`OptimizeError::Failed`].
+//!
+//! Cancellation ([`crate::cancel`]): every objective evaluation first checks the current token;
+//! once it is cancelled the objective answers `+inf` without evaluating (so the remaining
+//! iterations cost nothing) and the run returns [`OptimizeError::Cancelled`] as soon as `basin`
+//! gives control back. When nothing is cancelled the search path is unchanged.
 
-use std::cell::RefCell;
+use std::cell::{Cell, RefCell};
 use std::convert::Infallible;
 
 use basin::{
@@ -32,12 +37,23 @@ pub(crate) struct Minimum {
     pub iterations: u64,
 }
 
+/// Why a bounded minimisation gave no minimum.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) enum OptimizeError {
+    /// The current cancellation token fired (see [`crate::cancel`]).
+    Cancelled(crate::cancel::Cancelled),
+    /// The solver failed, or no evaluated point had a finite cost.
+    Failed(String),
+}
+
 /// The objective with its box, in the shape `basin` wants. `f` writes the gradient into the
 /// slice when one is given and returns the value.
 struct BoxedObjective<'a, F> {
     f: &'a RefCell<F>,
     lower: Vec<f64>,
     upper: Vec<f64>,
+    /// Set once an evaluation found the current token cancelled.
+    cancelled: &'a Cell<Option<crate::cancel::Cancelled>>,
 }
 
 impl<F> BoxedObjective<'_, F>
@@ -45,6 +61,13 @@ where
     F: FnMut(&[f64], Option<&mut [f64]>) -> f64,
 {
     fn eval(&self, theta: &[f64], grad: Option<&mut [f64]>) -> f64 {
+        if self.cancelled.get().is_some() {
+            return f64::INFINITY;
+        }
+        if let Err(c) = crate::cancel::check() {
+            self.cancelled.set(Some(c));
+            return f64::INFINITY;
+        }
         let value = (self.f.borrow_mut())(theta, grad);
         if value.is_nan() { f64::INFINITY } else { value }
     }
@@ -123,10 +146,11 @@ pub(crate) fn minimize_in_box<F>(
     lower: &[f64],
     upper: &[f64],
     settings: &OptimizerSettings,
-) -> Result<Minimum, String>
+) -> Result<Minimum, OptimizeError>
 where
     F: FnMut(&[f64], Option<&mut [f64]>) -> f64,
 {
+    crate::cancel::check().map_err(OptimizeError::Cancelled)?;
     let f = RefCell::new(f);
     let x0: Vec<f64> = start
         .iter()
@@ -155,7 +179,11 @@ where
         if !(cost_stop && near_bound) {
             break;
         }
-        let (again, again_cost_stop) = run_once(&f, lower, upper, snapped, settings)?;
+        let (again, again_cost_stop) = match run_once(&f, lower, upper, snapped, settings) {
+            Ok(run) => run,
+            Err(OptimizeError::Failed(_)) => break,
+            Err(cancelled) => return Err(cancelled),
+        };
         let improved = again.value < best.value;
         if again.value <= best.value {
             best = Minimum {
@@ -172,20 +200,24 @@ where
 }
 
 /// One L-BFGS-B run; also says whether it stopped on the relative cost-reduction test.
+/// Never reads a `basin` accessor that can panic: the incumbent is taken from the final state
+/// as an `Option`, and a run without a finite-cost incumbent is an error.
 fn run_once<F>(
     f: &RefCell<F>,
     lower: &[f64],
     upper: &[f64],
     x0: Vec<f64>,
     settings: &OptimizerSettings,
-) -> Result<(Minimum, bool), String>
+) -> Result<(Minimum, bool), OptimizeError>
 where
     F: FnMut(&[f64], Option<&mut [f64]>) -> f64,
 {
+    let cancelled = Cell::new(None);
     let problem = BoxedObjective {
         f,
         lower: lower.to_vec(),
         upper: upper.to_vec(),
+        cancelled: &cancelled,
     };
     let solver = Lbfgsb::new()
         .with_m_capacity(settings.memory)
@@ -193,8 +225,11 @@ where
         .with_relative_cost_reduction_tolerance(settings.relative_cost_reduction_tolerance);
     let result = Executor::new(problem, solver, FirstOrderState::new(x0))
         .max_iter(settings.max_iterations)
-        .run()
-        .map_err(|e| e.to_string())?;
+        .run();
+    if let Some(c) = cancelled.get() {
+        return Err(OptimizeError::Cancelled(c));
+    }
+    let result = result.map_err(|e| OptimizeError::Failed(e.to_string()))?;
     let cost_stop = match &result.report.termination {
         Termination::Converged(c) => c
             .criteria()
@@ -202,10 +237,17 @@ where
             .all(|k| k.test == ConvergenceTest::RelativeCostReduction),
         _ => false,
     };
+    let iterations = result.iter();
+    let state = result.into_state();
+    let Some((theta, value)) = state.best().filter(|(_, v)| v.is_finite()) else {
+        return Err(OptimizeError::Failed(
+            "no evaluated point had a finite objective".into(),
+        ));
+    };
     let minimum = Minimum {
-        theta: result.best_param().clone(),
-        value: result.best_cost(),
-        iterations: result.iter(),
+        theta: theta.clone(),
+        value,
+        iterations,
     };
     Ok((minimum, cost_stop))
 }
@@ -270,5 +312,35 @@ mod tests {
         let m = minimize_in_box(f, &[0.0], &[-3.0], &[3.0], &OptimizerSettings::default()).unwrap();
         assert!(m.value.is_finite());
         assert!(m.theta[0] <= 0.5);
+    }
+
+    #[test]
+    fn no_finite_cost_is_an_error_not_a_panic() {
+        for bad in [f64::INFINITY, f64::NAN] {
+            let f = move |_: &[f64], _: Option<&mut [f64]>| bad;
+            let r = minimize_in_box(f, &[0.0], &[-1.0], &[1.0], &OptimizerSettings::default());
+            assert!(matches!(r, Err(OptimizeError::Failed(_))), "{r:?}");
+        }
+    }
+
+    #[test]
+    fn a_cancelled_token_stops_the_run() {
+        let token = crate::cancel::Cancel::new();
+        token.cancel();
+        let r = token.scope(|| {
+            minimize_in_box(
+                quadratic([0.5, -0.25]),
+                &[3.0, 3.0],
+                &[-5.0, -5.0],
+                &[5.0, 5.0],
+                &OptimizerSettings::default(),
+            )
+        });
+        assert_eq!(
+            r,
+            Err(OptimizeError::Cancelled(
+                crate::cancel::Cancelled::Requested
+            ))
+        );
     }
 }

@@ -2,8 +2,15 @@
 //!
 //! Counts nodes (the deterministic limit) and checks the wall clock only every few hundred nodes
 //! (the safety net). It must never make a decision from the clock other than "stop now".
+//!
+//! It also polls the ambient cancellation token ([`crate::cancel`]) at the same points (every
+//! 256 nodes and at every [`Budget::check_time`]): a cancelled budget stops like an exhausted
+//! one, and [`Budget::cancelled`] tells [`super::solve`] to return
+//! [`super::SolverError::Cancelled`] instead of whatever incumbent the search held.
 
 use std::time::{Duration, Instant};
+
+use crate::cancel::{self, Cancelled};
 
 /// Node counter plus optional limits.
 #[derive(Debug)]
@@ -13,6 +20,7 @@ pub(crate) struct Budget {
     node_limit: Option<u64>,
     nodes: u64,
     stopped: bool,
+    cancelled: Option<Cancelled>,
 }
 
 impl Budget {
@@ -23,6 +31,7 @@ impl Budget {
             node_limit,
             nodes: 0,
             stopped: false,
+            cancelled: None,
         }
     }
 
@@ -44,15 +53,20 @@ impl Budget {
             self.stopped = true;
             return false;
         }
-        if self.time_limit.is_some() && (before >> 8) != (self.nodes >> 8) {
+        if (before >> 8) != (self.nodes >> 8) {
             return self.check_time();
         }
         true
     }
 
-    /// Checks the clock now (for coarse steps such as one QP solve).
+    /// Checks the clock and the cancellation token now (for coarse steps such as one QP solve).
     pub(crate) fn check_time(&mut self) -> bool {
         if self.stopped {
+            return false;
+        }
+        if let Err(c) = cancel::check() {
+            self.cancelled = Some(c);
+            self.stopped = true;
             return false;
         }
         if let Some(t) = self.time_limit
@@ -67,6 +81,11 @@ impl Budget {
     /// `true` once a limit has been hit.
     pub(crate) fn exhausted(&self) -> bool {
         self.stopped
+    }
+
+    /// Why the search was cancelled, if it was (the work is then to be thrown away).
+    pub(crate) fn cancelled(&self) -> Option<Cancelled> {
+        self.cancelled.or_else(|| cancel::check().err())
     }
 
     /// Fraction of the time limit already used (`0.0` when unlimited).
@@ -105,5 +124,20 @@ mod tests {
         let mut b = Budget::new(Some(Duration::ZERO), None);
         assert!(!b.check_time());
         assert!(b.exhausted());
+    }
+
+    #[test]
+    fn a_cancelled_token_stops_and_is_reported() {
+        let token = crate::cancel::Cancel::new();
+        token.scope(|| {
+            let mut b = Budget::new(None, None);
+            assert!(b.tick(300));
+            assert!(b.cancelled().is_none());
+            token.cancel();
+            // Noticed at the next 256-node boundary at the latest.
+            assert!(!b.tick(256));
+            assert!(b.exhausted());
+            assert_eq!(b.cancelled(), Some(crate::cancel::Cancelled::Requested));
+        });
     }
 }

@@ -4,7 +4,11 @@
 //! `g_k(u) = max_{r <= u} g_{k-1}(u - r) + f_k(r)` with `u` over the mixed-radix box
 //! `prod_s (N_s + 1)`; the cost is `M prod_s (N_s + 1)(N_s + 2) / 2` additions. Used for ground
 //! truth optima of benchmark problems and for the allocation a model believes best. It refuses
-//! boxes over a caller-given budget rather than running for hours.
+//! boxes over a caller-given budget rather than running for hours, and
+//! [`best_allocation_cancellable`] polls the cancellation token ([`crate::cancel`]) once per
+//! cell of the box.
+
+use crate::cancel::{self, Cancelled};
 
 /// The number of (row, sub-row) pairs one convolution step visits.
 pub fn maxplus_cost(counts: &[u32]) -> f64 {
@@ -39,6 +43,9 @@ fn encode(v: &[u32], counts: &[u32]) -> usize {
         .fold(0, |acc, (&x, &n)| acc * (n as usize + 1) + x as usize)
 }
 
+/// A maximum and one maximiser (rows per task).
+pub type BestAllocation = (f64, Vec<Vec<u32>>);
+
 /// The maximum of `sum_m reward[m][row]` over allocations and one maximiser, where
 /// `reward[m]` is indexed like [`box_rows`]. `None` when the work exceeds `max_cost` pairs.
 pub fn best_allocation(
@@ -46,9 +53,27 @@ pub fn best_allocation(
     reward: &[Vec<f64>],
     max_cost: f64,
 ) -> Option<(f64, Vec<Vec<u32>>)> {
+    convolve(counts, reward, max_cost, || Ok(())).unwrap_or(None)
+}
+
+/// As [`best_allocation`], stopping with `Err` once the current cancellation token fires.
+pub fn best_allocation_cancellable(
+    counts: &[u32],
+    reward: &[Vec<f64>],
+    max_cost: f64,
+) -> Result<Option<BestAllocation>, Cancelled> {
+    convolve(counts, reward, max_cost, cancel::check)
+}
+
+fn convolve(
+    counts: &[u32],
+    reward: &[Vec<f64>],
+    max_cost: f64,
+    check: impl Fn() -> Result<(), Cancelled>,
+) -> Result<Option<BestAllocation>, Cancelled> {
     let n_tasks = reward.len();
     if n_tasks == 0 || maxplus_cost(counts) * n_tasks as f64 > max_cost {
-        return None;
+        return Ok(None);
     }
     let rows = box_rows(counts);
     let size = rows.len();
@@ -60,6 +85,7 @@ pub fn best_allocation(
         let mut r = vec![0u32; counts.len()];
         let mut rest = vec![0u32; counts.len()];
         for u in 0..size {
+            check()?;
             let ru = &rows[u];
             r.iter_mut().for_each(|x| *x = 0);
             loop {
@@ -89,7 +115,9 @@ pub fn best_allocation(
         g = next;
         choice.push(arg);
     }
-    let (mut u, &best) = g.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
+    let Some((mut u, &best)) = g.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)) else {
+        return Ok(None);
+    };
     let mut allocation = vec![Vec::new(); n_tasks];
     for m in (0..n_tasks).rev() {
         let r = choice[m][u];
@@ -97,7 +125,7 @@ pub fn best_allocation(
         let rest: Vec<u32> = rows[u].iter().zip(&rows[r]).map(|(a, b)| a - b).collect();
         u = encode(&rest, counts);
     }
-    Some((best, allocation))
+    Ok(Some((best, allocation)))
 }
 
 #[cfg(test)]

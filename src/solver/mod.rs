@@ -36,7 +36,7 @@ use std::time::Duration;
 use nalgebra::DMatrix;
 
 pub use brute::{BRUTE_MAX, allocation_count, brute_force};
-pub use maxplus::{best_allocation, box_rows, maxplus_cost};
+pub use maxplus::{best_allocation, best_allocation_cancellable, box_rows, maxplus_cost};
 pub use transfer::{Pricer, SeparableMax, maximise_separable};
 
 /// Coverage tolerance in normalised units: `(XQ)_mu >= Y*_mu - COVER_TOL * T_u` counts as covered.
@@ -313,6 +313,9 @@ pub fn evaluate(p: &CoalitionProblem, allocation: &[Vec<u32>]) -> (f64, bool) {
 
 /// Solves the coalition program; see the module docs for the modes and guarantees.
 ///
+/// Returns [`SolverError::Cancelled`] (never an incumbent) when the current cancellation token
+/// ([`crate::cancel`]) fires during the search; the token is polled with the node budget.
+///
 /// Deterministic for a given `node_limit` when the time limit does not trigger: the engines use a
 /// fixed search order and keep the first allocation found among equal objectives (no randomness).
 pub fn solve(problem: &CoalitionProblem, options: &SolveOptions) -> Result<Solution, SolverError> {
@@ -354,9 +357,15 @@ pub fn solve(problem: &CoalitionProblem, options: &SolveOptions) -> Result<Solut
         }
     };
     let zero = vec![vec![0u32; s]; m];
+    crate::cancel::check()?;
+    let cancelled = |budget: &budget::Budget| match budget.cancelled() {
+        Some(c) => Err(SolverError::Cancelled(c)),
+        None => Ok(()),
+    };
     match options.cover {
         CoverPolicy::Ignore => {
             let res = engine.run(problem, false, &mut budget, true);
+            cancelled(&budget)?;
             let res = res
                 .filter(|r| r.allocation_found)
                 .unwrap_or_else(|| PhaseResult::fallback(zero));
@@ -364,6 +373,7 @@ pub fn solve(problem: &CoalitionProblem, options: &SolveOptions) -> Result<Solut
         }
         CoverPolicy::Require | CoverPolicy::Prefer => {
             let phase1 = engine.run(problem, true, &mut budget, false);
+            cancelled(&budget)?;
             match phase1 {
                 Some(res) if res.allocation_found => Ok(finish(res, &budget)),
                 other => {
@@ -376,6 +386,7 @@ pub fn solve(problem: &CoalitionProblem, options: &SolveOptions) -> Result<Solut
                         });
                     }
                     let res = engine.run(problem, false, &mut budget, true);
+                    cancelled(&budget)?;
                     let res = res
                         .filter(|r| r.allocation_found)
                         .unwrap_or_else(|| PhaseResult::fallback(zero));
@@ -586,5 +597,31 @@ mod tests {
         let p = CoalitionProblem::new(q, vec![2], vec![2.0], DMatrix::zeros(0, 1)).unwrap();
         let sol = solve(&p, &SolveOptions::default()).unwrap();
         assert!(sol.allocation.is_empty() && sol.optimal);
+    }
+
+    #[test]
+    fn a_cancelled_solve_returns_cancelled_not_an_incumbent() {
+        let p = prob(&[&[10.0]], &[5], &[&[32.0]]);
+        let token = crate::cancel::Cancel::new();
+        token.cancel();
+        for cover in [
+            CoverPolicy::Prefer,
+            CoverPolicy::Require,
+            CoverPolicy::Ignore,
+        ] {
+            let r = token.scope(|| {
+                solve(
+                    &p,
+                    &SolveOptions {
+                        cover,
+                        ..Default::default()
+                    },
+                )
+            });
+            assert_eq!(
+                r,
+                Err(SolverError::Cancelled(crate::cancel::Cancelled::Requested))
+            );
+        }
     }
 }

@@ -9,8 +9,12 @@
 //! all `(M + 1)^2 S |steps|` moves; after a move only the two tasks it touched are re-priced.
 //! From each start the best move is applied until none gains; the best end point over all starts
 //! is returned. It is a local method (no optimality proof): callers give it several starts.
+//! Both searches poll the cancellation token ([`crate::cancel`]): once per task priced, per cell
+//! of the exact convolution, per climb and per move; a cancelled search returns `Err`.
 
-use super::{best_allocation, box_rows, maxplus_cost};
+use super::maxplus::best_allocation_cancellable;
+use super::{box_rows, maxplus_cost};
+use crate::cancel::{self, Cancelled};
 
 /// Prices rows of one task: `eval(m, rows)` is `f_m` at each row (species counts).
 pub type Pricer<'a, E> = dyn FnMut(usize, &[Vec<u32>]) -> Result<Vec<f64>, E> + 'a;
@@ -35,19 +39,27 @@ pub fn maximise_separable<E>(
     starts: impl FnOnce() -> Result<Vec<Vec<Vec<u32>>>, E>,
     steps: &[u32],
     eval: &mut Pricer<'_, E>,
-) -> Result<Option<SeparableMax>, E> {
+) -> Result<Option<SeparableMax>, E>
+where
+    E: From<Cancelled>,
+{
     const MAX_PAIRS: f64 = 5e8;
     let rows: f64 = counts.iter().map(|&n| f64::from(n) + 1.0).product();
     if rows <= max_rows as f64 && maxplus_cost(counts) * n_tasks as f64 <= MAX_PAIRS {
         let rows = box_rows(counts);
         let table = (0..n_tasks)
-            .map(|m| eval(m, &rows))
+            .map(|m| {
+                cancel::check()?;
+                eval(m, &rows)
+            })
             .collect::<Result<Vec<_>, E>>()?;
         return Ok(
-            best_allocation(counts, &table, MAX_PAIRS).map(|(total, rows)| SeparableMax {
-                total,
-                rows,
-                exact: true,
+            best_allocation_cancellable(counts, &table, MAX_PAIRS)?.map(|(total, rows)| {
+                SeparableMax {
+                    total,
+                    rows,
+                    exact: true,
+                }
             }),
         );
     }
@@ -64,9 +76,13 @@ pub(crate) fn climb_allocation<E>(
     steps: &[u32],
     max_moves: usize,
     eval: &mut Pricer<'_, E>,
-) -> Result<Option<SeparableMax>, E> {
+) -> Result<Option<SeparableMax>, E>
+where
+    E: From<Cancelled>,
+{
     let mut best: Option<SeparableMax> = None;
     for start in starts {
+        cancel::check()?;
         if !feasible(counts, n_tasks, start) {
             continue;
         }
@@ -145,7 +161,10 @@ fn climb<E>(
     steps: &[u32],
     max_moves: usize,
     eval: &mut Pricer<'_, E>,
-) -> Result<(f64, Vec<Vec<u32>>), E> {
+) -> Result<(f64, Vec<Vec<u32>>), E>
+where
+    E: From<Cancelled>,
+{
     let n_tasks = rows.len();
     let n_species = counts.len();
     let mut prices = (0..n_tasks)
@@ -155,6 +174,7 @@ fn climb<E>(
         .map(|s| counts[s] - rows.iter().map(|r| r[s]).sum::<u32>())
         .collect();
     for _ in 0..max_moves {
+        cancel::check()?;
         // (gain, species, step index, source, destination); index n_tasks is the idle pool.
         let mut best: Option<(f64, usize, usize, usize, usize)> = None;
         for (s, &idle_s) in idle.iter().enumerate() {
@@ -212,6 +232,34 @@ fn climb<E>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::solver::best_allocation;
+
+    #[derive(Debug, PartialEq)]
+    enum TestError {
+        Model,
+        Cancelled,
+    }
+
+    impl From<Cancelled> for TestError {
+        fn from(_: Cancelled) -> Self {
+            TestError::Cancelled
+        }
+    }
+
+    #[test]
+    fn a_cancelled_search_returns_the_cancellation() {
+        let token = crate::cancel::Cancel::new();
+        token.cancel();
+        let mut eval = |_: usize, batch: &[Vec<u32>]| -> Result<Vec<f64>, TestError> {
+            Ok(vec![1.0; batch.len()])
+        };
+        let r =
+            token.scope(|| maximise_separable(&[3, 3], 2, 1_000, || Ok(vec![]), &[1], &mut eval));
+        assert_eq!(r.unwrap_err(), TestError::Cancelled);
+        let r = token
+            .scope(|| climb_allocation(&[3, 3], 2, &[vec![vec![0, 0]; 2]], &[1], 10, &mut eval));
+        assert_eq!(r.unwrap_err(), TestError::Cancelled);
+    }
 
     /// A concave-then-falling separable reward: task m wants about `want[m][s]` of species s.
     fn bump(want: &[Vec<f64>]) -> impl Fn(usize, &[u32]) -> f64 + '_ {
@@ -240,7 +288,7 @@ mod tests {
             .collect();
         let (exact, _) = best_allocation(&counts, &table, f64::INFINITY).unwrap();
         let mut calls = 0;
-        let mut eval = |m: usize, batch: &[Vec<u32>]| -> Result<Vec<f64>, ()> {
+        let mut eval = |m: usize, batch: &[Vec<u32>]| -> Result<Vec<f64>, TestError> {
             calls += batch.len();
             Ok(batch.iter().map(|r| f(m, r)).collect())
         };
@@ -271,7 +319,7 @@ mod tests {
         let counts = [3, 3];
         let want = vec![vec![3.0, 0.0], vec![0.0, 3.0]];
         let f = bump(&want);
-        let mut eval = |m: usize, batch: &[Vec<u32>]| -> Result<Vec<f64>, ()> {
+        let mut eval = |m: usize, batch: &[Vec<u32>]| -> Result<Vec<f64>, TestError> {
             Ok(batch.iter().map(|r| f(m, r)).collect())
         };
         let good = vec![vec![3, 0], vec![0, 3]];
@@ -302,7 +350,7 @@ mod tests {
         let counts = [4, 3, 5];
         let want = vec![vec![2.0, 1.0, 3.0], vec![1.5, 2.0, 1.0]];
         let f = bump(&want);
-        let mut eval = |m: usize, batch: &[Vec<u32>]| -> Result<Vec<f64>, ()> {
+        let mut eval = |m: usize, batch: &[Vec<u32>]| -> Result<Vec<f64>, TestError> {
             Ok(batch.iter().map(|r| f(m, r)).collect())
         };
         let mut started = false;
@@ -330,8 +378,8 @@ mod tests {
     #[test]
     fn errors_from_the_evaluator_propagate() {
         let mut eval =
-            |_: usize, _: &[Vec<u32>]| -> Result<Vec<f64>, &'static str> { Err("model") };
+            |_: usize, _: &[Vec<u32>]| -> Result<Vec<f64>, TestError> { Err(TestError::Model) };
         let r = climb_allocation(&[1], 1, &[vec![vec![0]]], &[1], 5, &mut eval);
-        assert_eq!(r.unwrap_err(), "model");
+        assert_eq!(r.unwrap_err(), TestError::Model);
     }
 }

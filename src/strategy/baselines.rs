@@ -12,6 +12,8 @@
 //!   stays idle, uniformly.
 //!
 //! FD, IA and US project with the paper's rule: cover the target if possible, else nearest.
+//! Their per-task loops, the predictions over their lattices and the projections poll the
+//! cancellation token ([`crate::cancel`]).
 
 use nalgebra::DMatrix;
 use rand::RngExt;
@@ -110,6 +112,7 @@ impl Strategy for Fd {
         self.iteration += 1;
         let mut target = Vec::with_capacity(ctx.n_tasks);
         for task in 0..ctx.n_tasks {
+            crate::cancel::check()?;
             let (mu, sd) = ctx.maps.predict(task, &grid)?;
             let k = f64::from(rng.random_range(1..=self.options.max_multiplier.max(1)));
             let scores = ucb_scores(&[mu], &[sd], true, k * beta.sqrt());
@@ -219,6 +222,7 @@ impl Strategy for Ia {
         let mut target = Vec::with_capacity(ctx.n_tasks);
         let mut chosen = Vec::with_capacity(ctx.n_tasks);
         for (task, task_balls) in balls.iter().enumerate() {
+            crate::cancel::check()?;
             let x = DMatrix::from_fn(task_balls.len(), dim, |i, j| task_balls[i].center[j]);
             let (mu, sd) = ctx.maps.predict(task, &x)?;
             let k = f64::from(rng.random_range(1..=o.max_multiplier.max(1)));

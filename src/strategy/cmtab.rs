@@ -26,6 +26,10 @@
 //!   final phase: UCB over the allocations whose normalised aggregate lies within
 //!   `k * 0.035` of the best observed one (`k = 1.0, 1.1, ...` until non-empty).
 //!
+//! Every long loop (the coarse set's projections, the balls of a selection and their
+//! neighbourhood combinations, the final phase's box) polls the cancellation token
+//! ([`crate::cancel`]) and stops with [`StrategyError::Cancelled`].
+//!
 //! Bugs of the reference fixed here: the final phase keeps learning (the maps are refit and
 //! re-predicted every trial), its box includes allocations with idle species and never divides
 //! by zero, and a run whose balls are all deactivated moves to the final phase instead of
@@ -39,6 +43,7 @@ use serde::{Deserialize, Serialize};
 
 use super::common::{believed_best, beta_schedule, project, zooming_radius};
 use super::{Context, Observation, Proposal, Strategy, StrategyError};
+use crate::cancel::{self, Cancelled};
 use crate::domain::Allocation;
 use crate::gp::PriorMean;
 use crate::model::MapConfig;
@@ -247,6 +252,7 @@ impl Cmtab {
         // Enumerate the product over traits of the admissible tuples (mixed radix, trait 0 slowest).
         let mut index = vec![0usize; dim];
         loop {
+            cancel::check()?;
             let mut center = vec![0.0; m * dim];
             for (u, &t) in index.iter().enumerate() {
                 for task in 0..m {
@@ -380,7 +386,9 @@ impl Cmtab {
         }
         let scores = self.task_scores(ctx, &points, step, beta)?;
         let mut best: Option<(f64, usize, Vec<i32>)> = None;
+        let mut visits = 0u32;
         for (b, ball) in zooming.balls.iter().enumerate().filter(|(_, b)| b.active()) {
+            cancel::check()?;
             let bonus = self.options.radius_weight * ball.radius;
             // Depth-first over tasks with exact integer column sums.
             let mut chosen: Vec<&Vec<i32>> = Vec::with_capacity(m);
@@ -393,6 +401,10 @@ impl Cmtab {
                 &mut sums,
                 zooming.one,
                 &mut |chosen| {
+                    visits = visits.wrapping_add(1);
+                    if visits.is_multiple_of(COMBO_CHECK_EVERY) {
+                        cancel::check()?;
+                    }
                     let value: f64 = chosen
                         .iter()
                         .enumerate()
@@ -405,8 +417,9 @@ impl Cmtab {
                             chosen.iter().flat_map(|p| p.iter().copied()).collect(),
                         ));
                     }
+                    Ok(())
                 },
-            );
+            )?;
             if let Some((value, target)) = ball_best
                 && best.as_ref().is_none_or(|(v, _, _)| value > *v)
             {
@@ -482,6 +495,12 @@ impl Cmtab {
                 }
             }
         };
+        let box_size: f64 = ctx.available.iter().map(|&n| f64::from(n) + 1.0).product();
+        if box_size > FINAL_MAX_BOX_ROWS {
+            return Err(StrategyError::Infeasible(format!(
+                "CMTAB's final phase enumerates a task's species box, which has {box_size:.3e} rows for these robots (at most {FINAL_MAX_BOX_ROWS:.0e})"
+            )));
+        }
         let rows = box_rows(ctx.available);
         let norm: Vec<Vec<f64>> = rows
             .iter()
@@ -495,6 +514,7 @@ impl Cmtab {
             .collect();
         let mut k = self.options.final_box_start;
         loop {
+            cancel::check()?;
             let half = k * self.options.radius_limit + 1e-12;
             let per_task: Vec<Vec<usize>> = (0..m)
                 .map(|task| {
@@ -510,7 +530,7 @@ impl Cmtab {
                 &per_task,
                 ctx.available,
                 self.options.final_max_candidates,
-            );
+            )?;
             if !found.is_empty() || half >= 1.0 {
                 return Ok(found);
             }
@@ -750,19 +770,27 @@ fn neighbourhood(center: &[f64], r: f64, zooming: &Zooming, step: f64) -> Vec<Ve
         .collect()
 }
 
+/// Largest species box (rows) the final phase enumerates.
+pub const FINAL_MAX_BOX_ROWS: f64 = 2e6;
+
+/// The visitor of [`combos`].
+type Visit<'v, 'a> = dyn FnMut(&[&'a Vec<i32>]) -> Result<(), Cancelled> + 'v;
+
+/// Combinations visited between two polls of the cancellation token.
+const COMBO_CHECK_EVERY: u32 = 4096;
+
 /// Calls `visit` on every combination (one point per task) whose per-trait index sums stay
-/// within `one`.
+/// within `one`; stops at the first `Err` of `visit`.
 fn combos<'a>(
     per_task: &'a [Vec<Vec<i32>>],
     task: usize,
     chosen: &mut Vec<&'a Vec<i32>>,
     sums: &mut [i32],
     one: i32,
-    visit: &mut dyn FnMut(&[&Vec<i32>]),
-) {
+    visit: &mut Visit<'_, 'a>,
+) -> Result<(), Cancelled> {
     if task == per_task.len() {
-        visit(chosen);
-        return;
+        return visit(chosen);
     }
     for p in &per_task[task] {
         if p.iter().zip(sums.iter()).all(|(k, s)| k + s <= one) {
@@ -770,13 +798,15 @@ fn combos<'a>(
                 *s += k;
             }
             chosen.push(p);
-            combos(per_task, task + 1, chosen, sums, one, visit);
+            let visited = combos(per_task, task + 1, chosen, sums, one, visit);
             chosen.pop();
             for (s, k) in sums.iter_mut().zip(p) {
                 *s -= k;
             }
+            visited?;
         }
     }
+    Ok(())
 }
 
 fn rows(values: &[f64], m: usize, dim: usize) -> Vec<Vec<f64>> {
@@ -791,7 +821,7 @@ fn combine_rows(
     per_task: &[Vec<usize>],
     available: &[u32],
     cap: usize,
-) -> Vec<Allocation> {
+) -> Result<Vec<Allocation>, Cancelled> {
     fn rec(
         rows: &[Vec<u32>],
         per_task: &[Vec<usize>],
@@ -799,30 +829,33 @@ fn combine_rows(
         chosen: &mut Vec<usize>,
         out: &mut Vec<Allocation>,
         cap: usize,
-    ) {
+    ) -> Result<(), Cancelled> {
         if out.len() >= cap {
-            return;
+            return Ok(());
         }
         let task = chosen.len();
         if task == per_task.len() {
             out.push(Allocation::from_rows_unchecked(
                 chosen.iter().map(|&i| rows[i].clone()).collect(),
             ));
-            return;
+            return Ok(());
         }
+        cancel::check()?;
         for &i in &per_task[task] {
             if rows[i].iter().zip(left.iter()).all(|(x, l)| x <= l) {
                 for (l, x) in left.iter_mut().zip(&rows[i]) {
                     *l -= x;
                 }
                 chosen.push(i);
-                rec(rows, per_task, left, chosen, out, cap);
+                let done = rec(rows, per_task, left, chosen, out, cap);
                 chosen.pop();
                 for (l, x) in left.iter_mut().zip(&rows[i]) {
                     *l += x;
                 }
+                done?;
             }
         }
+        Ok(())
     }
     let mut out = Vec::new();
     rec(
@@ -832,8 +865,8 @@ fn combine_rows(
         &mut Vec::new(),
         &mut out,
         cap,
-    );
-    out
+    )?;
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -880,8 +913,10 @@ mod tests {
         let per_task = vec![vec![vec![30], vec![10]], vec![vec![20], vec![30]]];
         let mut seen = Vec::new();
         combos(&per_task, 0, &mut Vec::new(), &mut [0], 50, &mut |c| {
-            seen.push(c.iter().map(|p| p[0]).collect::<Vec<_>>())
-        });
+            seen.push(c.iter().map(|p| p[0]).collect::<Vec<_>>());
+            Ok(())
+        })
+        .unwrap();
         assert_eq!(seen, vec![vec![30, 20], vec![10, 20], vec![10, 30]]);
     }
 
@@ -913,7 +948,7 @@ mod tests {
         let rows = box_rows(&[1, 2]);
         assert_eq!(rows.len(), 6);
         let all: Vec<usize> = (0..rows.len()).collect();
-        let found = combine_rows(&rows, &[all.clone(), all], &[1, 2], usize::MAX);
+        let found = combine_rows(&rows, &[all.clone(), all], &[1, 2], usize::MAX).unwrap();
         // Pairs of rows whose sum fits [1, 2]: (number of ways to split 1 robot over 2 tasks or
         // idle: 3) x (2 robots: 6) = 18.
         assert_eq!(found.len(), 18);
