@@ -113,7 +113,7 @@ impl Mission {
             });
         }
         strategy
-            .check(tasks.len(), team.active_traits().len())
+            .check_team(tasks.len(), &team)
             .map_err(|(field, reason)| MissionError::Invalid { field, reason })?;
         let state = strategy.build();
         let maps =
@@ -404,7 +404,7 @@ impl Mission {
     pub fn set_team(&mut self, team: Team) -> Result<(), MissionError> {
         self.config
             .strategy
-            .check(self.n_tasks(), team.active_traits().len())
+            .check_team(self.n_tasks(), &team)
             .map_err(|(field, reason)| MissionError::Invalid { field, reason })?;
         if team.traits() != self.team.traits() {
             return Err(MissionError::Invalid {

@@ -737,6 +737,23 @@ pub fn coarse_tuples(m: usize, d: i64) -> Vec<Vec<i64>> {
     out
 }
 
+/// Number of points of the prediction grid ([`RescaleOver::Grid`]) CMTAB would predict every
+/// step for `m` tasks over `dim` traits with `d` coarse intervals and lattice step `step`.
+pub fn grid_size(m: usize, dim: usize, d: u32, step: f64) -> f64 {
+    let tuples = coarse_tuples(m, i64::from(d));
+    let (Some(min_k), Some(max_k)) = (
+        tuples.iter().flatten().copied().min(),
+        tuples.iter().flatten().copied().max(),
+    ) else {
+        return 0.0;
+    };
+    let to_lattice = |v: f64| (v / step + 0.5).floor();
+    let per_axis =
+        (to_lattice(max_k as f64 / f64::from(d)) - to_lattice(min_k as f64 / f64::from(d)) + 1.0)
+            .max(1.0);
+    per_axis.powi(dim as i32)
+}
+
 /// Every lattice point of the margins' box `[lo, hi]^U` (the reference's prediction grid).
 fn lattice_grid(zooming: &Zooming, step: f64) -> DMatrix<f64> {
     let per_axis = (zooming.hi - zooming.lo + 1).max(1) as usize;

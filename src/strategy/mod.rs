@@ -9,6 +9,7 @@ mod allocation_ucb;
 mod baselines;
 pub mod cmtab;
 mod common;
+pub mod ranges;
 
 use std::ops::Add;
 
@@ -148,19 +149,21 @@ impl StrategySpec {
         }
     }
 
-    /// Checks that the strategy can run on `n_tasks` tasks over `n_traits` active traits; the
-    /// error names the option and says why.
+    /// Checks that every option lies in its documented range ([`ranges`]) and that the strategy
+    /// can run on `n_tasks` tasks over `n_traits` active traits (set sizes, lattices); the error
+    /// names the option (`strategy_options.<field>`) and says why.
     pub fn check(&self, n_tasks: usize, n_traits: usize) -> Result<(), (String, String)> {
-        const MAX_POINTS: f64 = 2e6;
-        let too_many = |field: &str, what: &str, n: f64| {
+        use ranges::{int, real};
+        let too_many = |field: &str, what: &str, n: f64, max: f64| {
             Err((
                 format!("strategy_options.{field}"),
                 format!(
-                    "{what} would have {n:.3e} points for {n_tasks} tasks and {n_traits} traits (at most {MAX_POINTS:.0e}); change {field}"
+                    "{what} would have {n:.3e} points for {n_tasks} tasks and {n_traits} traits (at most {max:.0e}); change {field}"
                 ),
             ))
         };
-        let coarse = |d: u32, field: &str| -> Result<(), (String, String)> {
+        let coarse = |d: u32, field: &str, product: bool| -> Result<(), (String, String)> {
+            int(field, u64::from(d), ranges::COARSE_INTERVALS)?;
             let tuples = cmtab::coarse_tuples(n_tasks, i64::from(d)).len();
             if tuples == 0 {
                 return Err((
@@ -171,60 +174,181 @@ impl StrategySpec {
                 ));
             }
             let size = (tuples as f64).powi(n_traits as i32);
-            if size > MAX_POINTS {
-                return too_many(field, "the coarse set", size);
+            if product && size > MAX_COARSE_POINTS {
+                return too_many(field, "the coarse set", size, MAX_COARSE_POINTS);
             }
             Ok(())
         };
+        let zooming = |delta: f64,
+                       beta_d: f64,
+                       radius_weight: f64,
+                       initial_radius: f64,
+                       radius_scale: f64,
+                       radius_limit: f64| {
+            real("delta", delta, ranges::DELTA)?;
+            real("beta_d", beta_d, ranges::BETA_D)?;
+            real("radius_weight", radius_weight, ranges::WEIGHT)?;
+            real("initial_radius", initial_radius, ranges::INITIAL_RADIUS)?;
+            real("radius_scale", radius_scale, ranges::RADIUS_SCALE)?;
+            real("radius_limit", radius_limit, ranges::RADIUS_LIMIT)
+        };
         match self {
-            StrategySpec::Cmtab(o) => coarse(o.coarse_intervals, "coarse_intervals"),
-            StrategySpec::Us(o) => coarse(o.coarse_intervals, "coarse_intervals"),
-            StrategySpec::Fd(o) => {
-                if !(o.step > 0.0 && o.step < 1.0) {
+            StrategySpec::Cmtab(o) => {
+                coarse(o.coarse_intervals, "coarse_intervals", true)?;
+                real("lattice_step", o.lattice_step, ranges::LATTICE_STEP)?;
+                zooming(
+                    o.delta,
+                    o.beta_d,
+                    o.radius_weight,
+                    o.initial_radius,
+                    o.radius_scale,
+                    o.radius_limit,
+                )?;
+                real("beta_weight", o.beta_weight, ranges::WEIGHT)?;
+                real(
+                    "final_box_start",
+                    o.final_box_start,
+                    ranges::FINAL_BOX_START,
+                )?;
+                real("final_box_step", o.final_box_step, ranges::FINAL_BOX_STEP)?;
+                let rounds = (1.0 / o.radius_limit - o.final_box_start) / o.final_box_step;
+                if rounds > ranges::FINAL_BOX_ROUNDS {
                     return Err((
-                        "strategy_options.step".into(),
-                        "must be between 0 and 1".into(),
+                        "strategy_options.final_box_step".into(),
+                        format!(
+                            "the final phase could widen its box {rounds:.3e} times (at most {:.0e}: (1 / radius_limit - final_box_start) / final_box_step); raise final_box_step",
+                            ranges::FINAL_BOX_ROUNDS
+                        ),
                     ));
                 }
+                int(
+                    "final_max_candidates",
+                    o.final_max_candidates as u64,
+                    ranges::FINAL_MAX_CANDIDATES,
+                )?;
+                ranges::maps(&o.maps)?;
+                let work =
+                    cmtab_setup_work(n_tasks, n_traits, o.coarse_intervals, PROJECTION_BASE_COST);
+                if work > CMTAB_SETUP_BUDGET {
+                    return Err(cmtab_refusal(n_tasks, n_traits, o.coarse_intervals, work));
+                }
+                if o.rescale && o.rescale_over == RescaleOver::Grid {
+                    let size =
+                        cmtab::grid_size(n_tasks, n_traits, o.coarse_intervals, o.lattice_step);
+                    if size > MAX_LATTICE_POINTS {
+                        return too_many(
+                            "rescale_over",
+                            "the prediction grid",
+                            size,
+                            MAX_LATTICE_POINTS,
+                        );
+                    }
+                }
+                Ok(())
+            }
+            StrategySpec::Us(o) => {
+                coarse(o.coarse_intervals, "coarse_intervals", false)?;
+                ranges::maps(&o.maps)
+            }
+            StrategySpec::Fd(o) => {
+                real("step", o.step, ranges::FD_STEP)?;
+                real("delta", o.delta, ranges::DELTA)?;
+                real("beta_d", o.beta_d, ranges::BETA_D)?;
+                int(
+                    "max_multiplier",
+                    u64::from(o.max_multiplier),
+                    ranges::MAX_MULTIPLIER,
+                )?;
+                ranges::maps(&o.maps)?;
                 let size = ((1.0 - 1e-9) / o.step)
                     .floor()
                     .add(1.0)
                     .powi(n_traits as i32);
-                if size > MAX_POINTS {
-                    too_many("step", "the fixed lattice", size)
+                if size > MAX_LATTICE_POINTS {
+                    too_many("step", "the fixed lattice", size, MAX_LATTICE_POINTS)
                 } else {
                     Ok(())
                 }
             }
             StrategySpec::Ia(o) => {
+                int(
+                    "coarse_intervals",
+                    u64::from(o.coarse_intervals),
+                    ranges::COARSE_INTERVALS,
+                )?;
+                zooming(
+                    o.delta,
+                    o.beta_d,
+                    o.radius_weight,
+                    o.initial_radius,
+                    o.radius_scale,
+                    o.radius_limit,
+                )?;
+                int(
+                    "max_multiplier",
+                    u64::from(o.max_multiplier),
+                    ranges::MAX_MULTIPLIER,
+                )?;
+                ranges::maps(&o.maps)?;
                 let size = f64::from(o.coarse_intervals.max(1)).powi(n_traits as i32);
-                if size > MAX_POINTS {
-                    too_many("coarse_intervals", "the initial balls", size)
+                if size > MAX_LATTICE_POINTS {
+                    too_many(
+                        "coarse_intervals",
+                        "the initial balls",
+                        size,
+                        MAX_LATTICE_POINTS,
+                    )
                 } else {
                     Ok(())
                 }
             }
             StrategySpec::AllocationUcb(o) => {
-                if o.delta <= 0.0
-                    || o.delta >= 1.0
-                    || o.beta_scale < 0.0
-                    || !o.beta_scale.is_finite()
-                {
-                    return Err((
-                        "strategy_options".into(),
-                        "delta must be in (0, 1) and beta_scale non-negative".into(),
-                    ));
+                int(
+                    "initial_random",
+                    o.initial_random as u64,
+                    ranges::INITIAL_RANDOM,
+                )?;
+                real("delta", o.delta, ranges::DELTA)?;
+                real("beta_scale", o.beta_scale, ranges::BETA_SCALE)?;
+                int("max_rows", o.max_rows as u64, ranges::MAX_ROWS)?;
+                int(
+                    "transfer_steps",
+                    o.transfer_steps.len() as u64,
+                    ranges::TRANSFER_STEPS_LEN,
+                )
+                .map_err(|(field, reason)| (field, format!("the number of move sizes {reason}")))?;
+                for (i, &k) in o.transfer_steps.iter().enumerate() {
+                    int(
+                        &format!("transfer_steps[{i}]"),
+                        u64::from(k),
+                        ranges::TRANSFER_STEP,
+                    )?;
                 }
-                if o.transfer_steps.is_empty() || o.transfer_steps.contains(&0) {
-                    return Err((
-                        "strategy_options.transfer_steps".into(),
-                        "must list at least one move size, each at least 1".into(),
-                    ));
-                }
-                Ok(())
+                int(
+                    "random_starts",
+                    o.random_starts as u64,
+                    ranges::RANDOM_STARTS,
+                )?;
+                ranges::maps(&o.maps)
             }
             StrategySpec::Random => Ok(()),
         }
+    }
+
+    /// [`Self::check`], plus the limits that depend on the team: CMTAB's set-up projects every
+    /// element of its coarse set onto the team's allocations, so its work is estimated with the
+    /// team's projection cost and refused beyond [`CMTAB_SETUP_BUDGET`].
+    pub fn check_team(&self, n_tasks: usize, team: &Team) -> Result<(), (String, String)> {
+        let n_traits = team.active_traits().len();
+        self.check(n_tasks, n_traits)?;
+        if let StrategySpec::Cmtab(o) = self {
+            let cost = projection_cost(n_tasks, &team.counts());
+            let work = cmtab_setup_work(n_tasks, n_traits, o.coarse_intervals, cost);
+            if work > CMTAB_SETUP_BUDGET {
+                return Err(cmtab_refusal(n_tasks, n_traits, o.coarse_intervals, work));
+            }
+        }
+        Ok(())
     }
 
     pub fn build(&self) -> StrategyState {
@@ -239,6 +363,66 @@ impl StrategySpec {
             StrategySpec::Random => StrategyState::Random(RandomAllocation),
         }
     }
+}
+
+/// Most points of a coarse set `Y_D` (CMTAB; its set-up work is bounded separately).
+pub const MAX_COARSE_POINTS: f64 = 2e6;
+
+/// Most points of a lattice predicted at every step (FD's lattice, IA's initial balls, CMTAB's
+/// `rescale_over = grid`): each is a GP prediction per task and step.
+pub const MAX_LATTICE_POINTS: f64 = 1e5;
+
+/// Work units (one unit is about one neighbourhood combination scored, ~50 ns) a CMTAB set-up
+/// may cost: ten seconds by this estimate (most set-ups inside it take well under that).
+pub const CMTAB_SETUP_BUDGET: f64 = 2e8;
+
+/// Work units of one projection on a small team (the `table` engine on a box of a few hundred
+/// rows: about half a millisecond).
+pub const PROJECTION_BASE_COST: f64 = 1e4;
+
+/// Work units of one projection on a team too large for the `table` engine (branch and bound
+/// over QP relaxations: a strict projection there takes from a tenth of a second to many
+/// seconds).
+pub const PROJECTION_RELAX_COST: f64 = 2e6;
+
+/// Estimated cost (work units) of one strict projection for `n_tasks` tasks onto a team with
+/// these species counts: a base cost plus the per-task enumeration of the species box when the
+/// exact `table` engine takes it, else [`PROJECTION_RELAX_COST`].
+pub fn projection_cost(n_tasks: usize, counts: &[u32]) -> f64 {
+    let rows: f64 = counts.iter().map(|&n| f64::from(n) + 1.0).product();
+    if rows <= (1u64 << 20) as f64 && rows * n_tasks as f64 <= (1u64 << 22) as f64 {
+        PROJECTION_BASE_COST + rows * n_tasks as f64 / 5.0
+    } else {
+        PROJECTION_RELAX_COST
+    }
+}
+
+/// Estimated work (units) of CMTAB's set-up and first selection: every point of `Y_D` is
+/// projected (`projection` units each)
+/// and becomes a ball whose neighbourhood combinations (at most `5^M`) are scored.
+pub fn cmtab_setup_work(
+    n_tasks: usize,
+    n_traits: usize,
+    coarse_intervals: u32,
+    projection: f64,
+) -> f64 {
+    let tuples = cmtab::coarse_tuples(n_tasks, i64::from(coarse_intervals)).len() as f64;
+    let points = tuples.powi(n_traits as i32);
+    points * (projection + 5f64.powi(n_tasks as i32))
+}
+
+fn cmtab_refusal(n_tasks: usize, n_traits: usize, d: u32, work: f64) -> (String, String) {
+    let tuples = cmtab::coarse_tuples(n_tasks, i64::from(d)).len() as f64;
+    (
+        "strategy_options.coarse_intervals".into(),
+        format!(
+            "CMTAB's set-up would project {:.3e} coarse targets and score up to {:.3e} neighbourhood combinations each for {n_tasks} tasks and {n_traits} traits: about {:.0} s of work (at most {:.0} s); lower coarse_intervals (it must exceed the number of tasks), use fewer tasks or traits, or use allocation-ucb",
+            tuples.powi(n_traits as i32),
+            5f64.powi(n_tasks as i32),
+            work * 5e-8,
+            CMTAB_SETUP_BUDGET * 5e-8
+        ),
+    )
 }
 
 /// A running strategy and its state (serialisable, for persistence).
@@ -293,5 +477,314 @@ impl Strategy for StrategyState {
     }
     fn demonstrations_changed(&mut self) {
         self.inner_mut().demonstrations_changed()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::domain::SpeciesSpec;
+    use crate::gp::{Bounds, GpConfig};
+
+    fn refused(spec: &StrategySpec, tasks: usize, traits: usize) -> (String, String) {
+        spec.check(tasks, traits).expect_err("should be refused")
+    }
+
+    #[test]
+    fn every_default_passes_on_the_paper_shape() {
+        for name in StrategySpec::NAMES {
+            let spec = StrategySpec::by_name(name).unwrap();
+            spec.check(3, 3)
+                .unwrap_or_else(|e| panic!("{name} defaults refused: {e:?}"));
+        }
+        // And allocation-ucb, random at any size.
+        for (m, u) in [(1, 1), (8, 4), (20, 16), (256, 64)] {
+            StrategySpec::by_name("allocation-ucb")
+                .unwrap()
+                .check(m, u)
+                .unwrap();
+            StrategySpec::Random.check(m, u).unwrap();
+        }
+        // The paper preset of the maps and the default maps pass on their own too.
+        ranges::maps(&MapConfig::paper()).unwrap();
+        ranges::maps(&MapConfig::default()).unwrap();
+    }
+
+    #[test]
+    fn absurd_values_are_refused_naming_the_field() {
+        let ucb = AllocationUcbOptions::default();
+        let with_gp = |f: &dyn Fn(&mut GpConfig)| {
+            let mut o = ucb.clone();
+            f(&mut o.maps.gp);
+            StrategySpec::AllocationUcb(o)
+        };
+        let cases: Vec<(StrategySpec, &str)> = vec![
+            (
+                with_gp(&|g| g.restarts = 1_000_000),
+                "strategy_options.maps.gp.restarts",
+            ),
+            (
+                with_gp(&|g| g.optimizer.max_iterations = 1_000_000_000),
+                "strategy_options.maps.gp.optimizer.max_iterations",
+            ),
+            (
+                with_gp(&|g| g.optimizer.memory = 0),
+                "strategy_options.maps.gp.optimizer.memory",
+            ),
+            (
+                with_gp(&|g| g.length_scale_bounds = Bounds::new(10.0, 0.1)),
+                "strategy_options.maps.gp.length_scale_bounds",
+            ),
+            (
+                with_gp(&|g| g.signal_variance_bounds = Bounds::new(0.0, 1.0)),
+                "strategy_options.maps.gp.signal_variance_bounds",
+            ),
+            (
+                with_gp(&|g| g.noise_variance_bounds = Bounds::new(-1.0, 1.0)),
+                "strategy_options.maps.gp.noise_variance_bounds",
+            ),
+            (
+                with_gp(&|g| g.alpha = f64::NAN),
+                "strategy_options.maps.gp.alpha",
+            ),
+            (
+                with_gp(&|g| g.max_jitter = 1e9),
+                "strategy_options.maps.gp.max_jitter",
+            ),
+            (
+                with_gp(&|g| g.length_scale = 0.0),
+                "strategy_options.maps.gp.length_scale",
+            ),
+            (
+                StrategySpec::AllocationUcb(AllocationUcbOptions {
+                    random_starts: 1_000_000,
+                    ..ucb.clone()
+                }),
+                "strategy_options.random_starts",
+            ),
+            (
+                StrategySpec::AllocationUcb(AllocationUcbOptions {
+                    max_rows: 1_000_000_000_000,
+                    ..ucb.clone()
+                }),
+                "strategy_options.max_rows",
+            ),
+            (
+                StrategySpec::AllocationUcb(AllocationUcbOptions {
+                    initial_random: 1_000_000_000,
+                    ..ucb.clone()
+                }),
+                "strategy_options.initial_random",
+            ),
+            (
+                StrategySpec::AllocationUcb(AllocationUcbOptions {
+                    beta_scale: 1e308,
+                    ..ucb.clone()
+                }),
+                "strategy_options.beta_scale",
+            ),
+            (
+                StrategySpec::AllocationUcb(AllocationUcbOptions {
+                    delta: 1.0,
+                    ..ucb.clone()
+                }),
+                "strategy_options.delta",
+            ),
+            (
+                StrategySpec::AllocationUcb(AllocationUcbOptions {
+                    transfer_steps: vec![1, 0],
+                    ..ucb.clone()
+                }),
+                "strategy_options.transfer_steps[1]",
+            ),
+            (
+                StrategySpec::AllocationUcb(AllocationUcbOptions {
+                    transfer_steps: vec![],
+                    ..ucb.clone()
+                }),
+                "strategy_options.transfer_steps",
+            ),
+            (
+                StrategySpec::AllocationUcb(AllocationUcbOptions {
+                    maps: MapConfig {
+                        refit: crate::model::RefitSchedule {
+                            max_fit_points: 100_000,
+                            ..Default::default()
+                        },
+                        ..ucb.maps.clone()
+                    },
+                    ..ucb.clone()
+                }),
+                "strategy_options.maps.refit.max_fit_points",
+            ),
+            (
+                StrategySpec::AllocationUcb(AllocationUcbOptions {
+                    maps: MapConfig {
+                        refit: crate::model::RefitSchedule {
+                            every: 0,
+                            ..Default::default()
+                        },
+                        ..ucb.maps.clone()
+                    },
+                    ..ucb.clone()
+                }),
+                "strategy_options.maps.refit.every",
+            ),
+            (
+                StrategySpec::Cmtab(CmtabOptions {
+                    lattice_step: 0.0,
+                    ..CmtabOptions::default()
+                }),
+                "strategy_options.lattice_step",
+            ),
+            (
+                StrategySpec::Cmtab(CmtabOptions {
+                    radius_limit: 0.0,
+                    ..CmtabOptions::default()
+                }),
+                "strategy_options.radius_limit",
+            ),
+            (
+                StrategySpec::Cmtab(CmtabOptions {
+                    final_box_step: 0.0,
+                    ..CmtabOptions::default()
+                }),
+                "strategy_options.final_box_step",
+            ),
+            (
+                StrategySpec::Cmtab(CmtabOptions {
+                    radius_limit: 1e-3,
+                    final_box_step: 0.01,
+                    final_box_start: 1e-3,
+                    ..CmtabOptions::default()
+                }),
+                "strategy_options.final_box_step",
+            ),
+            (
+                StrategySpec::Cmtab(CmtabOptions {
+                    beta_weight: f64::INFINITY,
+                    ..CmtabOptions::default()
+                }),
+                "strategy_options.beta_weight",
+            ),
+            (
+                StrategySpec::Cmtab(CmtabOptions {
+                    coarse_intervals: 1_000,
+                    ..CmtabOptions::default()
+                }),
+                "strategy_options.coarse_intervals",
+            ),
+            (
+                StrategySpec::Cmtab(CmtabOptions {
+                    rescale_over: RescaleOver::Grid,
+                    lattice_step: 0.001,
+                    ..CmtabOptions::default()
+                }),
+                "strategy_options.rescale_over",
+            ),
+            (
+                StrategySpec::Fd(FdOptions {
+                    step: 0.0001,
+                    ..FdOptions::default()
+                }),
+                "strategy_options.step",
+            ),
+            (
+                StrategySpec::Fd(FdOptions {
+                    max_multiplier: 0,
+                    ..FdOptions::default()
+                }),
+                "strategy_options.max_multiplier",
+            ),
+            (
+                StrategySpec::Fd(FdOptions {
+                    beta_d: 0.0,
+                    ..FdOptions::default()
+                }),
+                "strategy_options.beta_d",
+            ),
+            (
+                StrategySpec::Ia(IaOptions {
+                    initial_radius: 0.0,
+                    ..IaOptions::default()
+                }),
+                "strategy_options.initial_radius",
+            ),
+            (
+                StrategySpec::Ia(IaOptions {
+                    coarse_intervals: 90,
+                    ..IaOptions::default()
+                }),
+                "strategy_options.coarse_intervals",
+            ),
+            (
+                StrategySpec::Us(UsOptions {
+                    coarse_intervals: 0,
+                    ..UsOptions::default()
+                }),
+                "strategy_options.coarse_intervals",
+            ),
+        ];
+        for (spec, field) in cases {
+            let (got, reason) = refused(&spec, 3, 3);
+            assert_eq!(got, field, "{reason}");
+            assert!(!reason.is_empty());
+        }
+        // The reason states the range.
+        let (_, reason) = refused(&with_gp(&|g| g.restarts = 1_000_000), 3, 3);
+        assert!(reason.contains("0..=50"), "{reason}");
+        let (_, reason) = refused(
+            &with_gp(&|g| g.length_scale_bounds = Bounds::new(10.0, 0.1)),
+            3,
+            3,
+        );
+        assert!(reason.contains("must not exceed"), "{reason}");
+    }
+
+    #[test]
+    fn cmtab_set_ups_that_cannot_finish_are_refused() {
+        let cmtab = |d| {
+            StrategySpec::Cmtab(CmtabOptions {
+                coarse_intervals: d,
+                ..CmtabOptions::default()
+            })
+        };
+        // The probe's case: 9 intervals at 8 tasks x 4 traits.
+        let (field, reason) = refused(&cmtab(9), 8, 4);
+        assert_eq!(field, "strategy_options.coarse_intervals");
+        assert!(reason.contains("set-up"), "{reason}");
+        // The paper's shape, and one more trait, are fine.
+        cmtab(5).check(3, 3).unwrap();
+        cmtab(5).check(3, 4).unwrap();
+        // On a team too large for the exact projection engine, even the paper's coarse set is
+        // too much; on the paper-sized team it is fine.
+        let team = |count: u32, species: usize| {
+            let specs: Vec<SpeciesSpec> = (0..species)
+                .map(|s| SpeciesSpec {
+                    name: format!("s{s}"),
+                    count,
+                    traits: vec![1.0 + s as f64, 2.0, 3.0],
+                })
+                .collect();
+            Team::new(&["a", "b", "c"], &specs).unwrap()
+        };
+        cmtab(5).check_team(3, &team(3, 4)).unwrap();
+        let (field, _) = cmtab(5).check_team(3, &team(15, 8)).unwrap_err();
+        assert_eq!(field, "strategy_options.coarse_intervals");
+        // Other strategies do not care about the team's size.
+        StrategySpec::by_name("allocation-ucb")
+            .unwrap()
+            .check_team(3, &team(15, 8))
+            .unwrap();
+    }
+
+    #[test]
+    fn the_range_table_lists_every_range() {
+        let rows = ranges::table();
+        assert!(rows.len() >= 30);
+        assert!(
+            rows.iter()
+                .all(|(name, range)| !name.is_empty() && !range.is_empty())
+        );
     }
 }
