@@ -340,6 +340,7 @@ impl Strategy for RandomAllocation {
     fn propose(&mut self, ctx: &Context, rng: &mut ChaCha8Rng) -> Result<Proposal, StrategyError> {
         let mut rows = vec![vec![0u32; ctx.available.len()]; ctx.n_tasks];
         for (s, &count) in ctx.available.iter().enumerate() {
+            crate::cancel::check()?;
             for _ in 0..count {
                 let slot = rng.random_range(0..=ctx.n_tasks);
                 if slot < ctx.n_tasks {

@@ -737,20 +737,30 @@ pub fn coarse_tuples(m: usize, d: i64) -> Vec<Vec<i64>> {
     out
 }
 
-/// Number of points of the prediction grid ([`RescaleOver::Grid`]) CMTAB would predict every
-/// step for `m` tasks over `dim` traits with `d` coarse intervals and lattice step `step`.
-pub fn grid_size(m: usize, dim: usize, d: u32, step: f64) -> f64 {
-    let tuples = coarse_tuples(m, i64::from(d));
-    let (Some(min_k), Some(max_k)) = (
-        tuples.iter().flatten().copied().min(),
-        tuples.iter().flatten().copied().max(),
-    ) else {
+/// The number of tuples [`coarse_tuples`] returns, without enumerating them: `C(d, m)`
+/// (compositions of at most `d` into `m` positive parts), `d - 1` for one task.
+pub fn coarse_tuple_count(m: usize, d: i64) -> f64 {
+    if m == 0 || (m as i64) > d {
         return 0.0;
-    };
+    }
+    if m == 1 {
+        return (d - 1) as f64;
+    }
+    (0..m).fold(1.0, |acc, k| acc * (d - k as i64) as f64 / (k + 1) as f64)
+}
+
+/// Number of points of the prediction grid ([`RescaleOver::Grid`]) CMTAB would predict every
+/// step for `m` tasks over `dim` traits with `d` coarse intervals and lattice step `step`
+/// (the margins run from `1/d` to `(d - m + 1)/d`, or `(d - 1)/d` for one task).
+pub fn grid_size(m: usize, dim: usize, d: u32, step: f64) -> f64 {
+    let d = i64::from(d);
+    if coarse_tuple_count(m, d) == 0.0 {
+        return 0.0;
+    }
+    let max_k = if m == 1 { d - 1 } else { d - m as i64 + 1 };
     let to_lattice = |v: f64| (v / step + 0.5).floor();
     let per_axis =
-        (to_lattice(max_k as f64 / f64::from(d)) - to_lattice(min_k as f64 / f64::from(d)) + 1.0)
-            .max(1.0);
+        (to_lattice(max_k as f64 / d as f64) - to_lattice(1.0 / d as f64) + 1.0).max(1.0);
     per_axis.powi(dim as i32)
 }
 
@@ -904,6 +914,22 @@ mod tests {
         assert_eq!(tuples.len().pow(4), 10_000);
         assert!(coarse_tuples(6, 5).is_empty());
         assert_eq!(coarse_tuples(1, 5).len(), 4);
+        for m in 0..7 {
+            for d in 1..12 {
+                let tuples = coarse_tuples(m, d);
+                assert_eq!(
+                    coarse_tuple_count(m, d),
+                    tuples.len() as f64,
+                    "{m} tasks, {d}"
+                );
+                if let Some(max) = tuples.iter().flatten().max() {
+                    let step = 0.02;
+                    let lo = (1.0 / d as f64 / step + 0.5).floor();
+                    let hi = (*max as f64 / d as f64 / step + 0.5).floor();
+                    assert_eq!(grid_size(m, 2, d as u32, step), (hi - lo + 1.0).powi(2));
+                }
+            }
+        }
     }
 
     #[test]

@@ -164,8 +164,8 @@ impl StrategySpec {
         };
         let coarse = |d: u32, field: &str, product: bool| -> Result<(), (String, String)> {
             int(field, u64::from(d), ranges::COARSE_INTERVALS)?;
-            let tuples = cmtab::coarse_tuples(n_tasks, i64::from(d)).len();
-            if tuples == 0 {
+            let tuples = cmtab::coarse_tuple_count(n_tasks, i64::from(d));
+            if tuples == 0.0 {
                 return Err((
                     format!("strategy_options.{field}"),
                     format!(
@@ -173,7 +173,15 @@ impl StrategySpec {
                     ),
                 ));
             }
-            let size = (tuples as f64).powi(n_traits as i32);
+            if tuples > MAX_COARSE_TUPLES {
+                return Err((
+                    format!("strategy_options.{field}"),
+                    format!(
+                        "{tuples:.3e} coarse tuples per trait for {n_tasks} tasks (at most {MAX_COARSE_TUPLES:.0e}); lower {field}"
+                    ),
+                ));
+            }
+            let size = tuples.powi(n_traits as i32);
             if product && size > MAX_COARSE_POINTS {
                 return too_many(field, "the coarse set", size, MAX_COARSE_POINTS);
             }
@@ -365,6 +373,9 @@ impl StrategySpec {
     }
 }
 
+/// Most per-trait tuples of a coarse set (CMTAB, US: US enumerates them at every step).
+pub const MAX_COARSE_TUPLES: f64 = 1e5;
+
 /// Most points of a coarse set `Y_D` (CMTAB; its set-up work is bounded separately).
 pub const MAX_COARSE_POINTS: f64 = 2e6;
 
@@ -406,13 +417,13 @@ pub fn cmtab_setup_work(
     coarse_intervals: u32,
     projection: f64,
 ) -> f64 {
-    let tuples = cmtab::coarse_tuples(n_tasks, i64::from(coarse_intervals)).len() as f64;
+    let tuples = cmtab::coarse_tuple_count(n_tasks, i64::from(coarse_intervals));
     let points = tuples.powi(n_traits as i32);
     points * (projection + 5f64.powi(n_tasks as i32))
 }
 
 fn cmtab_refusal(n_tasks: usize, n_traits: usize, d: u32, work: f64) -> (String, String) {
-    let tuples = cmtab::coarse_tuples(n_tasks, i64::from(d)).len() as f64;
+    let tuples = cmtab::coarse_tuple_count(n_tasks, i64::from(d));
     (
         "strategy_options.coarse_intervals".into(),
         format!(
@@ -725,6 +736,16 @@ mod tests {
                 "strategy_options.coarse_intervals",
             ),
         ];
+        // US with C(100, 8) = 1.9e11 tuples: refused without enumerating them.
+        let (field, _) = refused(
+            &StrategySpec::Us(UsOptions {
+                coarse_intervals: 100,
+                ..UsOptions::default()
+            }),
+            8,
+            3,
+        );
+        assert_eq!(field, "strategy_options.coarse_intervals");
         for (spec, field) in cases {
             let (got, reason) = refused(&spec, 3, 3);
             assert_eq!(got, field, "{reason}");
