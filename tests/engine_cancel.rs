@@ -55,7 +55,7 @@ fn rewards(rows: &[Vec<u32>]) -> Vec<f64> {
 fn heavy_ucb_mission(observations: usize) -> Mission {
     let options = AllocationUcbOptions {
         initial_random: 0,
-        random_starts: 200,
+        random_starts: 1_000,
         ..AllocationUcbOptions::default()
     };
     let mut mission = Mission::new(
@@ -112,6 +112,10 @@ fn a_cancelled_ask_stops_within_the_slack_and_changes_nothing() {
     let (result, elapsed) = run_cancelled(&token, Some(after), || mission.ask());
     let err = result.expect_err("the ask should take longer than 200 ms");
     assert_eq!(err.cancelled(), Some(Cancelled::Requested), "{err}");
+    eprintln!(
+        "cancelled ask returned {:?} after the cancel",
+        elapsed - after
+    );
     assert!(elapsed < after + SLACK, "stopped after {elapsed:?}");
     // Nothing was recorded: the mission continues as if the ask never happened.
     assert_eq!(serde_json::to_string(&mission).unwrap(), before);
@@ -126,6 +130,7 @@ fn a_deadline_stops_an_ask() {
     let late = Instant::now().saturating_duration_since(deadline);
     let err = result.expect_err("the ask should take longer than 200 ms");
     assert_eq!(err.cancelled(), Some(Cancelled::Deadline), "{err}");
+    eprintln!("deadline ask returned {late:?} after the deadline");
     assert!(late < SLACK, "stopped {late:?} after the deadline");
 }
 
@@ -160,6 +165,10 @@ fn cmtab_setup_on_a_huge_coarse_set_stops_when_cancelled() {
                 ))
         ),
         "{result:?}"
+    );
+    eprintln!(
+        "cancelled CMTAB set-up returned {:?} after the cancel",
+        elapsed - after
     );
     assert!(elapsed < after + SLACK, "stopped after {elapsed:?}");
     assert!(cmtab.zooming().is_none());
@@ -204,8 +213,21 @@ fn a_cancelled_model_update_stops_and_leaves_the_mission_unchanged() {
     let err: MissionError =
         result.expect_err("fitting 8 priors on 1000 demonstrations takes longer");
     assert!(err.cancelled().is_some(), "{err}");
+    eprintln!(
+        "cancelled upload returned {:?} after the cancel",
+        elapsed - after
+    );
     assert!(elapsed < after + SLACK, "stopped after {elapsed:?}");
     assert_eq!(serde_json::to_string(&mission).unwrap(), before);
+}
+
+#[test]
+#[ignore = "timing: how long the heavy ask runs uncancelled"]
+fn the_heavy_ask_takes_seconds_uncancelled() {
+    let mut mission = heavy_ucb_mission(40);
+    let t0 = Instant::now();
+    mission.ask().unwrap();
+    eprintln!("uncancelled heavy ask: {:?}", t0.elapsed());
 }
 
 #[test]

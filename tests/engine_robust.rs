@@ -143,3 +143,69 @@ fn hopeless_refits_keep_the_previous_hyper_parameters() {
     let (mu, sd) = maps.predict(0, &far).unwrap();
     assert!(mu[0].is_finite() && sd[0].is_finite());
 }
+
+/// A small deterministic generator (no proptest shrinking needed: every case must pass).
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+#[test]
+fn extreme_teams_and_rewards_inside_the_ranges_never_panic() {
+    use cocoa::domain::{SpeciesSpec, Team};
+    let mut g = Lcg(42);
+    for case in 0..6 {
+        // Trait values 0, 1e-9 .. 1e12; counts up to 1e6 (one species), rewards up to 1e15.
+        let pick = |g: &mut Lcg| match (g.next() * 4.0) as u32 {
+            0 => 0.0,
+            1 => 1e-9,
+            2 => 1e12,
+            _ => 10f64.powf(-9.0 + 21.0 * g.next()),
+        };
+        let species: Vec<SpeciesSpec> = (0..2)
+            .map(|s| SpeciesSpec {
+                name: format!("s{s}"),
+                count: if s == 0 && case % 2 == 0 {
+                    1_000_000
+                } else {
+                    3
+                },
+                traits: vec![pick(&mut g), pick(&mut g).max(1e-9)],
+            })
+            .collect();
+        let team = Team::new(&["a", "b"], &species).unwrap();
+        let mut mission = Mission::new(
+            &["t0", "t1"],
+            team,
+            20,
+            case,
+            StrategySpec::by_name("allocation-ucb").unwrap(),
+        )
+        .unwrap();
+        let scale = 10f64.powf(-6.0 + 21.0 * g.next());
+        for _ in 0..6 {
+            let s = mission.ask().unwrap();
+            assert!(
+                s.predicted
+                    .iter()
+                    .all(|(m, sd)| m.is_finite() && sd.is_finite()),
+                "case {case}: {:?}",
+                s.predicted
+            );
+            let rewards: Vec<f64> = (0..2)
+                .map(|_| ((g.next() * 2.0 - 1.0) * scale).clamp(-1e15, 1e15))
+                .collect();
+            mission
+                .tell(s.proposal.allocation.rows().to_vec(), &rewards)
+                .unwrap();
+        }
+        let (best, _) = mission.best_believed().unwrap();
+        assert!(best.is_finite());
+    }
+}
