@@ -24,7 +24,9 @@
 //!   paper teams every ball dies that way before the first sample.
 //! - Stop rule: a ball with `0 < r <= 0.035`, the horizon, or no active ball left, starts the
 //!   final phase: UCB over the allocations whose normalised aggregate lies within
-//!   `k * 0.035` of the best observed one (`k = 1.0, 1.1, ...` until non-empty).
+//!   `k * 0.035` of the best observed one (`k = 1.0, 1.1, ...` until non-empty). It enumerates
+//!   a task's species box, so teams whose box exceeds [`FINAL_MAX_BOX_ROWS`] rows are refused
+//!   there with an error instead of exhausting memory.
 //!
 //! Every long loop (the coarse set's projections, the balls of a selection and their
 //! neighbourhood combinations, the final phase's box) polls the cancellation token

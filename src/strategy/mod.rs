@@ -4,6 +4,11 @@
 //! maps, history) and proposes an allocation; it may keep its own state (CMTAB's zooming balls)
 //! and learn from each observation. Strategies are pure and deterministic given the RNG they are
 //! handed; all their state is serialisable. They call the coalition solver, never storage.
+//!
+//! Every numeric option has a documented range ([`ranges`]); [`StrategySpec::check`] enforces
+//! them and the size limits that depend on the mission's shape, and
+//! [`StrategySpec::check_team`] adds CMTAB's set-up work on a given team. Long loops poll the
+//! cancellation token ([`crate::cancel`]) and end in [`StrategyError::Cancelled`].
 
 mod allocation_ucb;
 mod baselines;
