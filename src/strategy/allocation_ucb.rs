@@ -28,7 +28,7 @@ use nalgebra::DMatrix;
 use super::common::{EXACT_MAX_ROWS, TRANSFER_STEPS, maximise_over_allocations, transfer_starts};
 use super::{Context, Proposal, RandomAllocation, Strategy, StrategyError};
 use crate::domain::Allocation;
-use crate::gp::{Bounds, GpConfig, KernelKind};
+use crate::gp::{Bounds, GpConfig, GpError, KernelKind};
 use crate::model::MapConfig;
 
 /// Options of `allocation-ucb`.
@@ -90,6 +90,16 @@ impl AllocationUcb {
         }
     }
 
+    /// `beta_t` from the natural logarithm of the domain size (for domains whose size
+    /// overflows an `f64`): `beta_scale * 2 (ln|D| + 2 ln t + ln(pi^2 / (6 delta)))`.
+    pub fn beta_ln(&self, t: usize, ln_size: f64) -> f64 {
+        let t = t.max(1) as f64;
+        let pi2 = std::f64::consts::PI * std::f64::consts::PI;
+        self.options.beta_scale
+            * 2.0
+            * (ln_size.max(0.0) + 2.0 * t.ln() + (pi2 / (6.0 * self.options.delta)).ln())
+    }
+
     /// `beta_t` for the `t`-th observation over a domain of `size` allocations.
     pub fn beta(&self, t: usize, size: f64) -> f64 {
         let t = t.max(1) as f64;
@@ -112,10 +122,27 @@ impl Strategy for AllocationUcb {
             return Ok(proposal);
         }
         let size = allocation_count_for(ctx.available, ctx.n_tasks);
-        let w = self.beta(ctx.history.len(), size).max(0.0).sqrt();
+        let beta = if size.is_finite() {
+            self.beta(ctx.history.len(), size)
+        } else {
+            // Too many allocations for an f64: the same rule from the logarithm of the count.
+            self.beta_ln(
+                ctx.history.len(),
+                ln_allocation_count_for(ctx.available, ctx.n_tasks),
+            )
+        };
+        let w = beta.max(0.0).sqrt();
         let ucb = |task: usize, x: &DMatrix<f64>| -> Result<Vec<f64>, StrategyError> {
             let (mu, sd) = ctx.maps.predict(task, x)?;
-            Ok(mu.iter().zip(&sd).map(|(m, s)| m + w * s).collect())
+            let values: Vec<f64> = mu.iter().zip(&sd).map(|(m, s)| m + w * s).collect();
+            if let Some(index) = values.iter().position(|v| !v.is_finite()) {
+                return Err(GpError::NonFinite {
+                    what: "acquisition values",
+                    index,
+                }
+                .into());
+            }
+            Ok(values)
         };
         let last = self.last.clone();
         let found = maximise_over_allocations(
@@ -140,6 +167,18 @@ impl Strategy for AllocationUcb {
     }
 }
 
+/// `ln` of [`allocation_count_for`], summed per species so that it never overflows.
+fn ln_allocation_count_for(available: &[u32], n_tasks: usize) -> f64 {
+    available
+        .iter()
+        .map(|&n| {
+            (1..=n_tasks)
+                .map(|k| ((f64::from(n) + k as f64) / k as f64).ln())
+                .sum::<f64>()
+        })
+        .sum()
+}
+
 /// The number of allocations of `available` robots to `n_tasks` tasks (idle allowed).
 fn allocation_count_for(available: &[u32], n_tasks: usize) -> f64 {
     available
@@ -162,6 +201,22 @@ mod tests {
         assert!(s.beta(10, 1e7) > s.beta(10, 1e3));
         let want = 0.005 * 2.0 * (1e6_f64 * 100.0 * std::f64::consts::PI.powi(2) / 0.6).ln();
         assert!((s.beta(10, 1e6) - want).abs() < 1e-12);
+    }
+
+    #[test]
+    fn beta_from_the_log_count_agrees_and_never_overflows() {
+        let s = AllocationUcb::new(AllocationUcbOptions::default());
+        let (available, m) = ([2u32, 1, 7], 3);
+        let size = allocation_count_for(&available, m);
+        let ln = ln_allocation_count_for(&available, m);
+        assert!((ln - size.ln()).abs() < 1e-12);
+        assert!((s.beta_ln(10, ln) - s.beta(10, size)).abs() < 1e-12);
+        let huge = vec![1_000_000u32; 256];
+        assert!(allocation_count_for(&huge, 256).is_infinite());
+        assert!(
+            s.beta_ln(10, ln_allocation_count_for(&huge, 256))
+                .is_finite()
+        );
     }
 
     #[test]

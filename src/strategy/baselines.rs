@@ -115,7 +115,7 @@ impl Strategy for Fd {
             crate::cancel::check()?;
             let (mu, sd) = ctx.maps.predict(task, &grid)?;
             let k = f64::from(rng.random_range(1..=self.options.max_multiplier.max(1)));
-            let scores = ucb_scores(&[mu], &[sd], true, k * beta.sqrt());
+            let scores = ucb_scores(&[mu], &[sd], true, k * beta.max(0.0).sqrt());
             let best = argmax(&scores[0]);
             target.push(grid.row(best).iter().copied().collect());
         }
@@ -226,7 +226,7 @@ impl Strategy for Ia {
             let x = DMatrix::from_fn(task_balls.len(), dim, |i, j| task_balls[i].center[j]);
             let (mu, sd) = ctx.maps.predict(task, &x)?;
             let k = f64::from(rng.random_range(1..=o.max_multiplier.max(1)));
-            let mut scores = ucb_scores(&[mu], &[sd], true, k * beta.sqrt()).remove(0);
+            let mut scores = ucb_scores(&[mu], &[sd], true, k * beta.max(0.0).sqrt()).remove(0);
             for (s, b) in scores.iter_mut().zip(task_balls) {
                 *s += o.radius_weight * b.radius;
             }
