@@ -24,7 +24,13 @@
 //!   paper teams every ball dies that way before the first sample.
 //! - Stop rule: a ball with `0 < r <= 0.035`, the horizon, or no active ball left, starts the
 //!   final phase: UCB over the allocations whose normalised aggregate lies within
-//!   `k * 0.035` of the best observed one (`k = 1.0, 1.1, ...` until non-empty).
+//!   `k * 0.035` of the best observed one (`k = 1.0, 1.1, ...` until non-empty). It enumerates
+//!   a task's species box, so teams whose box exceeds [`FINAL_MAX_BOX_ROWS`] rows are refused
+//!   there with an error instead of exhausting memory.
+//!
+//! Every long loop (the coarse set's projections, the balls of a selection and their
+//! neighbourhood combinations, the final phase's box) polls the cancellation token
+//! ([`crate::cancel`]) and stops with [`StrategyError::Cancelled`].
 //!
 //! Bugs of the reference fixed here: the final phase keeps learning (the maps are refit and
 //! re-predicted every trial), its box includes allocations with idle species and never divides
@@ -39,6 +45,7 @@ use serde::{Deserialize, Serialize};
 
 use super::common::{believed_best, beta_schedule, project, zooming_radius};
 use super::{Context, Observation, Proposal, Strategy, StrategyError};
+use crate::cancel::{self, Cancelled};
 use crate::domain::Allocation;
 use crate::gp::PriorMean;
 use crate::model::MapConfig;
@@ -247,6 +254,7 @@ impl Cmtab {
         // Enumerate the product over traits of the admissible tuples (mixed radix, trait 0 slowest).
         let mut index = vec![0usize; dim];
         loop {
+            cancel::check()?;
             let mut center = vec![0.0; m * dim];
             for (u, &t) in index.iter().enumerate() {
                 for task in 0..m {
@@ -380,7 +388,9 @@ impl Cmtab {
         }
         let scores = self.task_scores(ctx, &points, step, beta)?;
         let mut best: Option<(f64, usize, Vec<i32>)> = None;
+        let mut visits = 0u32;
         for (b, ball) in zooming.balls.iter().enumerate().filter(|(_, b)| b.active()) {
+            cancel::check()?;
             let bonus = self.options.radius_weight * ball.radius;
             // Depth-first over tasks with exact integer column sums.
             let mut chosen: Vec<&Vec<i32>> = Vec::with_capacity(m);
@@ -393,6 +403,10 @@ impl Cmtab {
                 &mut sums,
                 zooming.one,
                 &mut |chosen| {
+                    visits = visits.wrapping_add(1);
+                    if visits.is_multiple_of(COMBO_CHECK_EVERY) {
+                        cancel::check()?;
+                    }
                     let value: f64 = chosen
                         .iter()
                         .enumerate()
@@ -405,8 +419,9 @@ impl Cmtab {
                             chosen.iter().flat_map(|p| p.iter().copied()).collect(),
                         ));
                     }
+                    Ok(())
                 },
-            );
+            )?;
             if let Some((value, target)) = ball_best
                 && best.as_ref().is_none_or(|(v, _, _)| value > *v)
             {
@@ -482,6 +497,12 @@ impl Cmtab {
                 }
             }
         };
+        let box_size: f64 = ctx.available.iter().map(|&n| f64::from(n) + 1.0).product();
+        if box_size > FINAL_MAX_BOX_ROWS {
+            return Err(StrategyError::Infeasible(format!(
+                "CMTAB's final phase enumerates a task's species box, which has {box_size:.3e} rows for these robots (at most {FINAL_MAX_BOX_ROWS:.0e})"
+            )));
+        }
         let rows = box_rows(ctx.available);
         let norm: Vec<Vec<f64>> = rows
             .iter()
@@ -495,6 +516,7 @@ impl Cmtab {
             .collect();
         let mut k = self.options.final_box_start;
         loop {
+            cancel::check()?;
             let half = k * self.options.radius_limit + 1e-12;
             let per_task: Vec<Vec<usize>> = (0..m)
                 .map(|task| {
@@ -510,7 +532,7 @@ impl Cmtab {
                 &per_task,
                 ctx.available,
                 self.options.final_max_candidates,
-            );
+            )?;
             if !found.is_empty() || half >= 1.0 {
                 return Ok(found);
             }
@@ -717,6 +739,33 @@ pub fn coarse_tuples(m: usize, d: i64) -> Vec<Vec<i64>> {
     out
 }
 
+/// The number of tuples [`coarse_tuples`] returns, without enumerating them: `C(d, m)`
+/// (compositions of at most `d` into `m` positive parts), `d - 1` for one task.
+pub fn coarse_tuple_count(m: usize, d: i64) -> f64 {
+    if m == 0 || (m as i64) > d {
+        return 0.0;
+    }
+    if m == 1 {
+        return (d - 1) as f64;
+    }
+    (0..m).fold(1.0, |acc, k| acc * (d - k as i64) as f64 / (k + 1) as f64)
+}
+
+/// Number of points of the prediction grid ([`RescaleOver::Grid`]) CMTAB would predict every
+/// step for `m` tasks over `dim` traits with `d` coarse intervals and lattice step `step`
+/// (the margins run from `1/d` to `(d - m + 1)/d`, or `(d - 1)/d` for one task).
+pub fn grid_size(m: usize, dim: usize, d: u32, step: f64) -> f64 {
+    let d = i64::from(d);
+    if coarse_tuple_count(m, d) == 0.0 {
+        return 0.0;
+    }
+    let max_k = if m == 1 { d - 1 } else { d - m as i64 + 1 };
+    let to_lattice = |v: f64| (v / step + 0.5).floor();
+    let per_axis =
+        (to_lattice(max_k as f64 / d as f64) - to_lattice(1.0 / d as f64) + 1.0).max(1.0);
+    per_axis.powi(dim as i32)
+}
+
 /// Every lattice point of the margins' box `[lo, hi]^U` (the reference's prediction grid).
 fn lattice_grid(zooming: &Zooming, step: f64) -> DMatrix<f64> {
     let per_axis = (zooming.hi - zooming.lo + 1).max(1) as usize;
@@ -750,19 +799,27 @@ fn neighbourhood(center: &[f64], r: f64, zooming: &Zooming, step: f64) -> Vec<Ve
         .collect()
 }
 
+/// Largest species box (rows) the final phase enumerates.
+pub const FINAL_MAX_BOX_ROWS: f64 = 2e6;
+
+/// The visitor of [`combos`].
+type Visit<'v, 'a> = dyn FnMut(&[&'a Vec<i32>]) -> Result<(), Cancelled> + 'v;
+
+/// Combinations visited between two polls of the cancellation token.
+const COMBO_CHECK_EVERY: u32 = 4096;
+
 /// Calls `visit` on every combination (one point per task) whose per-trait index sums stay
-/// within `one`.
+/// within `one`; stops at the first `Err` of `visit`.
 fn combos<'a>(
     per_task: &'a [Vec<Vec<i32>>],
     task: usize,
     chosen: &mut Vec<&'a Vec<i32>>,
     sums: &mut [i32],
     one: i32,
-    visit: &mut dyn FnMut(&[&Vec<i32>]),
-) {
+    visit: &mut Visit<'_, 'a>,
+) -> Result<(), Cancelled> {
     if task == per_task.len() {
-        visit(chosen);
-        return;
+        return visit(chosen);
     }
     for p in &per_task[task] {
         if p.iter().zip(sums.iter()).all(|(k, s)| k + s <= one) {
@@ -770,13 +827,15 @@ fn combos<'a>(
                 *s += k;
             }
             chosen.push(p);
-            combos(per_task, task + 1, chosen, sums, one, visit);
+            let visited = combos(per_task, task + 1, chosen, sums, one, visit);
             chosen.pop();
             for (s, k) in sums.iter_mut().zip(p) {
                 *s -= k;
             }
+            visited?;
         }
     }
+    Ok(())
 }
 
 fn rows(values: &[f64], m: usize, dim: usize) -> Vec<Vec<f64>> {
@@ -791,7 +850,7 @@ fn combine_rows(
     per_task: &[Vec<usize>],
     available: &[u32],
     cap: usize,
-) -> Vec<Allocation> {
+) -> Result<Vec<Allocation>, Cancelled> {
     fn rec(
         rows: &[Vec<u32>],
         per_task: &[Vec<usize>],
@@ -799,30 +858,33 @@ fn combine_rows(
         chosen: &mut Vec<usize>,
         out: &mut Vec<Allocation>,
         cap: usize,
-    ) {
+    ) -> Result<(), Cancelled> {
         if out.len() >= cap {
-            return;
+            return Ok(());
         }
         let task = chosen.len();
         if task == per_task.len() {
             out.push(Allocation::from_rows_unchecked(
                 chosen.iter().map(|&i| rows[i].clone()).collect(),
             ));
-            return;
+            return Ok(());
         }
+        cancel::check()?;
         for &i in &per_task[task] {
             if rows[i].iter().zip(left.iter()).all(|(x, l)| x <= l) {
                 for (l, x) in left.iter_mut().zip(&rows[i]) {
                     *l -= x;
                 }
                 chosen.push(i);
-                rec(rows, per_task, left, chosen, out, cap);
+                let done = rec(rows, per_task, left, chosen, out, cap);
                 chosen.pop();
                 for (l, x) in left.iter_mut().zip(&rows[i]) {
                     *l += x;
                 }
+                done?;
             }
         }
+        Ok(())
     }
     let mut out = Vec::new();
     rec(
@@ -832,8 +894,8 @@ fn combine_rows(
         &mut Vec::new(),
         &mut out,
         cap,
-    );
-    out
+    )?;
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -854,6 +916,22 @@ mod tests {
         assert_eq!(tuples.len().pow(4), 10_000);
         assert!(coarse_tuples(6, 5).is_empty());
         assert_eq!(coarse_tuples(1, 5).len(), 4);
+        for m in 0..7 {
+            for d in 1..12 {
+                let tuples = coarse_tuples(m, d);
+                assert_eq!(
+                    coarse_tuple_count(m, d),
+                    tuples.len() as f64,
+                    "{m} tasks, {d}"
+                );
+                if let Some(max) = tuples.iter().flatten().max() {
+                    let step = 0.02;
+                    let lo = (1.0 / d as f64 / step + 0.5).floor();
+                    let hi = (*max as f64 / d as f64 / step + 0.5).floor();
+                    assert_eq!(grid_size(m, 2, d as u32, step), (hi - lo + 1.0).powi(2));
+                }
+            }
+        }
     }
 
     #[test]
@@ -880,8 +958,10 @@ mod tests {
         let per_task = vec![vec![vec![30], vec![10]], vec![vec![20], vec![30]]];
         let mut seen = Vec::new();
         combos(&per_task, 0, &mut Vec::new(), &mut [0], 50, &mut |c| {
-            seen.push(c.iter().map(|p| p[0]).collect::<Vec<_>>())
-        });
+            seen.push(c.iter().map(|p| p[0]).collect::<Vec<_>>());
+            Ok(())
+        })
+        .unwrap();
         assert_eq!(seen, vec![vec![30, 20], vec![10, 20], vec![10, 30]]);
     }
 
@@ -913,7 +993,7 @@ mod tests {
         let rows = box_rows(&[1, 2]);
         assert_eq!(rows.len(), 6);
         let all: Vec<usize> = (0..rows.len()).collect();
-        let found = combine_rows(&rows, &[all.clone(), all], &[1, 2], usize::MAX);
+        let found = combine_rows(&rows, &[all.clone(), all], &[1, 2], usize::MAX).unwrap();
         // Pairs of rows whose sum fits [1, 2]: (number of ways to split 1 robot over 2 tasks or
         // idle: 3) x (2 robots: 6) = 18.
         assert_eq!(found.len(), 18);
