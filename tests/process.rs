@@ -48,8 +48,8 @@ fn free_port() -> u16 {
 }
 
 fn heavy_mission() -> Value {
-    // 8 tasks, 8 species of 15 robots, 4 traits; many GP restarts make each refit (the
-    // observation's engine job) take seconds once a few observations are in.
+    // 8 tasks, 8 species of 15 robots, 4 traits; the most GP restarts the options allow make
+    // a demonstration fit (the upload's engine job) take seconds.
     let species: Vec<Value> = (0..8)
         .map(|s| {
             let traits: Vec<f64> = (0..4)
@@ -64,10 +64,26 @@ fn heavy_mission() -> Value {
         "traits": ["a", "b", "c", "d"],
         "species": species,
         "strategy": "allocation-ucb",
-        "strategy_options": {"maps": {"gp": {"restarts": 3000}}},
+        "strategy_options": {"maps": {"gp": {"restarts": 50}}},
         "horizon": 400,
         "seed": 7,
     })
+}
+
+/// `n` demonstrations of a one-species team for the heavy mission.
+fn demonstrations(n: usize) -> Vec<Value> {
+    (0..n)
+        .map(|i| {
+            let allocation: Vec<Vec<u32>> = (0..8).map(|m| vec![u32::from((i + m) % 3 == 0)]).collect();
+            let rewards: Vec<f64> = (0..8).map(|m| ((i * 7 + m * 3) % 13) as f64 / 13.0).collect();
+            json!({
+                "traits": ["a", "b", "c", "d"],
+                "species": [{"name": "old", "count": 8, "traits": [1.0 + (i % 5) as f64, 2.0, 0.5, 1.5]}],
+                "allocation": allocation,
+                "rewards": rewards
+            })
+        })
+        .collect()
 }
 
 fn light_mission() -> Value {
@@ -192,7 +208,8 @@ async fn sigterm_during_heavy_work_exits_within_the_grace_and_keeps_every_acknow
         })
     };
 
-    // The heavy mission: two cycles, then an observation whose refit takes seconds.
+    // The heavy mission: two cycles, then the largest demonstration upload, whose fit takes
+    // seconds.
     let mut heavy_request = None;
     for cycle in 0..3 {
         let (status, trial) = post(
@@ -211,6 +228,8 @@ async fn sigterm_during_heavy_work_exits_within_the_grace_and_keeps_every_acknow
             let (status, answer) = post(&client, &url, &body).await.unwrap();
             assert_eq!(status, 200, "{answer}");
         } else {
+            let url = format!("{base}/v1/missions/{heavy}/demonstrations");
+            let body = json!(demonstrations(1000));
             let client = client.clone();
             heavy_request = Some(tokio::spawn(async move {
                 let sent = Instant::now();
@@ -269,11 +288,12 @@ async fn sigterm_during_heavy_work_exits_within_the_grace_and_keeps_every_acknow
     assert!(log.contains("connections cut"), "{log}");
     assert!(log.contains("store closed"), "{log}");
 
-    // The heavy request was answered (503: cancelled) or cut, and quickly.
+    // The heavy request was cancelled: answered 503, and quickly.
     let (heavy_status, heavy_took) = heavy_request.unwrap().await.unwrap();
-    assert!(
-        matches!(heavy_status, None | Some(503)),
-        "the heavy observation answered {heavy_status:?}"
+    assert_eq!(
+        heavy_status,
+        Some(503),
+        "the heavy upload answered {heavy_status:?}"
     );
     assert!(heavy_took < Duration::from_secs(GRACE_S + 5));
     cycles.await.unwrap();
@@ -305,16 +325,14 @@ async fn sigterm_during_heavy_work_exits_within_the_grace_and_keeps_every_acknow
         let stored: Vec<f64> = serde_json::from_str(row.2.as_deref().unwrap()).unwrap();
         assert_eq!(&stored, rewards, "trial {number}");
     }
-    // Nothing of the cancelled heavy observation was stored.
-    let heavy_completed: (i64,) =
-        sqlx::query_as("SELECT COUNT(*) FROM trials WHERE mission_id = ? AND status = 'completed'")
+    // Nothing of the cancelled heavy upload was stored.
+    let heavy_demonstrations: (i64,) =
+        sqlx::query_as("SELECT COUNT(*) FROM demonstrations WHERE mission_id = ?")
             .bind(heavy)
             .fetch_one(&pool)
             .await
             .unwrap();
-    if heavy_status == Some(503) {
-        assert_eq!(heavy_completed.0, 2);
-    }
+    assert_eq!(heavy_demonstrations.0, 0);
     pool.close().await;
     eprintln!(
         "exited {took:?} after SIGTERM; {} acknowledged observations, all stored; heavy answer {heavy_status:?} after {heavy_took:?}",

@@ -1,6 +1,7 @@
 //! The daemon over real HTTP on a real SQLite file. One module per resource.
 
 mod demonstrations;
+mod fuzz;
 mod health;
 mod helpers;
 mod hostile;
