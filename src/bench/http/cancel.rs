@@ -1,6 +1,6 @@
 //! Part D of `cocoa bench http`: do requests whose clients gave up keep the engine busy?
 //!
-//! The attack: a heavy mission (8 tasks, 8 species of 15 robots, 4 traits, `allocation-ucb`
+//! The attack: a heavy mission (16 tasks, 16 species of 15 robots, 4 traits, `allocation-ucb`
 //! with a large allocation search: [`HEAVY_STARTS`] random starts over up to [`HEAVY_ROWS`]
 //! rows, so that one suggestion takes seconds once [`HEAVY_OBSERVED`] observations are in)
 //! receives [`ATTACKS`] asks one after the other, each from a client that gives up after
@@ -30,12 +30,16 @@ const PACE: Duration = Duration::from_millis(100);
 /// Observations of the heavy mission before the attack (its first `initial_random` asks are
 /// random and cheap).
 const HEAVY_OBSERVED: usize = 3;
-const HEAVY_STARTS: u64 = 10_000;
-const HEAVY_ROWS: u64 = 20_000_000;
+/// The most random starts and searched rows the options allow: within the documented ranges,
+/// an ask on this team still takes seconds.
+const HEAVY_STARTS: u64 = 1000;
+const HEAVY_TASKS: usize = 16;
+const HEAVY_SPECIES: usize = 16;
+const HEAVY_ROWS: u64 = 1_000_000;
 /// Longest wait for the engine to become idle after the attack.
 const IDLE_PATIENCE: Duration = Duration::from_secs(120);
 
-/// The heavy mission: 8 tasks, 8 species of 15 robots with traits drawn from `seed`.
+/// The heavy mission: 16 tasks, 16 species of 15 robots with traits drawn from `seed`.
 fn heavy_body(seed: u64) -> Value {
     let mut state = seed | 1;
     let mut draw = move || {
@@ -45,12 +49,12 @@ fn heavy_body(seed: u64) -> Value {
         state ^= state << 17;
         0.5 + (state % 1000) as f64 / 400.0
     };
-    let species: Vec<Value> = (0..8)
+    let species: Vec<Value> = (0..HEAVY_SPECIES)
         .map(|s| json!({"name": format!("s{s}"), "count": 15, "traits": (0..4).map(|_| draw()).collect::<Vec<_>>()}))
         .collect();
     json!({
         "name": "part D heavy",
-        "tasks": (0..8).map(|m| format!("t{m}")).collect::<Vec<_>>(),
+        "tasks": (0..HEAVY_TASKS).map(|m| format!("t{m}")).collect::<Vec<_>>(),
         "traits": ["a", "b", "c", "d"],
         "species": species,
         "strategy": "allocation-ucb",
@@ -164,7 +168,7 @@ pub(super) async fn part_d(
         );
         let trial = answer.json()?;
         let number = trial["number"].as_i64().context("no trial number")?;
-        let rewards: Vec<f64> = (0..8).map(|m| ((m + k) % 5) as f64 / 5.0).collect();
+        let rewards: Vec<f64> = (0..HEAVY_TASKS).map(|m| ((m + k) % 5) as f64 / 5.0).collect();
         let (answer, _) = observe(client, heavy, number, &rewards).await?;
         ensure!(
             answer.ok(),
