@@ -11,6 +11,7 @@ mod extract;
 mod guard;
 mod metrics;
 mod routes;
+pub(crate) mod server;
 
 use std::sync::Arc;
 

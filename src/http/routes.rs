@@ -176,6 +176,27 @@ fn trial_view(names: &Names, row: TrialRow) -> ApiResult<TrialView> {
     })
 }
 
+/// A page size: 100 by default, 1 to 1000.
+fn page_limit(limit: Option<i64>) -> ApiResult<i64> {
+    let limit = limit.unwrap_or(100);
+    if !(1..=1000).contains(&limit) {
+        return Err(ApiError::invalid(
+            "limit",
+            "limit: must be between 1 and 1000",
+        ));
+    }
+    Ok(limit)
+}
+
+/// Cuts rows fetched with `limit + 1` to one page; returns the cursor of the next page (the
+/// key of the page's last row) when there is one.
+fn one_page<T>(rows: &mut Vec<T>, limit: i64, key: impl Fn(&T) -> i64) -> Option<i64> {
+    let limit = usize::try_from(limit).unwrap_or(0);
+    let more = rows.len() > limit;
+    rows.truncate(limit);
+    if more { rows.last().map(key) } else { None }
+}
+
 /// Rewards given as an array in task order or an object by task name.
 fn parse_rewards(value: &serde_json::Value, tasks: &[String]) -> ApiResult<Vec<f64>> {
     let number = |v: &serde_json::Value, field: String| -> ApiResult<f64> {
@@ -304,25 +325,13 @@ pub async fn list_missions(
     State(state): State<AppState>,
     ApiQuery(query): ApiQuery<MissionQuery>,
 ) -> ApiResult<Json<MissionList>> {
-    let limit = query.limit.unwrap_or(100);
-    if !(1..=1000).contains(&limit) {
-        return Err(ApiError::invalid(
-            "limit",
-            "limit: must be between 1 and 1000",
-        ));
-    }
+    let limit = page_limit(query.limit)?;
     let after = query.after.unwrap_or(0);
     if after < 0 {
         return Err(ApiError::invalid("after", "after: must be at least 0"));
     }
     let mut rows = state.missions.store().missions(after, limit + 1).await?;
-    let more = rows.len() as i64 > limit;
-    rows.truncate(limit as usize);
-    let next_after = if more {
-        rows.last().map(|r| r.id)
-    } else {
-        None
-    };
+    let next_after = one_page(&mut rows, limit, |r| r.id);
     let mut missions = Vec::with_capacity(rows.len());
     for row in rows {
         let teams = state.missions.store().teams(row.id).await?;
@@ -433,13 +442,7 @@ pub async fn list_trials(
             "status: must be pending, completed or abandoned",
         ));
     }
-    let limit = query.limit.unwrap_or(100);
-    if !(1..=1000).contains(&limit) {
-        return Err(ApiError::invalid(
-            "limit",
-            "limit: must be between 1 and 1000",
-        ));
-    }
+    let limit = page_limit(query.limit)?;
     let csv = headers
         .get(header::ACCEPT)
         .and_then(|v| v.to_str().ok())
@@ -457,13 +460,7 @@ pub async fn list_trials(
     if csv {
         return csv_export(&names, rows);
     }
-    let more = rows.len() as i64 > limit;
-    rows.truncate(limit as usize);
-    let next_after = if more {
-        rows.last().map(|r| r.number)
-    } else {
-        None
-    };
+    let next_after = one_page(&mut rows, limit, |r| r.number);
     let trials = rows
         .into_iter()
         .map(|r| trial_view(&names, r))

@@ -168,7 +168,9 @@ pub(super) async fn part_d(
         );
         let trial = answer.json()?;
         let number = trial["number"].as_i64().context("no trial number")?;
-        let rewards: Vec<f64> = (0..HEAVY_TASKS).map(|m| ((m + k) % 5) as f64 / 5.0).collect();
+        let rewards: Vec<f64> = (0..HEAVY_TASKS)
+            .map(|m| ((m + k) % 5) as f64 / 5.0)
+            .collect();
         let (answer, _) = observe(client, heavy, number, &rewards).await?;
         ensure!(
             answer.ok(),
