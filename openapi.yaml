@@ -38,6 +38,46 @@ paths:
           description: OpenMetrics text format
           content:
             application/openmetrics-text: {}
+        '400':
+          description: 'Invalid path or query: the detail names the field.'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '401':
+          description: 'No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: The token's scope does not cover the route.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: No such mission, trial or demonstration.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '421':
+          description: The `Host` is not one this daemon serves (see `--allowed-host`).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+      security:
+      - bearer:
+        - read
+      - {}
   /openapi.yaml:
     get:
       tags:
@@ -86,6 +126,18 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '401':
+          description: 'No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: The token's scope does not cover the route.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           description: No such mission, trial or demonstration.
           content:
@@ -104,6 +156,9 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+      security:
+      - bearer:
+        - read
     post:
       tags:
       - missions
@@ -128,8 +183,16 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '401':
+          description: 'No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '403':
-          description: A write from another origin (a web page) is refused.
+          description: |-
+            The token's scope does not cover the route, a token limited to missions creates one,
+            or the write comes from another origin (a web page).
           content:
             application/problem+json:
               schema:
@@ -170,6 +233,9 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+      security:
+      - bearer:
+        - write
   /v1/missions/{id}:
     get:
       tags:
@@ -196,6 +262,18 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '401':
+          description: 'No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: The token's scope does not cover the route.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           description: No such mission, trial or demonstration.
           content:
@@ -214,6 +292,9 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+      security:
+      - bearer:
+        - read
     delete:
       tags:
       - missions
@@ -235,8 +316,16 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '401':
+          description: 'No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '403':
-          description: A write from another origin (a web page) is refused.
+          description: |-
+            The token's scope does not cover the route, a token limited to missions creates one,
+            or the write comes from another origin (a web page).
           content:
             application/problem+json:
               schema:
@@ -277,6 +366,9 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+      security:
+      - bearer:
+        - write
   /v1/missions/{id}/demonstrations:
     get:
       tags:
@@ -303,6 +395,18 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '401':
+          description: 'No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: The token's scope does not cover the route.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           description: No such mission, trial or demonstration.
           content:
@@ -321,6 +425,9 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+      security:
+      - bearer:
+        - read
     post:
       tags:
       - demonstrations
@@ -357,8 +464,16 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '401':
+          description: 'No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '403':
-          description: A write from another origin (a web page) is refused.
+          description: |-
+            The token's scope does not cover the route, a token limited to missions creates one,
+            or the write comes from another origin (a web page).
           content:
             application/problem+json:
               schema:
@@ -399,6 +514,9 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+      security:
+      - bearer:
+        - write
     delete:
       tags:
       - demonstrations
@@ -420,8 +538,16 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '401':
+          description: 'No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '403':
-          description: A write from another origin (a web page) is refused.
+          description: |-
+            The token's scope does not cover the route, a token limited to missions creates one,
+            or the write comes from another origin (a web page).
           content:
             application/problem+json:
               schema:
@@ -462,6 +588,9 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+      security:
+      - bearer:
+        - write
   /v1/missions/{id}/demonstrations/{demonstration}:
     delete:
       tags:
@@ -490,8 +619,16 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '401':
+          description: 'No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '403':
-          description: A write from another origin (a web page) is refused.
+          description: |-
+            The token's scope does not cover the route, a token limited to missions creates one,
+            or the write comes from another origin (a web page).
           content:
             application/problem+json:
               schema:
@@ -532,6 +669,9 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+      security:
+      - bearer:
+        - write
   /v1/missions/{id}/model:
     get:
       tags:
@@ -579,6 +719,18 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '401':
+          description: 'No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: The token's scope does not cover the route.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           description: No such mission, trial or demonstration.
           content:
@@ -597,6 +749,9 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+      security:
+      - bearer:
+        - read
   /v1/missions/{id}/team:
     put:
       tags:
@@ -631,8 +786,16 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '401':
+          description: 'No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '403':
-          description: A write from another origin (a web page) is refused.
+          description: |-
+            The token's scope does not cover the route, a token limited to missions creates one,
+            or the write comes from another origin (a web page).
           content:
             application/problem+json:
               schema:
@@ -673,6 +836,9 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+      security:
+      - bearer:
+        - write
   /v1/missions/{id}/trials:
     get:
       tags:
@@ -726,6 +892,18 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '401':
+          description: 'No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: The token's scope does not cover the route.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           description: No such mission, trial or demonstration.
           content:
@@ -744,6 +922,9 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+      security:
+      - bearer:
+        - read
     post:
       tags:
       - trials
@@ -786,8 +967,16 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '401':
+          description: 'No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '403':
-          description: A write from another origin (a web page) is refused.
+          description: |-
+            The token's scope does not cover the route, a token limited to missions creates one,
+            or the write comes from another origin (a web page).
           content:
             application/problem+json:
               schema:
@@ -828,6 +1017,9 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+      security:
+      - bearer:
+        - write
   /v1/missions/{id}/trials/{number}:
     get:
       tags:
@@ -860,6 +1052,18 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '401':
+          description: 'No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: The token's scope does not cover the route.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           description: No such mission, trial or demonstration.
           content:
@@ -878,6 +1082,9 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+      security:
+      - bearer:
+        - read
   /v1/missions/{id}/trials/{number}/abandon:
     post:
       tags:
@@ -910,8 +1117,16 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '401':
+          description: 'No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '403':
-          description: A write from another origin (a web page) is refused.
+          description: |-
+            The token's scope does not cover the route, a token limited to missions creates one,
+            or the write comes from another origin (a web page).
           content:
             application/problem+json:
               schema:
@@ -952,6 +1167,9 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+      security:
+      - bearer:
+        - write
   /v1/missions/{id}/trials/{number}/observations:
     post:
       tags:
@@ -992,8 +1210,16 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '401':
+          description: 'No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '403':
-          description: A write from another origin (a web page) is refused.
+          description: |-
+            The token's scope does not cover the route, a token limited to missions creates one,
+            or the write comes from another origin (a web page).
           content:
             application/problem+json:
               schema:
@@ -1034,6 +1260,212 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+      security:
+      - bearer:
+        - write
+  /v1/tokens:
+    get:
+      tags:
+      - tokens
+      summary: Lists the tokens (never their secrets), with when each was last used.
+      operationId: list_tokens
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/TokenList'
+        '400':
+          description: 'Invalid path or query: the detail names the field.'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '401':
+          description: 'No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: The token's scope does not cover the route.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: No such mission, trial or demonstration.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '421':
+          description: The `Host` is not one this daemon serves (see `--allowed-host`).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+      security:
+      - bearer:
+        - admin
+    post:
+      tags:
+      - tokens
+      summary: Creates a token; the answer holds its secret, shown this once.
+      operationId: create_token
+      requestBody:
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/CreateTokenBody'
+        required: true
+      responses:
+        '201':
+          description: Created (the secret is shown once)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/CreatedToken'
+        '400':
+          description: 'Invalid request: the detail names the field.'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '401':
+          description: 'No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: |-
+            The token's scope does not cover the route, a token limited to missions creates one,
+            or the write comes from another origin (a web page).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: No such mission, trial or demonstration.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '409':
+          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: The body, or the number of items in it, is over the limit.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '415':
+          description: The body's `Content-Type` is missing or not accepted.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '421':
+          description: The `Host` is not one this daemon serves (see `--allowed-host`).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+      security:
+      - bearer:
+        - admin
+  /v1/tokens/{name}:
+    delete:
+      tags:
+      - tokens
+      summary: Revokes a token by name (revoking it again is a no-op).
+      operationId: revoke_token
+      parameters:
+      - name: name
+        in: path
+        required: true
+        schema:
+          type: string
+      responses:
+        '204':
+          description: Revoked
+        '400':
+          description: 'Invalid request: the detail names the field.'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '401':
+          description: 'No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: |-
+            The token's scope does not cover the route, a token limited to missions creates one,
+            or the write comes from another origin (a web page).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: No such mission, trial or demonstration.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '409':
+          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: The body, or the number of items in it, is over the limit.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '415':
+          description: The body's `Content-Type` is missing or not accepted.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '421':
+          description: The `Host` is not one this daemon serves (see `--allowed-host`).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+      security:
+      - bearer:
+        - admin
 components:
   schemas:
     CreateMissionBody:
@@ -1130,6 +1562,47 @@ components:
         - speed
         - payload
         - battery
+    CreateTokenBody:
+      type: object
+      description: '`POST /v1/tokens`.'
+      required:
+      - name
+      - scope
+      properties:
+        missions:
+          type:
+          - array
+          - 'null'
+          items:
+            type: integer
+            format: int64
+          description: 'The missions the token is limited to (omitted: every mission).'
+        name:
+          type: string
+          description: 1 to 128 printable characters, unique (revoked tokens keep their names).
+          maxLength: 128
+          minLength: 1
+        scope:
+          type: string
+          description: '`read`, `write` or `admin`.'
+      additionalProperties: false
+      example:
+        missions:
+        - 1
+        name: wall-screen
+        scope: read
+    CreatedToken:
+      type: object
+      description: 'A token just created, with its secret: shown once, never again.'
+      required:
+      - token
+      - secret
+      properties:
+        secret:
+          type: string
+          description: 'Send it as `Authorization: Bearer <secret>`.'
+        token:
+          $ref: '#/components/schemas/TokenView'
     DemonstrationBody:
       type: object
       description: |-
@@ -1603,6 +2076,46 @@ components:
         version:
           type: integer
           format: int64
+    TokenList:
+      type: object
+      required:
+      - tokens
+      properties:
+        tokens:
+          type: array
+          items:
+            $ref: '#/components/schemas/TokenView'
+    TokenView:
+      type: object
+      description: A token (never its secret).
+      required:
+      - name
+      - scope
+      - created_at
+      properties:
+        created_at:
+          type: string
+        last_used_at:
+          type:
+          - string
+          - 'null'
+          description: When it was last used (written at most once a minute).
+        missions:
+          type:
+          - array
+          - 'null'
+          items:
+            type: integer
+            format: int64
+          description: 'The missions it is limited to; absent: every mission.'
+        name:
+          type: string
+        revoked_at:
+          type:
+          - string
+          - 'null'
+        scope:
+          type: string
     TraitValue:
       type: number
       format: double
@@ -1735,6 +2248,11 @@ components:
           - number
           - 'null'
           format: double
+  securitySchemes:
+    bearer:
+      type: http
+      scheme: bearer
+      description: 'An API token (`cocoa token create`): read, write or admin scope, optionally limited to missions'
 tags:
 - name: missions
   description: Missions, their teams and their models
@@ -1744,3 +2262,5 @@ tags:
   description: Past trials of possibly other teams that warm-start the maps
 - name: service
   description: Health, metrics, this document
+- name: tokens
+  description: API tokens (admin scope)

@@ -15,8 +15,10 @@
 //! - [`store`]: SQLite persistence.
 //! - [`http`], [`startup`]: the daemon.
 //! - [`cli`], [`bench`]: command-line tools and benchmarks.
+//! - [`auth`]: API tokens, their scopes and mission grants.
 //! - [`cancel`]: cooperative cancellation of engine work (deadlines, clients gone, shutdown).
 
+pub mod auth;
 pub mod bench;
 pub mod cancel;
 pub mod cli;

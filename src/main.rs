@@ -71,6 +71,23 @@ enum Command {
             value_delimiter = ','
         )]
         allowed_hosts: Vec<String>,
+        /// Serve without authentication (no token is checked), on any address; logged as a
+        /// warning at every start. Without it, a daemon whose database holds no token serves
+        /// only on a loopback address.
+        #[arg(long, env = "COCOA_NO_AUTH")]
+        no_auth: bool,
+        /// Serve /metrics without a token (it needs a read token otherwise).
+        #[arg(long, env = "COCOA_METRICS_PUBLIC")]
+        metrics_public: bool,
+    },
+    /// API tokens, on the database file directly (so the first one can be made before the
+    /// daemon starts).
+    Token {
+        #[command(subcommand)]
+        command: TokenCommand,
+        /// SQLite database file.
+        #[arg(long, env = "COCOA_DB", default_value = "cocoa.db", global = true)]
+        db: PathBuf,
     },
     /// Solve one coalition request (JSON on stdin) and print the allocation (JSON on stdout).
     Allocate,
@@ -182,6 +199,25 @@ enum Command {
         #[arg(long, value_enum)]
         only: Option<HttpPart>,
     },
+}
+
+#[derive(Subcommand)]
+enum TokenCommand {
+    /// Create a token and print its secret (shown this once; only its hash is stored).
+    Create {
+        #[arg(long)]
+        name: String,
+        /// read (every GET), write (read + every change to missions), admin (write + tokens).
+        #[arg(long, value_parser = ["read", "write", "admin"])]
+        scope: String,
+        /// Limit the token to this mission (repeat for more); without it, every mission.
+        #[arg(long = "mission", value_name = "ID")]
+        missions: Vec<i64>,
+    },
+    /// List the tokens (never their secrets).
+    List,
+    /// Revoke a token by name.
+    Revoke { name: String },
 }
 
 #[derive(Subcommand)]
@@ -317,6 +353,8 @@ fn main() -> ExitCode {
             suggest_timeout,
             shutdown_grace,
             allowed_hosts,
+            no_auth,
+            metrics_public,
         } => {
             init_tracing(log_format);
             let settings = cocoa::startup::Settings {
@@ -329,12 +367,39 @@ fn main() -> ExitCode {
                 suggest_timeout,
                 shutdown_grace,
                 allowed_hosts,
+                no_auth,
+                metrics_public,
             };
             match serve(settings) {
                 Ok(()) => ExitCode::SUCCESS,
                 Err(err) => {
                     tracing::error!(error = %format!("{err:#}"), "daemon stopped with an error");
                     ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Token { command, db } => {
+            let command = match command {
+                TokenCommand::Create {
+                    name,
+                    scope,
+                    missions,
+                } => cocoa::cli::token::Command::Create {
+                    name,
+                    scope,
+                    missions: (!missions.is_empty()).then_some(missions),
+                },
+                TokenCommand::List => cocoa::cli::token::Command::List,
+                TokenCommand::Revoke { name } => cocoa::cli::token::Command::Revoke { name },
+            };
+            match cocoa::cli::token::run(&db, command) {
+                Ok(out) => {
+                    print!("{out}");
+                    ExitCode::SUCCESS
+                }
+                Err(err) => {
+                    eprintln!("error: {err:#}");
+                    ExitCode::from(2)
                 }
             }
         }

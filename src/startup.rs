@@ -20,7 +20,7 @@ use tokio::net::TcpListener;
 use tokio::time::Instant;
 
 use crate::http::server::{Server, Transport};
-use crate::http::{AppState, HostPolicy, router};
+use crate::http::{AppState, AuthPolicy, HostPolicy, router};
 use crate::service::Limits;
 use crate::store::Store;
 
@@ -60,6 +60,10 @@ pub struct Settings {
     pub shutdown_grace: Duration,
     /// Host names served besides the loopback names and the bound address ([`HostPolicy`]).
     pub allowed_hosts: Vec<String>,
+    /// Serve without authentication, whatever the address and the tokens (`--no-auth`).
+    pub no_auth: bool,
+    /// `/metrics` needs no token (`--metrics-public`).
+    pub metrics_public: bool,
 }
 
 impl Settings {
@@ -75,6 +79,8 @@ impl Settings {
             suggest_timeout: DEFAULT_SUGGEST_TIMEOUT,
             shutdown_grace: DEFAULT_SHUTDOWN_GRACE,
             allowed_hosts: Vec::new(),
+            no_auth: false,
+            metrics_public: false,
         }
     }
 }
@@ -96,6 +102,7 @@ pub struct Application {
     transport: Transport,
     limits: Limits,
     hosts: HostPolicy,
+    auth: AuthPolicy,
 }
 
 impl Application {
@@ -113,6 +120,25 @@ impl Application {
             anyhow::ensure!(!d.is_zero(), "{name} must be positive");
         }
         let store = Store::open(&settings.db).await?;
+        let loopback = settings.addr.ip().is_loopback();
+        let tokens = store.any_active_token().await?;
+        if settings.no_auth {
+            tracing::warn!(
+                addr = %settings.addr,
+                "--no-auth: serving without authentication; anyone who reaches the port can read, change and delete every mission"
+            );
+        } else if !tokens && loopback {
+            tracing::warn!(
+                addr = %settings.addr,
+                "the database holds no token: serving without authentication on this loopback address until one is created (cocoa token create)"
+            );
+        } else if !tokens {
+            anyhow::bail!(
+                "refusing to serve {} without authentication: the database holds no token. Create one first:\n  cocoa token create --name admin --scope admin --db {}\nand send it as `Authorization: Bearer <secret>`; or listen on a loopback address, or pass --no-auth to serve without authentication",
+                settings.addr,
+                settings.db.display()
+            );
+        }
         let listener = TcpListener::bind(settings.addr)
             .await
             .map_err(|e| anyhow::anyhow!("cannot listen on {}: {e}", settings.addr))?;
@@ -131,6 +157,11 @@ impl Application {
                 engine_timeout: settings.suggest_timeout,
             },
             hosts: HostPolicy::new(listener_addr, &settings.allowed_hosts),
+            auth: AuthPolicy {
+                disabled: settings.no_auth,
+                loopback,
+                metrics_public: settings.metrics_public,
+            },
         })
     }
 
@@ -152,8 +183,11 @@ impl Application {
             transport,
             limits,
             hosts,
+            auth,
         } = self;
-        let state = AppState::with_limits(store.clone(), limits).with_hosts(hosts);
+        let state = AppState::with_limits(store.clone(), limits)
+            .with_hosts(hosts)
+            .with_auth(auth);
         let missions = state.missions.clone();
         let app = router(state);
         let server = Server::new(app, transport);

@@ -6,3 +6,4 @@ pub mod allocate;
 pub mod demos;
 pub mod problems;
 pub mod simulate;
+pub mod token;

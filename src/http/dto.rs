@@ -373,3 +373,45 @@ pub struct StoredDemonstration {
 pub struct DemonstrationList {
     pub demonstrations: Vec<StoredDemonstration>,
 }
+
+/// `POST /v1/tokens`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"name": "wall-screen", "scope": "read", "missions": [1]}))]
+pub struct CreateTokenBody {
+    /// 1 to 128 printable characters, unique (revoked tokens keep their names).
+    #[schema(min_length = 1, max_length = 128)]
+    pub name: String,
+    /// `read`, `write` or `admin`.
+    pub scope: String,
+    /// The missions the token is limited to (omitted: every mission).
+    #[serde(default)]
+    pub missions: Option<Vec<i64>>,
+}
+
+/// A token (never its secret).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct TokenView {
+    pub name: String,
+    pub scope: String,
+    /// The missions it is limited to; absent: every mission.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub missions: Option<Vec<i64>>,
+    pub created_at: String,
+    /// When it was last used (written at most once a minute).
+    pub last_used_at: Option<String>,
+    pub revoked_at: Option<String>,
+}
+
+/// A token just created, with its secret: shown once, never again.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct CreatedToken {
+    pub token: TokenView,
+    /// Send it as `Authorization: Bearer <secret>`.
+    pub secret: String,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct TokenList {
+    pub tokens: Vec<TokenView>,
+}

@@ -32,6 +32,12 @@ pub enum ReadErrors {
     /// Invalid path or query: the detail names the field.
     #[response(status = 400, content_type = "application/problem+json")]
     Invalid(Problem),
+    /// No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).
+    #[response(status = 401, content_type = "application/problem+json")]
+    Unauthorized(Problem),
+    /// The token's scope does not cover the route.
+    #[response(status = 403, content_type = "application/problem+json")]
+    Forbidden(Problem),
     /// No such mission, trial or demonstration.
     #[response(status = 404, content_type = "application/problem+json")]
     NotFound(Problem),
@@ -50,9 +56,13 @@ pub enum WriteErrors {
     /// Invalid request: the detail names the field.
     #[response(status = 400, content_type = "application/problem+json")]
     Invalid(Problem),
-    /// A write from another origin (a web page) is refused.
+    /// No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).
+    #[response(status = 401, content_type = "application/problem+json")]
+    Unauthorized(Problem),
+    /// The token's scope does not cover the route, a token limited to missions creates one,
+    /// or the write comes from another origin (a web page).
     #[response(status = 403, content_type = "application/problem+json")]
-    CrossOrigin(Problem),
+    Forbidden(Problem),
     /// No such mission, trial or demonstration.
     #[response(status = 404, content_type = "application/problem+json")]
     NotFound(Problem),
@@ -111,6 +121,17 @@ impl ApiError {
             code: "malformed-body",
             detail: detail.into(),
             field,
+            retry_after: None,
+        }
+    }
+
+    /// 401 with `WWW-Authenticate: Bearer`: no token, or one that is not valid.
+    pub fn unauthorized(detail: impl Into<String>) -> Self {
+        ApiError {
+            status: StatusCode::UNAUTHORIZED,
+            code: "unauthorized",
+            detail: detail.into(),
+            field: None,
             retry_after: None,
         }
     }
@@ -213,6 +234,12 @@ impl IntoResponse for ApiError {
             header::CONTENT_TYPE,
             HeaderValue::from_static("application/problem+json"),
         );
+        if self.status == StatusCode::UNAUTHORIZED {
+            response.headers_mut().insert(
+                header::WWW_AUTHENTICATE,
+                HeaderValue::from_static("Bearer realm=\"cocoa\""),
+            );
+        }
         if let Some(seconds) = self.retry_after {
             response
                 .headers_mut()

@@ -4,6 +4,7 @@
 //! same list and cannot drift (a test compares the committed file with [`openapi_yaml`]).
 //! Handlers translate requests into domain values and back; they never hold SQL or numerics.
 
+mod auth;
 mod dashboard;
 mod dto;
 mod error;
@@ -12,6 +13,7 @@ mod guard;
 mod metrics;
 mod routes;
 pub(crate) mod server;
+mod tokens;
 
 use std::sync::Arc;
 
@@ -24,6 +26,7 @@ use utoipa::OpenApi;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
+pub use auth::{AuthPolicy, required_scope};
 pub use dto::*;
 pub use error::{ApiError, Problem};
 pub use guard::{HostPolicy, REQUEST_TIMEOUT};
@@ -43,6 +46,10 @@ pub struct AppState {
     pub metrics: Arc<Metrics>,
     /// The `Host` names served (see [`HostPolicy`]).
     pub hosts: Arc<HostPolicy>,
+    /// The database's API tokens.
+    pub tokens: Arc<crate::auth::Tokens>,
+    /// How requests are authenticated.
+    pub auth: AuthPolicy,
 }
 
 impl AppState {
@@ -58,10 +65,12 @@ impl AppState {
             limits,
         ));
         AppState {
+            tokens: Arc::new(crate::auth::Tokens::new(store.clone())),
             store,
             missions,
             metrics,
             hosts: Arc::default(),
+            auth: AuthPolicy::default(),
         }
     }
 }
@@ -77,10 +86,34 @@ impl AppState {
         (name = "missions", description = "Missions, their teams and their models"),
         (name = "trials", description = "Ask for coalitions, post observed rewards"),
         (name = "demonstrations", description = "Past trials of possibly other teams that warm-start the maps"),
-        (name = "service", description = "Health, metrics, this document")
-    )
+        (name = "service", description = "Health, metrics, this document"),
+        (name = "tokens", description = "API tokens (admin scope)")
+    ),
+    modifiers(&BearerScheme)
 )]
 struct ApiDoc;
+
+/// Declares the `bearer` security scheme: `Authorization: Bearer <token>`; the scope a route
+/// needs (`read`, `write`, `admin`) is listed with it.
+struct BearerScheme;
+
+impl utoipa::Modify for BearerScheme {
+    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
+        use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
+        let components = openapi.components.get_or_insert_with(Default::default);
+        components.add_security_scheme(
+            "bearer",
+            SecurityScheme::Http(
+                HttpBuilder::new()
+                    .scheme(HttpAuthScheme::Bearer)
+                    .description(Some(
+                        "An API token (`cocoa token create`): read, write or admin scope, optionally limited to missions",
+                    ))
+                    .build(),
+            ),
+        );
+    }
+}
 
 fn api() -> OpenApiRouter<AppState> {
     OpenApiRouter::with_openapi(ApiDoc::openapi())
@@ -101,6 +134,8 @@ fn api() -> OpenApiRouter<AppState> {
             routes::delete_demonstrations
         ))
         .routes(routes!(routes::delete_demonstration))
+        .routes(routes!(tokens::create_token, tokens::list_tokens))
+        .routes(routes!(tokens::revoke_token))
 }
 
 /// The OpenAPI document of the service.
@@ -117,6 +152,12 @@ impl AppState {
     /// Serves these `Host` names (the default: loopback names only).
     pub fn with_hosts(mut self, hosts: HostPolicy) -> Self {
         self.hosts = Arc::new(hosts);
+        self
+    }
+
+    /// Authenticates requests this way (the default: [`AuthPolicy::default`]).
+    pub fn with_auth(mut self, auth: AuthPolicy) -> Self {
+        self.auth = auth;
         self
     }
 }
@@ -139,6 +180,10 @@ pub fn router(state: AppState) -> Router {
             metrics::track,
         ))
         .layer(DefaultBodyLimit::max(BODY_LIMIT))
+        .layer(axum::middleware::from_fn_with_state(
+            state.clone(),
+            auth::enforce,
+        ))
         .layer(axum::middleware::from_fn_with_state(
             state.clone(),
             guard::guard,
@@ -168,8 +213,8 @@ async fn healthz(State(state): State<AppState>) -> Result<Json<Health>, ApiError
 }
 
 /// Prometheus metrics: requests, latencies, suggestion timings.
-#[utoipa::path(get, path = "/metrics", tag = "service",
-    responses((status = 200, description = "OpenMetrics text format", content_type = "application/openmetrics-text")))]
+#[utoipa::path(get, path = "/metrics", tag = "service", security(("bearer" = ["read"]), ()),
+    responses((status = 200, description = "OpenMetrics text format", content_type = "application/openmetrics-text"), error::ReadErrors))]
 async fn metrics_text(State(state): State<AppState>) -> impl IntoResponse {
     state
         .metrics

@@ -253,7 +253,7 @@ fn parse_rewards(value: &serde_json::Value, tasks: &[String]) -> ApiResult<Vec<f
 }
 
 /// Creates a mission.
-#[utoipa::path(post, path = "/v1/missions", tag = "missions", request_body = CreateMissionBody,
+#[utoipa::path(post, path = "/v1/missions", security(("bearer" = ["write"])), tag = "missions", request_body = CreateMissionBody,
     responses((status = 201, description = "Created", body = MissionView), WriteErrors))]
 pub async fn create_mission(
     State(state): State<AppState>,
@@ -319,18 +319,24 @@ pub async fn create_mission(
 }
 
 /// Lists missions in id order, paged by `after`.
-#[utoipa::path(get, path = "/v1/missions", tag = "missions", params(MissionQuery),
+#[utoipa::path(get, path = "/v1/missions", security(("bearer" = ["read"])), tag = "missions", params(MissionQuery),
     responses((status = 200, description = "OK", body = MissionList), ReadErrors))]
 pub async fn list_missions(
     State(state): State<AppState>,
+    who: Option<axum::Extension<crate::auth::Principal>>,
     ApiQuery(query): ApiQuery<MissionQuery>,
 ) -> ApiResult<Json<MissionList>> {
+    let granted_to = who.and_then(|w| w.0.limited_token());
     let limit = page_limit(query.limit)?;
     let after = query.after.unwrap_or(0);
     if after < 0 {
         return Err(ApiError::invalid("after", "after: must be at least 0"));
     }
-    let mut rows = state.missions.store().missions(after, limit + 1).await?;
+    let mut rows = state
+        .missions
+        .store()
+        .missions(after, limit + 1, granted_to)
+        .await?;
     let next_after = one_page(&mut rows, limit, |r| r.id);
     let mut missions = Vec::with_capacity(rows.len());
     for row in rows {
@@ -362,7 +368,7 @@ pub async fn list_missions(
 }
 
 /// One mission.
-#[utoipa::path(get, path = "/v1/missions/{id}", tag = "missions", params(("id" = i64, Path)),
+#[utoipa::path(get, path = "/v1/missions/{id}", security(("bearer" = ["read"])), tag = "missions", params(("id" = i64, Path)),
     responses((status = 200, description = "OK", body = MissionView), ReadErrors))]
 pub async fn get_mission(
     State(state): State<AppState>,
@@ -373,7 +379,7 @@ pub async fn get_mission(
 }
 
 /// Deletes a mission and everything it recorded.
-#[utoipa::path(delete, path = "/v1/missions/{id}", tag = "missions", params(("id" = i64, Path)),
+#[utoipa::path(delete, path = "/v1/missions/{id}", security(("bearer" = ["write"])), tag = "missions", params(("id" = i64, Path)),
     responses((status = 204, description = "Deleted"), WriteErrors))]
 pub async fn delete_mission(
     State(state): State<AppState>,
@@ -386,7 +392,7 @@ pub async fn delete_mission(
 /// Asks for the next coalition (empty body), or records an externally chosen trial
 /// (`allocation` and `rewards`). While `max_pending` trials are pending, asking returns the
 /// oldest of them (200) instead of a new one (201).
-#[utoipa::path(post, path = "/v1/missions/{id}/trials", tag = "trials", params(("id" = i64, Path)),
+#[utoipa::path(post, path = "/v1/missions/{id}/trials", security(("bearer" = ["write"])), tag = "trials", params(("id" = i64, Path)),
     request_body(content = Option<TrialRequest>, description = "Empty to ask; allocation + rewards to record"),
     responses((status = 201, description = "A new trial", body = TrialView), (status = 200, description = "The pending trial, again", body = TrialView), WriteErrors))]
 pub async fn post_trial(
@@ -426,7 +432,7 @@ pub async fn post_trial(
 
 /// Lists trials (paged by `after`, filtered by `status` or `since_revision`); CSV with
 /// `Accept: text/csv`.
-#[utoipa::path(get, path = "/v1/missions/{id}/trials", tag = "trials", params(("id" = i64, Path), TrialQuery),
+#[utoipa::path(get, path = "/v1/missions/{id}/trials", security(("bearer" = ["read"])), tag = "trials", params(("id" = i64, Path), TrialQuery),
     responses((status = 200, description = "OK", body = TrialPage, content_type = "application/json"), (status = 200, description = "CSV export", content_type = "text/csv"), ReadErrors))]
 pub async fn list_trials(
     State(state): State<AppState>,
@@ -508,7 +514,7 @@ fn csv_export(names: &Names, rows: Vec<TrialRow>) -> ApiResult<Response> {
 }
 
 /// One trial.
-#[utoipa::path(get, path = "/v1/missions/{id}/trials/{number}", tag = "trials", params(("id" = i64, Path), ("number" = i64, Path)),
+#[utoipa::path(get, path = "/v1/missions/{id}/trials/{number}", security(("bearer" = ["read"])), tag = "trials", params(("id" = i64, Path), ("number" = i64, Path)),
     responses((status = 200, description = "OK", body = TrialView), ReadErrors))]
 pub async fn get_trial(
     State(state): State<AppState>,
@@ -523,7 +529,7 @@ pub async fn get_trial(
 
 /// Posts the observed reward of every task of a pending trial. The same rewards again are a
 /// no-op; other rewards for a completed trial are a conflict.
-#[utoipa::path(post, path = "/v1/missions/{id}/trials/{number}/observations", tag = "trials",
+#[utoipa::path(post, path = "/v1/missions/{id}/trials/{number}/observations", security(("bearer" = ["write"])), tag = "trials",
     params(("id" = i64, Path), ("number" = i64, Path)), request_body = ObservationBody,
     responses((status = 200, description = "OK", body = TrialView), WriteErrors))]
 pub async fn observe(
@@ -538,7 +544,7 @@ pub async fn observe(
 }
 
 /// Abandons a pending trial: its robots are released and it will never be observed.
-#[utoipa::path(post, path = "/v1/missions/{id}/trials/{number}/abandon", tag = "trials",
+#[utoipa::path(post, path = "/v1/missions/{id}/trials/{number}/abandon", security(("bearer" = ["write"])), tag = "trials",
     params(("id" = i64, Path), ("number" = i64, Path)),
     responses((status = 200, description = "OK", body = TrialView), WriteErrors))]
 pub async fn abandon(
@@ -554,7 +560,7 @@ pub async fn abandon(
 
 /// Replaces the team composition (counts, species added or removed; same traits). The
 /// trait-reward maps carry over.
-#[utoipa::path(put, path = "/v1/missions/{id}/team", tag = "missions", params(("id" = i64, Path)), request_body = TeamBody,
+#[utoipa::path(put, path = "/v1/missions/{id}/team", security(("bearer" = ["write"])), tag = "missions", params(("id" = i64, Path)), request_body = TeamBody,
     responses((status = 200, description = "OK", body = MissionView), WriteErrors))]
 pub async fn put_team(
     State(state): State<AppState>,
@@ -570,7 +576,7 @@ pub async fn put_team(
 
 /// The trait-reward maps: posterior mean and std at given trait points, and the allocation the
 /// model believes best now.
-#[utoipa::path(get, path = "/v1/missions/{id}/model", tag = "missions", params(("id" = i64, Path), ModelQuery),
+#[utoipa::path(get, path = "/v1/missions/{id}/model", security(("bearer" = ["read"])), tag = "missions", params(("id" = i64, Path), ModelQuery),
     responses((status = 200, description = "OK", body = ModelView), ReadErrors))]
 pub async fn get_model(
     State(state): State<AppState>,
@@ -662,7 +668,7 @@ fn demo_body(spec: crate::domain::DemonstrationSpec) -> DemonstrationBody {
 /// columns `x.<task>.<species>`, `q.<species>.<trait>`, `reward.<task>`, or the reference
 /// layout `X_sp{s}_task{m}`, `Q_trait{u}_sp{s}`, `score{m}`). A bad row or item rejects the whole
 /// upload; demonstrations already stored are recognised and not counted twice.
-#[utoipa::path(post, path = "/v1/missions/{id}/demonstrations", tag = "demonstrations", params(("id" = i64, Path)),
+#[utoipa::path(post, path = "/v1/missions/{id}/demonstrations", security(("bearer" = ["write"])), tag = "demonstrations", params(("id" = i64, Path)),
     request_body(content = DemonstrationBody, description = "A demonstration, an array of them, or a CSV body with Content-Type text/csv"),
     responses((status = 201, description = "Stored", body = DemonstrationUploadResult), WriteErrors))]
 pub async fn upload_demonstrations(
@@ -751,7 +757,7 @@ pub async fn upload_demonstrations(
 }
 
 /// Lists a mission's demonstrations.
-#[utoipa::path(get, path = "/v1/missions/{id}/demonstrations", tag = "demonstrations", params(("id" = i64, Path)),
+#[utoipa::path(get, path = "/v1/missions/{id}/demonstrations", security(("bearer" = ["read"])), tag = "demonstrations", params(("id" = i64, Path)),
     responses((status = 200, description = "OK", body = DemonstrationList), ReadErrors))]
 pub async fn list_demonstrations(
     State(state): State<AppState>,
@@ -774,7 +780,7 @@ pub async fn list_demonstrations(
 }
 
 /// Deletes every demonstration of a mission; the maps are rebuilt without them.
-#[utoipa::path(delete, path = "/v1/missions/{id}/demonstrations", tag = "demonstrations", params(("id" = i64, Path)),
+#[utoipa::path(delete, path = "/v1/missions/{id}/demonstrations", security(("bearer" = ["write"])), tag = "demonstrations", params(("id" = i64, Path)),
     responses((status = 204, description = "Deleted"), WriteErrors))]
 pub async fn delete_demonstrations(
     State(state): State<AppState>,
@@ -785,7 +791,7 @@ pub async fn delete_demonstrations(
 }
 
 /// Deletes one demonstration; the maps are rebuilt without it.
-#[utoipa::path(delete, path = "/v1/missions/{id}/demonstrations/{demonstration}", tag = "demonstrations",
+#[utoipa::path(delete, path = "/v1/missions/{id}/demonstrations/{demonstration}", security(("bearer" = ["write"])), tag = "demonstrations",
     params(("id" = i64, Path), ("demonstration" = i64, Path)),
     responses((status = 204, description = "Deleted"), WriteErrors))]
 pub async fn delete_demonstration(

@@ -14,6 +14,10 @@ use sqlx::SqlitePool;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
 use thiserror::Error;
 
+mod tokens;
+
+pub use tokens::{NewToken, TokenRow};
+
 #[derive(Debug, Error)]
 pub enum StoreError {
     #[error("cannot open database {path}: {source}")]
@@ -213,15 +217,36 @@ impl Store {
         .await?)
     }
 
-    /// Missions with an id above `after`, in id order, at most `limit`.
-    pub async fn missions(&self, after: i64, limit: i64) -> Result<Vec<MissionRow>, StoreError> {
-        Ok(sqlx::query_as(dynamic(format!(
-            "SELECT {MISSION_COLUMNS} FROM missions WHERE id > $1 ORDER BY id LIMIT $2"
-        )))
-        .bind(after)
-        .bind(limit)
-        .fetch_all(&self.pool)
-        .await?)
+    /// Missions with an id above `after`, in id order, at most `limit`; with `granted_to`,
+    /// only those that token is limited to.
+    pub async fn missions(
+        &self,
+        after: i64,
+        limit: i64,
+        granted_to: Option<i64>,
+    ) -> Result<Vec<MissionRow>, StoreError> {
+        Ok(match granted_to {
+            None => {
+                sqlx::query_as(dynamic(format!(
+                    "SELECT {MISSION_COLUMNS} FROM missions WHERE id > $1 ORDER BY id LIMIT $2"
+                )))
+                .bind(after)
+                .bind(limit)
+                .fetch_all(&self.pool)
+                .await?
+            }
+            Some(token) => {
+                sqlx::query_as(dynamic(format!(
+                    "SELECT {MISSION_COLUMNS} FROM missions WHERE id > $1 AND id IN \
+                     (SELECT mission_id FROM token_missions WHERE token_id = $3) ORDER BY id LIMIT $2"
+                )))
+                .bind(after)
+                .bind(limit)
+                .bind(token)
+                .fetch_all(&self.pool)
+                .await?
+            }
+        })
     }
 
     /// Deletes a mission and everything it owns; false if there was none.

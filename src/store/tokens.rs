@@ -1,0 +1,156 @@
+//! Token rows: insert, look up by public id, list, revoke, mark used. Only SQL here; what a
+//! token may do is decided in [`crate::auth`].
+
+use super::{NOW, Store, StoreError, dynamic};
+
+/// A token as stored (its hash, never its secret).
+#[derive(Debug, Clone, sqlx::FromRow)]
+pub struct TokenRow {
+    pub id: i64,
+    pub name: String,
+    pub public_id: String,
+    pub hash: String,
+    pub scope: String,
+    pub limited: i64,
+    pub created_at: String,
+    pub last_used_at: Option<String>,
+    pub revoked_at: Option<String>,
+}
+
+/// A token to insert.
+pub struct NewToken<'a> {
+    pub name: &'a str,
+    pub public_id: &'a str,
+    pub hash: &'a str,
+    pub scope: &'a str,
+    /// `Some(ids)`: limited to these missions.
+    pub missions: Option<&'a [i64]>,
+}
+
+const TOKEN_COLUMNS: &str =
+    "id, name, public_id, hash, scope, limited, created_at, last_used_at, revoked_at";
+
+impl Store {
+    /// Inserts a token and its mission grants in one transaction; `Ok(None)` when the name is
+    /// taken or a mission does not exist (nothing is written then).
+    pub async fn insert_token(&self, token: &NewToken<'_>) -> Result<Option<TokenRow>, StoreError> {
+        let mut tx = self.pool.begin().await?;
+        let taken: Option<(i64,)> = sqlx::query_as("SELECT id FROM tokens WHERE name = $1")
+            .bind(token.name)
+            .fetch_optional(&mut *tx)
+            .await?;
+        if taken.is_some() {
+            return Ok(None);
+        }
+        let id: (i64,) = sqlx::query_as(dynamic(format!(
+            "INSERT INTO tokens (name, public_id, hash, scope, limited, created_at) \
+             VALUES ($1, $2, $3, $4, $5, {NOW}) RETURNING id"
+        )))
+        .bind(token.name)
+        .bind(token.public_id)
+        .bind(token.hash)
+        .bind(token.scope)
+        .bind(i64::from(token.missions.is_some()))
+        .fetch_one(&mut *tx)
+        .await?;
+        for &mission in token.missions.unwrap_or(&[]) {
+            let exists: Option<(i64,)> = sqlx::query_as("SELECT id FROM missions WHERE id = $1")
+                .bind(mission)
+                .fetch_optional(&mut *tx)
+                .await?;
+            if exists.is_none() {
+                return Ok(None);
+            }
+            sqlx::query(
+                "INSERT OR IGNORE INTO token_missions (token_id, mission_id) VALUES ($1, $2)",
+            )
+            .bind(id.0)
+            .bind(mission)
+            .execute(&mut *tx)
+            .await?;
+        }
+        let row = sqlx::query_as(dynamic(format!(
+            "SELECT {TOKEN_COLUMNS} FROM tokens WHERE id = $1"
+        )))
+        .bind(id.0)
+        .fetch_one(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(Some(row))
+    }
+
+    /// The token with this public id, revoked or not.
+    pub async fn token_by_public_id(
+        &self,
+        public_id: &str,
+    ) -> Result<Option<TokenRow>, StoreError> {
+        Ok(sqlx::query_as(dynamic(format!(
+            "SELECT {TOKEN_COLUMNS} FROM tokens WHERE public_id = $1"
+        )))
+        .bind(public_id)
+        .fetch_optional(&self.pool)
+        .await?)
+    }
+
+    /// Every token, oldest first.
+    pub async fn tokens(&self) -> Result<Vec<TokenRow>, StoreError> {
+        Ok(sqlx::query_as(dynamic(format!(
+            "SELECT {TOKEN_COLUMNS} FROM tokens ORDER BY id"
+        )))
+        .fetch_all(&self.pool)
+        .await?)
+    }
+
+    /// The missions a token is limited to.
+    pub async fn token_missions(&self, token: i64) -> Result<Vec<i64>, StoreError> {
+        let rows: Vec<(i64,)> = sqlx::query_as(
+            "SELECT mission_id FROM token_missions WHERE token_id = $1 ORDER BY mission_id",
+        )
+        .bind(token)
+        .fetch_all(&self.pool)
+        .await?;
+        Ok(rows.into_iter().map(|r| r.0).collect())
+    }
+
+    /// Whether any token is not revoked.
+    pub async fn any_active_token(&self) -> Result<bool, StoreError> {
+        let row: (i64,) =
+            sqlx::query_as("SELECT EXISTS (SELECT 1 FROM tokens WHERE revoked_at IS NULL)")
+                .fetch_one(&self.pool)
+                .await?;
+        Ok(row.0 != 0)
+    }
+
+    /// Revokes the token of this name; `None` if there is none, else whether it was active.
+    pub async fn revoke_token(&self, name: &str) -> Result<Option<bool>, StoreError> {
+        let known: Option<(Option<String>,)> =
+            sqlx::query_as("SELECT revoked_at FROM tokens WHERE name = $1")
+                .bind(name)
+                .fetch_optional(&self.pool)
+                .await?;
+        let Some((revoked,)) = known else {
+            return Ok(None);
+        };
+        if revoked.is_some() {
+            return Ok(Some(false));
+        }
+        sqlx::query(dynamic(format!(
+            "UPDATE tokens SET revoked_at = {NOW} WHERE name = $1 AND revoked_at IS NULL"
+        )))
+        .bind(name)
+        .execute(&self.pool)
+        .await?;
+        Ok(Some(true))
+    }
+
+    /// Records that a token was used now.
+    pub async fn touch_token(&self, id: i64) -> Result<(), StoreError> {
+        sqlx::query(dynamic(format!(
+            "UPDATE tokens SET last_used_at = {NOW} WHERE id = $1"
+        )))
+        .bind(id)
+        .execute(&self.pool)
+        .await?;
+        Ok(())
+    }
+}
