@@ -1,5 +1,6 @@
-//! The real `cocoa serve` process, stopped with SIGTERM in the middle of heavy work: it exits
+//! The real `cocoa serve` process. Stopped with SIGTERM in the middle of heavy work, it exits
 //! within its shutdown grace, the database is intact and holds every acknowledged observation.
+//! On every interface it serves only with a token (or an explicit `--no-auth`).
 
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -338,4 +339,94 @@ async fn sigterm_during_heavy_work_exits_within_the_grace_and_keeps_every_acknow
         "exited {took:?} after SIGTERM; {} acknowledged observations, all stored; heavy answer {heavy_status:?} after {heavy_took:?}",
         acknowledged.len()
     );
+}
+
+/// Starts `cocoa serve` on `0.0.0.0:0` (any interface, a port of the system's choosing) with
+/// `extra` flags; returns whether it was still serving after it logged that it listens, and
+/// its log. A daemon that refuses exits at once.
+fn serve_everywhere(db: &std::path::Path, extra: &[&str]) -> (bool, String) {
+    let log_path = db.with_extension("log");
+    let log = std::fs::File::create(&log_path).unwrap();
+    let child = Command::new(env!("CARGO_BIN_EXE_cocoa"))
+        .args(["serve", "--addr", "0.0.0.0:0", "--db"])
+        .arg(db)
+        .args(extra)
+        .env("COCOA_LOG", "info")
+        .stdout(Stdio::null())
+        .stderr(Stdio::from(log))
+        .spawn()
+        .expect("cocoa serve starts");
+    let mut daemon = Daemon(child);
+    let started = Instant::now();
+    loop {
+        let text = std::fs::read_to_string(&log_path).unwrap_or_default();
+        if let Some(status) = daemon.0.try_wait().unwrap() {
+            assert!(!status.success(), "a refusal is a failure exit: {text}");
+            return (false, text);
+        }
+        if text.contains("cocoa listening") {
+            return (true, text);
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(20),
+            "neither served nor refused: {text}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn on_every_interface_the_daemon_needs_a_token_or_an_explicit_no_auth() {
+    let dir = TempDir::new("exposed");
+    let db = dir.0.join("cocoa.db");
+    let (serving, log) = serve_everywhere(&db, &[]);
+    assert!(!serving, "an empty database on 0.0.0.0 is refused: {log}");
+    assert!(
+        log.contains("cocoa token create"),
+        "the refusal shows the way: {log}"
+    );
+
+    let (serving, log) = serve_everywhere(&db, &["--no-auth"]);
+    assert!(serving, "--no-auth serves: {log}");
+    assert!(
+        log.contains("WARN") && log.contains("--no-auth"),
+        "and warns: {log}"
+    );
+
+    let created = Command::new(env!("CARGO_BIN_EXE_cocoa"))
+        .args([
+            "token", "create", "--name", "admin", "--scope", "admin", "--db",
+        ])
+        .arg(&db)
+        .output()
+        .unwrap();
+    assert!(created.status.success(), "{created:?}");
+    let secret = String::from_utf8(created.stdout).unwrap();
+    assert!(
+        secret.trim().starts_with("cocoa_") && secret.lines().count() == 1,
+        "{secret}"
+    );
+    let (serving, log) = serve_everywhere(&db, &[]);
+    assert!(serving, "with a token it serves: {log}");
+    assert!(!log.contains("without authentication"), "{log}");
+
+    let listed = Command::new(env!("CARGO_BIN_EXE_cocoa"))
+        .args(["token", "list", "--db"])
+        .arg(&db)
+        .output()
+        .unwrap();
+    let listed = String::from_utf8(listed.stdout).unwrap();
+    assert!(listed.contains("admin\tadmin\tall"), "{listed}");
+    assert!(
+        !listed.contains(secret.trim()),
+        "the secret is never listed"
+    );
+    let revoked = Command::new(env!("CARGO_BIN_EXE_cocoa"))
+        .args(["token", "revoke", "admin", "--db"])
+        .arg(&db)
+        .status()
+        .unwrap();
+    assert!(revoked.success());
+    let (serving, log) = serve_everywhere(&db, &[]);
+    assert!(!serving, "with every token revoked it refuses again: {log}");
 }

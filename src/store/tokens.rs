@@ -34,25 +34,23 @@ impl Store {
     /// Inserts a token and its mission grants in one transaction; `Ok(None)` when the name is
     /// taken or a mission does not exist (nothing is written then).
     pub async fn insert_token(&self, token: &NewToken<'_>) -> Result<Option<TokenRow>, StoreError> {
+        // The first statement writes, so the transaction takes the write lock at once (waiting
+        // up to the busy timeout) instead of failing to upgrade from a read.
         let mut tx = self.pool.begin().await?;
-        let taken: Option<(i64,)> = sqlx::query_as("SELECT id FROM tokens WHERE name = $1")
-            .bind(token.name)
-            .fetch_optional(&mut *tx)
-            .await?;
-        if taken.is_some() {
-            return Ok(None);
-        }
-        let id: (i64,) = sqlx::query_as(dynamic(format!(
+        let id: Option<(i64,)> = sqlx::query_as(dynamic(format!(
             "INSERT INTO tokens (name, public_id, hash, scope, limited, created_at) \
-             VALUES ($1, $2, $3, $4, $5, {NOW}) RETURNING id"
+             VALUES ($1, $2, $3, $4, $5, {NOW}) ON CONFLICT (name) DO NOTHING RETURNING id"
         )))
         .bind(token.name)
         .bind(token.public_id)
         .bind(token.hash)
         .bind(token.scope)
         .bind(i64::from(token.missions.is_some()))
-        .fetch_one(&mut *tx)
+        .fetch_optional(&mut *tx)
         .await?;
+        let Some(id) = id else {
+            return Ok(None);
+        };
         for &mission in token.missions.unwrap_or(&[]) {
             let exists: Option<(i64,)> = sqlx::query_as("SELECT id FROM missions WHERE id = $1")
                 .bind(mission)
@@ -123,24 +121,20 @@ impl Store {
 
     /// Revokes the token of this name; `None` if there is none, else whether it was active.
     pub async fn revoke_token(&self, name: &str) -> Result<Option<bool>, StoreError> {
-        let known: Option<(Option<String>,)> =
-            sqlx::query_as("SELECT revoked_at FROM tokens WHERE name = $1")
-                .bind(name)
-                .fetch_optional(&self.pool)
-                .await?;
-        let Some((revoked,)) = known else {
-            return Ok(None);
-        };
-        if revoked.is_some() {
-            return Ok(Some(false));
-        }
-        sqlx::query(dynamic(format!(
+        let done = sqlx::query(dynamic(format!(
             "UPDATE tokens SET revoked_at = {NOW} WHERE name = $1 AND revoked_at IS NULL"
         )))
         .bind(name)
         .execute(&self.pool)
         .await?;
-        Ok(Some(true))
+        if done.rows_affected() > 0 {
+            return Ok(Some(true));
+        }
+        let known: Option<(i64,)> = sqlx::query_as("SELECT id FROM tokens WHERE name = $1")
+            .bind(name)
+            .fetch_optional(&self.pool)
+            .await?;
+        Ok(known.map(|_| false))
     }
 
     /// Records that a token was used now.

@@ -7,7 +7,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::{Value, json};
 
-use crate::helpers::{TestApp, spawn_app};
+use crate::helpers::{TestApp, snapshot, spawn_app};
 
 /// Numbers a hostile or careless client sends.
 const EXTREMES: [f64; 22] = [
@@ -79,27 +79,6 @@ fn mission() -> Value {
         "seed": 3,
         "max_pending": 2
     })
-}
-
-/// Every row the mission owns, as text.
-async fn snapshot(pool: &sqlx::SqlitePool, id: i64) -> Vec<String> {
-    let queries = [
-        "SELECT json_array(name, strategy, horizon, max_pending, seed, spec, state, revision, team_version, trials_completed, best_total, updated_at) FROM missions WHERE id = $1",
-        "SELECT json_array(version, team, first_trial, created_at) FROM teams WHERE mission_id = $1 ORDER BY version",
-        "SELECT json_array(number, status, source, team_version, allocation, aggregate, prediction, target, reason, rewards, total, revision, created_at, completed_at) FROM trials WHERE mission_id = $1 ORDER BY number",
-        "SELECT json_array(trial_number, task, task_name, reward) FROM observations WHERE mission_id = $1 ORDER BY trial_number, task",
-        "SELECT json_array(id, body, created_at) FROM demonstrations WHERE mission_id = $1 ORDER BY id",
-    ];
-    let mut out = Vec::new();
-    for q in queries {
-        let rows: Vec<(String,)> = sqlx::query_as(q)
-            .bind(id)
-            .fetch_all(pool)
-            .await
-            .expect("snapshot query");
-        out.extend(rows.into_iter().map(|r| r.0));
-    }
-    out
 }
 
 /// One random write; returns (what, status, body).

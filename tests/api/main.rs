@@ -8,5 +8,6 @@ mod hostile;
 mod missions;
 mod openapi;
 mod restart;
+mod tokens;
 mod transport;
 mod trials;

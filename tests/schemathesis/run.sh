@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Contract fuzzing: schemathesis generates requests from openapi.yaml against a real daemon on a
-# fresh database and checks that no answer is a 5xx, that every answer matches its documented
-# schema and that every status is documented. Installs schemathesis (PyPI) if missing.
+# fresh database, authenticated with an admin token, and checks that no answer is a 5xx, that
+# every answer matches its documented schema and that every status is documented. Installs
+# schemathesis (PyPI) if missing.
 #
 # Usage: tests/schemathesis/run.sh [extra st options]   (needs python3 with pip, cargo)
 set -euo pipefail
@@ -30,6 +31,7 @@ cleanup() {
 }
 trap cleanup EXIT
 
+secret="$(target/debug/cocoa token create --name schemathesis-admin --scope admin --db "$tmp/cocoa.db" 2>/dev/null)"
 COCOA_LOG=warn target/debug/cocoa serve --addr "127.0.0.1:$port" --db "$tmp/cocoa.db" 2>"$tmp/daemon.log" &
 pid=$!
 for _ in $(seq 1 100); do
@@ -40,7 +42,7 @@ for _ in $(seq 1 100); do
 done
 
 # A fixed seed: the same requests every run (a failure reproduces).
-st run openapi.yaml --url "$url" \
+st run openapi.yaml --url "$url" -H "Authorization: Bearer $secret" \
   --checks not_a_server_error,response_schema_conformance,status_code_conformance \
   --max-examples 50 --workers 2 --seed 20261215 "$@" || {
   echo "schemathesis found failures; the daemon's log:" >&2
