@@ -1,6 +1,10 @@
 // cocoa dashboard: a single page over the /v1 API. Hash routes: `#/` (missions) and
 // `#/missions/{id}` (one mission). Everything is drawn here, with no library and no network
 // access beyond the daemon that served the page.
+//
+// When the daemon has API tokens, the first 401 shows a token form instead of the views; the
+// token is kept in this tab's sessionStorage (key `cocoa.token`; never a URL, a cookie or
+// localStorage) and sent as `Authorization: Bearer` on every API call.
 "use strict";
 
 const POLL_MS = 2000;
@@ -8,6 +12,8 @@ const MODEL_MIN_MS = 4000; // the model is re-read at most this often (it search
 const GRID = 15;
 const RECENT = 10;
 const SVG_NS = "http://www.w3.org/2000/svg";
+const TOKEN_KEY = "cocoa.token";
+const VIEWS = ["token-view", "list-view", "mission-view", "error-view"];
 
 // ---------------------------------------------------------------- helpers
 
@@ -50,8 +56,112 @@ function fmtTime(text) {
   return Number.isNaN(d.getTime()) ? text : d.toLocaleString();
 }
 
+// ---------------------------------------------------------------- API token
+
+let memoryToken = null; // only if sessionStorage is unavailable: then the token lives in this page
+let authEpoch = 0; // bumped whenever the token changes or the form is shown
+let accepted = false; // the API answered the current token (or none) with something other than 401
+let wanted = null; // the view the route asks for, shown once `accepted`
+
+function readToken() {
+  try { return sessionStorage.getItem(TOKEN_KEY) ?? memoryToken; } catch (_) { return memoryToken; }
+}
+
+function storeToken(token) {
+  try { sessionStorage.setItem(TOKEN_KEY, token); } catch (_) { memoryToken = token; }
+  authEpoch += 1;
+  accepted = false;
+  updateForget();
+}
+
+function clearToken() {
+  try { sessionStorage.removeItem(TOKEN_KEY); } catch (_) { /* nothing stored */ }
+  memoryToken = null;
+  authEpoch += 1;
+  accepted = false;
+  updateForget();
+}
+
+function updateForget() {
+  document.getElementById("forget-token").hidden = readToken() === null;
+}
+
+/// Stops polling, drops what the page has drawn, and shows the token form (with `message`, an
+/// error unless `info`).
+function askForToken(message, info) {
+  stop();
+  clearData();
+  authEpoch += 1;
+  accepted = false;
+  document.title = "cocoa: API token";
+  const note = document.getElementById("token-message");
+  note.textContent = message || "";
+  note.hidden = !message;
+  note.classList.toggle("info", !!info);
+  setStatus("API token needed", !info && !!message);
+  const input = document.getElementById("token-input");
+  input.value = "";
+  show("token-view");
+  input.focus();
+}
+
+/// Handles the API's authentication answers: true when `err` was a 401 or a 403 (polling stops).
+function authFailed(err) {
+  if (err.status === 401) {
+    if (err.token !== null && readToken() === err.token) clearToken();
+    askForToken(err.token === null ? null
+      : `The daemon refused this token (${err.detail}): it may be mistyped, expired or revoked. Enter another one.`);
+    return true;
+  }
+  if (err.status === 403) {
+    stop();
+    setStatus("forbidden", true);
+    showError(err.token === null
+      ? `The daemon refuses this request (${err.detail}).`
+      : `This token may not read this (${err.detail}). Use a token with the read scope, or forget this one.`);
+    return true;
+  }
+  return false;
+}
+
+document.addEventListener("DOMContentLoaded", () => {
+  updateForget();
+  document.getElementById("token-form").addEventListener("submit", (ev) => {
+    ev.preventDefault();
+    const input = document.getElementById("token-input");
+    const token = input.value.trim();
+    const note = document.getElementById("token-message");
+    if (!/^[\x21-\x7e]+$/.test(token)) {
+      note.textContent = token ? "A token is one word of letters, digits and underscores (cocoa_…)." : "Enter a token.";
+      note.classList.remove("info");
+      note.hidden = false;
+      input.focus();
+      return;
+    }
+    input.value = "";
+    note.hidden = true;
+    storeToken(token);
+    setStatus("checking the token…");
+    route(); // the form stays until the API accepts the token
+  });
+  document.getElementById("forget-token").addEventListener("click", () => {
+    clearToken();
+    askForToken("Token forgotten: it is no longer stored in this tab.", true);
+  });
+});
+
+// ---------------------------------------------------------------- API
+
 async function getJson(path) {
-  const response = await fetch(path, { headers: { Accept: "application/json" }, cache: "no-store" });
+  const token = readToken();
+  const epoch = authEpoch;
+  const headers = { Accept: "application/json" };
+  if (token !== null) headers.Authorization = `Bearer ${token}`;
+  const response = await fetch(path, { headers, cache: "no-store", credentials: "omit" });
+  if (response.status !== 401 && epoch === authEpoch && !accepted) {
+    accepted = true;
+    if (wanted) reveal(wanted);
+  }
   if (!response.ok) {
     let detail = response.statusText;
     try {
@@ -60,6 +170,8 @@ async function getJson(path) {
     } catch (_) { /* not JSON */ }
     const err = new Error(`${response.status} ${detail}`);
     err.status = response.status;
+    err.detail = detail;
+    err.token = token;
     throw err;
   }
   return response.json();
@@ -71,10 +183,37 @@ function setStatus(text, isError) {
   node.classList.toggle("error", !!isError);
 }
 
+/// Shows view `id`; a data view waits until the API has accepted the token (or needs none).
 function show(id) {
-  for (const view of ["list-view", "mission-view", "error-view"]) {
+  wanted = id;
+  if (accepted || id === "token-view") reveal(id);
+}
+
+function reveal(id) {
+  for (const view of VIEWS) {
     document.getElementById(view).hidden = view !== id;
   }
+}
+
+/// Empties everything drawn from API data (after the token is forgotten or refused).
+function clearData() {
+  list.missions = [];
+  current = null;
+  document.getElementById("missions-table").tBodies[0].replaceChildren();
+  document.getElementById("missions-empty").hidden = true;
+  for (const id of ["rewards-table", "coalition-table"]) {
+    const table = document.getElementById(id);
+    table.tHead.replaceChildren();
+    table.tBodies[0].replaceChildren();
+  }
+  document.getElementById("utilisation-table").tBodies[0].replaceChildren();
+  for (const id of ["curve", "heatmaps", "heat-x", "heat-y"]) document.getElementById(id).replaceChildren();
+  for (const id of ["heat-x", "heat-y"]) delete document.getElementById(id).dataset.key;
+  for (const id of ["mission-name", "mission-strategy", "mission-horizon", "team-version",
+    "heat-caption", "utilisation-caption", "error-text"]) document.getElementById(id).textContent = "";
+  document.getElementById("trial-count").textContent = "0";
+  document.getElementById("best-total").textContent = "–";
+  document.getElementById("best-predicted").textContent = "–";
 }
 
 function showError(text) {
@@ -87,10 +226,15 @@ function showError(text) {
 let timer = null;
 let generation = 0; // bumped on every navigation; stale polls drop their results
 
-function route() {
+/// Stops polling: results still in flight are dropped.
+function stop() {
   generation += 1;
   if (timer) clearTimeout(timer);
   timer = null;
+}
+
+function route() {
+  stop();
   const hash = location.hash || "#/";
   const m = hash.match(/^#\/missions\/(\d+)\/?$/);
   if (m) {
@@ -133,6 +277,7 @@ async function pollList(gen) {
     setStatus(`updated ${new Date().toLocaleTimeString()}`);
   } catch (err) {
     if (gen !== generation) return;
+    if (authFailed(err)) return;
     setStatus(`cannot read missions: ${err.message}`, true);
   }
   schedule(gen, pollList);
@@ -233,7 +378,11 @@ async function pollMission(gen) {
     setStatus(`revision ${state.revision}, updated ${new Date().toLocaleTimeString()}`);
   } catch (err) {
     if (gen !== generation) return;
-    if (err.status === 404) { showError(`No mission ${state.id}.`); return; }
+    if (authFailed(err)) return;
+    if (err.status === 404) {
+      showError(err.token === null ? `No mission ${state.id}.` : `No mission ${state.id}, or this token may not see it.`);
+      return;
+    }
     setStatus(`cannot read mission: ${err.message}`, true);
   }
   schedule(gen, pollMission);
@@ -543,7 +692,7 @@ async function refreshModel(state, gen, force) {
     renderCoalitions(state);
     renderHeat(state);
   } catch (err) {
-    if (gen === generation) setStatus(`cannot read model: ${err.message}`, true);
+    if (gen === generation && !authFailed(err)) setStatus(`cannot read model: ${err.message}`, true);
   } finally {
     state.modelBusy = false;
   }

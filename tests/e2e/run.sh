@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Browser test of the dashboard: installs what is missing (Chromium, playwright-core), builds
-# and starts the daemon on a fresh database and a free port, runs dashboard.mjs, stops the
-# daemon. The screenshot lands in target/dashboard.png.
+# the daemon, creates two API tokens on a fresh database with the CLI (`write` for the script's
+# own API calls, `read` for the page), starts the daemon on it and a free port, runs
+# dashboard.mjs with the tokens in its environment, stops the daemon. The screenshots land in
+# target/dashboard.png (mission page) and target/dashboard-token.png (token form).
 #
 # Usage: tests/e2e/run.sh          (from anywhere; needs Node 20, cargo, and apt-get or Chromium)
 set -euo pipefail
@@ -39,6 +41,22 @@ cleanup() {
 }
 trap cleanup EXIT
 
+# `cocoa token create` prints the secret alone on one line of stdout.
+new_token() {
+  local name="$1" scope="$2" out
+  if ! out="$(cargo run --quiet --release --locked -- token create --name "$name" --scope "$scope" --db "$tmp/cocoa.db")"; then
+    echo "cocoa token create --name $name --scope $scope failed" >&2
+    return 1
+  fi
+  if ! [[ "$out" =~ ^cocoa_[0-9a-f]{16}_[0-9a-f]{64}$ ]]; then
+    echo "cocoa token create --scope $scope printed $(printf '%s' "$out" | wc -l) newline(s) and $(printf '%s' "$out" | wc -c) bytes, not one cocoa_<16 hex>_<64 hex> line" >&2
+    return 1
+  fi
+  printf '%s' "$out"
+}
+write_token="$(new_token e2e-script write)" || { echo "e2e: 0 passed, 1 failed"; exit 1; }
+read_token="$(new_token e2e-dashboard read)" || { echo "e2e: 0 passed, 1 failed"; exit 1; }
+
 # `cargo run` replaces itself with the daemon on Unix, so $pid is the daemon's.
 cargo run --release --locked -- serve --db "$tmp/cocoa.db" --addr "127.0.0.1:$port" >"$tmp/daemon.log" 2>&1 &
 pid=$!
@@ -55,7 +73,8 @@ done
 curl -fsS "$url/healthz" >/dev/null
 
 status=0
-COCOA_URL="$url" CHROMIUM="$chromium" node "$here/dashboard.mjs" || status=$?
+COCOA_URL="$url" CHROMIUM="$chromium" COCOA_E2E_WRITE_TOKEN="$write_token" COCOA_E2E_READ_TOKEN="$read_token" \
+  node "$here/dashboard.mjs" || status=$?
 if [ "$status" -ne 0 ]; then
   echo "--- daemon log" >&2
   tail -n 50 "$tmp/daemon.log" >&2
