@@ -110,7 +110,7 @@ function authFailed(err) {
   if (err.status === 401) {
     if (err.token !== null && readToken() === err.token) clearToken();
     askForToken(err.token === null ? null
-      : `The daemon refused this token (${err.detail}): it may be mistyped, expired or revoked. Enter another one.`);
+      : `The daemon refused this token (${err.detail}). Enter another one.`);
     return true;
   }
   if (err.status === 403) {
