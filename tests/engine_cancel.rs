@@ -87,14 +87,16 @@ fn run_cancelled<R>(
     after: Option<Duration>,
     f: impl FnOnce() -> R,
 ) -> (R, Duration) {
+    // The clock starts before the canceller, so that `elapsed` is never shorter than `after`
+    // when the cancellation stopped the work.
+    let start = Instant::now();
     let canceller = after.map(|after| {
         let t = token.clone();
         std::thread::spawn(move || {
-            std::thread::sleep(after);
+            std::thread::sleep(after.saturating_sub(start.elapsed()));
             t.cancel();
         })
     });
-    let start = Instant::now();
     let out = token.scope(f);
     let elapsed = start.elapsed();
     if let Some(c) = canceller {
@@ -114,7 +116,7 @@ fn a_cancelled_ask_stops_within_the_slack_and_changes_nothing() {
     assert_eq!(err.cancelled(), Some(Cancelled::Requested), "{err}");
     eprintln!(
         "cancelled ask returned {:?} after the cancel",
-        elapsed - after
+        elapsed.saturating_sub(after)
     );
     assert!(elapsed < after + SLACK, "stopped after {elapsed:?}");
     // Nothing was recorded: the mission continues as if the ask never happened.
@@ -168,7 +170,7 @@ fn cmtab_setup_on_a_huge_coarse_set_stops_when_cancelled() {
     );
     eprintln!(
         "cancelled CMTAB set-up returned {:?} after the cancel",
-        elapsed - after
+        elapsed.saturating_sub(after)
     );
     assert!(elapsed < after + SLACK, "stopped after {elapsed:?}");
     assert!(cmtab.zooming().is_none());
@@ -215,7 +217,7 @@ fn a_cancelled_model_update_stops_and_leaves_the_mission_unchanged() {
     assert!(err.cancelled().is_some(), "{err}");
     eprintln!(
         "cancelled upload returned {:?} after the cancel",
-        elapsed - after
+        elapsed.saturating_sub(after)
     );
     assert!(elapsed < after + SLACK, "stopped after {elapsed:?}");
     assert_eq!(serde_json::to_string(&mission).unwrap(), before);
