@@ -19,6 +19,8 @@ COPY --from=build /src/target/release/cocoa /usr/local/bin/cocoa
 USER cocoa
 WORKDIR /var/lib/cocoa
 VOLUME ["/var/lib/cocoa"]
+# On 0.0.0.0 the daemon serves only once the database holds a token: create one first with
+#   docker run --rm -v cocoa-data:/var/lib/cocoa cocoa token create --name admin --scope admin
 ENV COCOA_ADDR=0.0.0.0:8080 COCOA_DB=/var/lib/cocoa/cocoa.db
 EXPOSE 8080
 ENTRYPOINT ["cocoa"]
