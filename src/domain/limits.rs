@@ -34,8 +34,8 @@ pub const MAX_HORIZON: usize = 1_000_000;
 pub const MAX_DEMONSTRATIONS_PER_UPLOAD: usize = 1000;
 /// Most demonstrations one mission holds.
 pub const MAX_DEMONSTRATIONS: usize = 10_000;
-/// Most points in one model read.
-pub const MAX_MODEL_POINTS: usize = 10_000;
+/// Most points in one model read (they travel in the URL, which holds at most 60 KiB).
+pub const MAX_MODEL_POINTS: usize = 4096;
 /// Largest magnitude of a model query point in normalised coordinates (a share of the team
 /// total): far outside the team's reach, but still finite in every kernel computation.
 pub const MAX_NORMALISED_POINT: f64 = 1e6;

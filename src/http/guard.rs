@@ -10,6 +10,8 @@
 //! - **Security headers** on every response: the dashboard loads only its own script and style
 //!   (`Content-Security-Policy: default-src 'self'; img-src 'self' data:; frame-ancestors 'none'`), nothing is
 //!   sniffed, nothing is framed.
+//! - **Sizes**: a request target over [`MAX_URI`] answers 414, headers over [`MAX_HEADERS`]
+//!   431, both as problem+json (hyper itself refuses only far larger ones, with a bare 431).
 //! - **A deadline per request** that answers 503 problem+json with `Retry-After` (dropping the
 //!   handler cancels its engine work).
 
@@ -132,7 +134,36 @@ pub async fn guard(State(state): State<AppState>, request: Request, next: Next) 
     response
 }
 
+/// Longest request target (path and query) served: just under the 64 KiB the `http` crate can
+/// parse at all (hyper answers longer ones with a bare 414).
+pub const MAX_URI: usize = 60 << 10;
+/// Most bytes of header names and values served.
+pub const MAX_HEADERS: usize = 64 << 10;
+
 fn check(policy: &HostPolicy, request: &Request, host: Option<&str>) -> Result<(), ApiError> {
+    let uri = request
+        .uri()
+        .path_and_query()
+        .map_or(0, |p| p.as_str().len());
+    if uri > MAX_URI {
+        return Err(ApiError::status(
+            StatusCode::URI_TOO_LONG,
+            "uri-too-long",
+            format!("the request target is {uri} bytes; at most {MAX_URI}"),
+        ));
+    }
+    let headers: usize = request
+        .headers()
+        .iter()
+        .map(|(k, v)| k.as_str().len() + v.len())
+        .sum();
+    if headers > MAX_HEADERS {
+        return Err(ApiError::status(
+            StatusCode::REQUEST_HEADER_FIELDS_TOO_LARGE,
+            "headers-too-large",
+            format!("the headers are {headers} bytes; at most {MAX_HEADERS}"),
+        ));
+    }
     if let Some(host) = host
         && !policy.allows(host)
     {

@@ -203,9 +203,13 @@ impl Server {
             body_timeout: self.transport.body_timeout,
         };
         let mut builder = hyper::server::conn::http1::Builder::new();
+        // Room for the largest request the router accepts (a target of `MAX_URI` and headers
+        // of `MAX_HEADERS`), so that the router answers oversized ones with problem+json.
         builder
             .timer(TokioTimer::new())
             .header_read_timeout(None)
+            .max_buf_size(super::guard::MAX_URI + super::guard::MAX_HEADERS + (64 << 10))
+            .max_headers(1000)
             .keep_alive(true);
         let conn = graceful.watch(builder.serve_connection(io, service));
         tasks.spawn(async move {

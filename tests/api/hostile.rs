@@ -504,3 +504,38 @@ async fn model_points_outside_the_range_are_refused() {
         .await;
     assert_eq!(status, 200, "{body}");
 }
+
+#[tokio::test]
+async fn oversized_targets_and_headers_are_problem_bodies() {
+    let app = spawn_app().await;
+    let long = format!("/v1/missions?after={}", "1".repeat(62 << 10));
+    let response = app.client.get(app.url(&long)).send().await.unwrap();
+    assert_eq!(response.status(), 414);
+    assert_eq!(
+        response.headers()["content-type"],
+        "application/problem+json"
+    );
+    let response = app
+        .client
+        .get(app.url("/v1/missions"))
+        .header("x-padding", "p".repeat(100 << 10))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(response.status(), 431);
+    assert_eq!(
+        response.headers()["content-type"],
+        "application/problem+json"
+    );
+    // A model read of many points still fits.
+    let id = mission_with_a_trial(&app).await;
+    let points = vec![vec![45.0, 440.0, 80.0]; 2000];
+    let (status, body) = app
+        .get_json(&format!(
+            "/v1/missions/{id}/model?points={}",
+            serde_json::to_string(&points).unwrap()
+        ))
+        .await;
+    assert_eq!(status, 200, "{body}");
+    assert_eq!(body["tasks"][0]["mean"].as_array().unwrap().len(), 2000);
+}
