@@ -7,7 +7,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::{Value, json};
 
-use crate::helpers::{TestApp, snapshot, spawn_app};
+use crate::helpers::{TestApp, small_mission, snapshot, spawn_app};
 
 /// Numbers a hostile or careless client sends.
 const EXTREMES: [f64; 22] = [
@@ -65,20 +65,6 @@ fn species(rng: &mut ChaCha8Rng) -> Value {
         {"name": "drone", "count": count(rng), "traits": numbers(rng, 2)},
         {"name": "rover", "count": count(rng), "traits": numbers(rng, 2)}
     ])
-}
-
-fn mission() -> Value {
-    json!({
-        "name": "fuzzed",
-        "tasks": ["a", "b"],
-        "traits": ["speed", "payload"],
-        "species": [
-            {"name": "drone", "count": 3, "traits": [1.0, 2.0]},
-            {"name": "rover", "count": 2, "traits": [2.0, 0.5]}
-        ],
-        "seed": 3,
-        "max_pending": 2
-    })
 }
 
 /// One random write; returns (what, status, body).
@@ -177,7 +163,7 @@ fn urlencode(text: &str) -> String {
 /// Random creations with hostile options: none may answer 5xx, a refused one creates nothing.
 async fn creations(app: &TestApp, rng: &mut ChaCha8Rng) {
     for _ in 0..40 {
-        let mut body = mission();
+        let mut body = small_mission("fuzzed");
         match rng.random_range(0..6) {
             0 => body["species"] = species(rng),
             1 => body["max_pending"] = count(rng),
@@ -233,7 +219,7 @@ async fn hostile_numbers_in_every_write_never_break_a_mission() {
         .expect("read the database");
     let mut rng = ChaCha8Rng::seed_from_u64(20261215);
     creations(&app, &mut rng).await;
-    let id = app.create_mission(&mission()).await;
+    let id = app.create_mission(&small_mission("fuzzed")).await;
     let mut accepted = 0;
     let mut refused = 0;
     for step in 0..150 {

@@ -236,3 +236,18 @@ pub async fn snapshot(pool: &sqlx::SqlitePool, id: i64) -> Vec<String> {
     }
     out
 }
+
+/// A small mission body: two tasks, two traits, two species, two trials pending at most.
+pub fn small_mission(name: &str) -> serde_json::Value {
+    serde_json::json!({
+        "name": name,
+        "tasks": ["a", "b"],
+        "traits": ["speed", "payload"],
+        "species": [
+            {"name": "drone", "count": 3, "traits": [1.0, 2.0]},
+            {"name": "rover", "count": 2, "traits": [2.0, 0.5]}
+        ],
+        "seed": 3,
+        "max_pending": 2
+    })
+}

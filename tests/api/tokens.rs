@@ -3,21 +3,7 @@
 
 use serde_json::{Value, json};
 
-use crate::helpers::{TestApp, snapshot, spawn_app};
-
-fn mission(name: &str) -> Value {
-    json!({
-        "name": name,
-        "tasks": ["a", "b"],
-        "traits": ["speed", "payload"],
-        "species": [
-            {"name": "drone", "count": 3, "traits": [1.0, 2.0]},
-            {"name": "rover", "count": 2, "traits": [2.0, 0.5]}
-        ],
-        "seed": 5,
-        "max_pending": 2
-    })
-}
+use crate::helpers::{TestApp, small_mission, snapshot, spawn_app};
 
 fn demonstration() -> Value {
     json!({
@@ -142,8 +128,8 @@ async fn every_route_answers_each_caller_as_its_token_allows_and_refusals_change
         .await
         .unwrap();
     // While the database holds no token, the loopback daemon serves without one.
-    let a = app.create_mission(&mission("granted")).await;
-    let b = app.create_mission(&mission("other")).await;
+    let a = app.create_mission(&small_mission("granted")).await;
+    let b = app.create_mission(&small_mission("other")).await;
     let admin = create_token(&app, None, json!({"name": "admin", "scope": "admin"})).await;
     let secrets = Secrets {
         read: create_token(
@@ -213,7 +199,7 @@ async fn every_route_answers_each_caller_as_its_token_allows_and_refusals_change
         (
             "POST",
             "/v1/missions".into(),
-            Some(mission("made")),
+            Some(small_mission("made")),
             Needs::Write,
             true,
         ),
@@ -328,8 +314,8 @@ async fn every_route_answers_each_caller_as_its_token_allows_and_refusals_change
 #[tokio::test]
 async fn a_token_limited_to_missions_sees_only_those_and_cannot_create_any() {
     let app = spawn_app().await;
-    let a = app.create_mission(&mission("mine")).await;
-    let b = app.create_mission(&mission("not mine")).await;
+    let a = app.create_mission(&small_mission("mine")).await;
+    let b = app.create_mission(&small_mission("not mine")).await;
     let admin = create_token(&app, None, json!({"name": "admin", "scope": "admin"})).await;
     let limited = create_token(
         &app,
@@ -369,7 +355,7 @@ async fn a_token_limited_to_missions_sees_only_those_and_cannot_create_any() {
         &app,
         "POST",
         "/v1/missions",
-        Some(&mission("new")),
+        Some(&small_mission("new")),
         Some(&limited),
     )
     .await;
