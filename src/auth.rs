@@ -3,7 +3,8 @@
 //! A token has a name, a scope and optionally a list of missions it is limited to. Scopes nest:
 //! `read` (every GET), `write` (read, and every change to missions: create, ask, observe,
 //! abandon, external trials, teams, demonstrations, delete), `admin` (write, and tokens). A token
-//! limited to missions sees only those (others are "not found") and cannot create missions.
+//! limited to missions sees only those (others are "not found") and cannot create missions; an
+//! admin token cannot be limited (it could make itself an unlimited one).
 //!
 //! The secret is `cocoa_<public id>_<key>`: 64 bits of public id (to find the row) and 256 bits
 //! of key from the thread's cryptographic generator. It is shown once at creation; the database
@@ -214,6 +215,14 @@ impl Tokens {
             reason: e.to_string(),
         })?;
         if let Some(m) = &missions {
+            if scope == Scope::Admin {
+                // An admin makes tokens: limited to missions, it could make itself an
+                // unlimited one.
+                return Err(AuthError::Invalid {
+                    field: "missions".into(),
+                    reason: "missions: an admin token reaches every mission; limit a read or write token instead".into(),
+                });
+            }
             if m.is_empty() {
                 return Err(AuthError::Invalid {
                     field: "missions".into(),

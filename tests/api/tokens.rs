@@ -385,6 +385,10 @@ async fn a_token_limited_to_missions_sees_only_those_and_cannot_create_any() {
             "missions",
         ),
         (json!({"name": "\u{0}", "scope": "read"}), "name"),
+        (
+            json!({"name": "x", "scope": "admin", "missions": [a]}),
+            "missions",
+        ),
     ] {
         let (status, text, _) = send(&app, "POST", "/v1/tokens", Some(&body), Some(&admin)).await;
         assert_eq!(status, 400, "{text}");
