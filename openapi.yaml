@@ -39,7 +39,7 @@ paths:
           content:
             application/openmetrics-text: {}
         '400':
-          description: 'Invalid path or query: the detail names the field.'
+          description: 'Invalid path, query or body: the detail names the field.'
           content:
             application/problem+json:
               schema:
@@ -51,13 +51,21 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
         '403':
-          description: The token's scope does not cover the route.
+          description: |-
+            The token's scope does not cover the route; for writes also a token limited to missions
+            creating one, or a write from another origin (a web page).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission, trial or demonstration.
+          description: No such mission, trial, demonstration or token.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '414':
+          description: The request target is over 60 KiB.
           content:
             application/problem+json:
               schema:
@@ -68,8 +76,14 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '431':
+          description: The headers are over 64 KiB.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '503':
-          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds.'
           content:
             application/problem+json:
               schema:
@@ -121,7 +135,7 @@ paths:
               schema:
                 $ref: '#/components/schemas/MissionList'
         '400':
-          description: 'Invalid path or query: the detail names the field.'
+          description: 'Invalid path, query or body: the detail names the field.'
           content:
             application/problem+json:
               schema:
@@ -133,13 +147,21 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
         '403':
-          description: The token's scope does not cover the route.
+          description: |-
+            The token's scope does not cover the route; for writes also a token limited to missions
+            creating one, or a write from another origin (a web page).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission, trial or demonstration.
+          description: No such mission, trial, demonstration or token.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '414':
+          description: The request target is over 60 KiB.
           content:
             application/problem+json:
               schema:
@@ -150,8 +172,14 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '431':
+          description: The headers are over 64 KiB.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '503':
-          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds.'
           content:
             application/problem+json:
               schema:
@@ -178,7 +206,7 @@ paths:
               schema:
                 $ref: '#/components/schemas/MissionView'
         '400':
-          description: 'Invalid request: the detail names the field.'
+          description: 'Invalid path, query or body: the detail names the field.'
           content:
             application/problem+json:
               schema:
@@ -191,26 +219,38 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '403':
           description: |-
-            The token's scope does not cover the route, a token limited to missions creates one,
-            or the write comes from another origin (a web page).
+            The token's scope does not cover the route; for writes also a token limited to missions
+            creating one, or a write from another origin (a web page).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission, trial or demonstration.
+          description: No such mission, trial, demonstration or token.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '408':
+          description: The body did not arrive in full within `--body-timeout`.
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '409':
-          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
+          description: Conflict with the current state (e.g. a completed trial, no robot free, a taken name).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '413':
           description: The body, or the number of items in it, is over the limit.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '414':
+          description: The request target is over 60 KiB.
           content:
             application/problem+json:
               schema:
@@ -227,8 +267,14 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '431':
+          description: The headers are over 64 KiB.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '503':
-          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds.'
           content:
             application/problem+json:
               schema:
@@ -257,7 +303,7 @@ paths:
               schema:
                 $ref: '#/components/schemas/MissionView'
         '400':
-          description: 'Invalid path or query: the detail names the field.'
+          description: 'Invalid path, query or body: the detail names the field.'
           content:
             application/problem+json:
               schema:
@@ -269,13 +315,21 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
         '403':
-          description: The token's scope does not cover the route.
+          description: |-
+            The token's scope does not cover the route; for writes also a token limited to missions
+            creating one, or a write from another origin (a web page).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission, trial or demonstration.
+          description: No such mission, trial, demonstration or token.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '414':
+          description: The request target is over 60 KiB.
           content:
             application/problem+json:
               schema:
@@ -286,8 +340,14 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '431':
+          description: The headers are over 64 KiB.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '503':
-          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds.'
           content:
             application/problem+json:
               schema:
@@ -311,7 +371,7 @@ paths:
         '204':
           description: Deleted
         '400':
-          description: 'Invalid request: the detail names the field.'
+          description: 'Invalid path, query or body: the detail names the field.'
           content:
             application/problem+json:
               schema:
@@ -324,26 +384,38 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '403':
           description: |-
-            The token's scope does not cover the route, a token limited to missions creates one,
-            or the write comes from another origin (a web page).
+            The token's scope does not cover the route; for writes also a token limited to missions
+            creating one, or a write from another origin (a web page).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission, trial or demonstration.
+          description: No such mission, trial, demonstration or token.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '408':
+          description: The body did not arrive in full within `--body-timeout`.
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '409':
-          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
+          description: Conflict with the current state (e.g. a completed trial, no robot free, a taken name).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '413':
           description: The body, or the number of items in it, is over the limit.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '414':
+          description: The request target is over 60 KiB.
           content:
             application/problem+json:
               schema:
@@ -360,8 +432,14 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '431':
+          description: The headers are over 64 KiB.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '503':
-          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds.'
           content:
             application/problem+json:
               schema:
@@ -390,7 +468,7 @@ paths:
               schema:
                 $ref: '#/components/schemas/DemonstrationList'
         '400':
-          description: 'Invalid path or query: the detail names the field.'
+          description: 'Invalid path, query or body: the detail names the field.'
           content:
             application/problem+json:
               schema:
@@ -402,13 +480,21 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
         '403':
-          description: The token's scope does not cover the route.
+          description: |-
+            The token's scope does not cover the route; for writes also a token limited to missions
+            creating one, or a write from another origin (a web page).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission, trial or demonstration.
+          description: No such mission, trial, demonstration or token.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '414':
+          description: The request target is over 60 KiB.
           content:
             application/problem+json:
               schema:
@@ -419,8 +505,14 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '431':
+          description: The headers are over 64 KiB.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '503':
-          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds.'
           content:
             application/problem+json:
               schema:
@@ -459,7 +551,7 @@ paths:
               schema:
                 $ref: '#/components/schemas/DemonstrationUploadResult'
         '400':
-          description: 'Invalid request: the detail names the field.'
+          description: 'Invalid path, query or body: the detail names the field.'
           content:
             application/problem+json:
               schema:
@@ -472,26 +564,38 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '403':
           description: |-
-            The token's scope does not cover the route, a token limited to missions creates one,
-            or the write comes from another origin (a web page).
+            The token's scope does not cover the route; for writes also a token limited to missions
+            creating one, or a write from another origin (a web page).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission, trial or demonstration.
+          description: No such mission, trial, demonstration or token.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '408':
+          description: The body did not arrive in full within `--body-timeout`.
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '409':
-          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
+          description: Conflict with the current state (e.g. a completed trial, no robot free, a taken name).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '413':
           description: The body, or the number of items in it, is over the limit.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '414':
+          description: The request target is over 60 KiB.
           content:
             application/problem+json:
               schema:
@@ -508,8 +612,14 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '431':
+          description: The headers are over 64 KiB.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '503':
-          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds.'
           content:
             application/problem+json:
               schema:
@@ -533,7 +643,7 @@ paths:
         '204':
           description: Deleted
         '400':
-          description: 'Invalid request: the detail names the field.'
+          description: 'Invalid path, query or body: the detail names the field.'
           content:
             application/problem+json:
               schema:
@@ -546,26 +656,38 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '403':
           description: |-
-            The token's scope does not cover the route, a token limited to missions creates one,
-            or the write comes from another origin (a web page).
+            The token's scope does not cover the route; for writes also a token limited to missions
+            creating one, or a write from another origin (a web page).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission, trial or demonstration.
+          description: No such mission, trial, demonstration or token.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '408':
+          description: The body did not arrive in full within `--body-timeout`.
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '409':
-          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
+          description: Conflict with the current state (e.g. a completed trial, no robot free, a taken name).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '413':
           description: The body, or the number of items in it, is over the limit.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '414':
+          description: The request target is over 60 KiB.
           content:
             application/problem+json:
               schema:
@@ -582,8 +704,14 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '431':
+          description: The headers are over 64 KiB.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '503':
-          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds.'
           content:
             application/problem+json:
               schema:
@@ -614,7 +742,7 @@ paths:
         '204':
           description: Deleted
         '400':
-          description: 'Invalid request: the detail names the field.'
+          description: 'Invalid path, query or body: the detail names the field.'
           content:
             application/problem+json:
               schema:
@@ -627,26 +755,38 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '403':
           description: |-
-            The token's scope does not cover the route, a token limited to missions creates one,
-            or the write comes from another origin (a web page).
+            The token's scope does not cover the route; for writes also a token limited to missions
+            creating one, or a write from another origin (a web page).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission, trial or demonstration.
+          description: No such mission, trial, demonstration or token.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '408':
+          description: The body did not arrive in full within `--body-timeout`.
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '409':
-          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
+          description: Conflict with the current state (e.g. a completed trial, no robot free, a taken name).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '413':
           description: The body, or the number of items in it, is over the limit.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '414':
+          description: The request target is over 60 KiB.
           content:
             application/problem+json:
               schema:
@@ -663,8 +803,14 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '431':
+          description: The headers are over 64 KiB.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '503':
-          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds.'
           content:
             application/problem+json:
               schema:
@@ -714,7 +860,7 @@ paths:
               schema:
                 $ref: '#/components/schemas/ModelView'
         '400':
-          description: 'Invalid path or query: the detail names the field.'
+          description: 'Invalid path, query or body: the detail names the field.'
           content:
             application/problem+json:
               schema:
@@ -726,13 +872,21 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
         '403':
-          description: The token's scope does not cover the route.
+          description: |-
+            The token's scope does not cover the route; for writes also a token limited to missions
+            creating one, or a write from another origin (a web page).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission, trial or demonstration.
+          description: No such mission, trial, demonstration or token.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '414':
+          description: The request target is over 60 KiB.
           content:
             application/problem+json:
               schema:
@@ -743,8 +897,14 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '431':
+          description: The headers are over 64 KiB.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '503':
-          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds.'
           content:
             application/problem+json:
               schema:
@@ -781,7 +941,7 @@ paths:
               schema:
                 $ref: '#/components/schemas/MissionView'
         '400':
-          description: 'Invalid request: the detail names the field.'
+          description: 'Invalid path, query or body: the detail names the field.'
           content:
             application/problem+json:
               schema:
@@ -794,26 +954,38 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '403':
           description: |-
-            The token's scope does not cover the route, a token limited to missions creates one,
-            or the write comes from another origin (a web page).
+            The token's scope does not cover the route; for writes also a token limited to missions
+            creating one, or a write from another origin (a web page).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission, trial or demonstration.
+          description: No such mission, trial, demonstration or token.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '408':
+          description: The body did not arrive in full within `--body-timeout`.
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '409':
-          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
+          description: Conflict with the current state (e.g. a completed trial, no robot free, a taken name).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '413':
           description: The body, or the number of items in it, is over the limit.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '414':
+          description: The request target is over 60 KiB.
           content:
             application/problem+json:
               schema:
@@ -830,8 +1002,14 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '431':
+          description: The headers are over 64 KiB.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '503':
-          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds.'
           content:
             application/problem+json:
               schema:
@@ -887,7 +1065,7 @@ paths:
           content:
             text/csv: {}
         '400':
-          description: 'Invalid path or query: the detail names the field.'
+          description: 'Invalid path, query or body: the detail names the field.'
           content:
             application/problem+json:
               schema:
@@ -899,13 +1077,21 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
         '403':
-          description: The token's scope does not cover the route.
+          description: |-
+            The token's scope does not cover the route; for writes also a token limited to missions
+            creating one, or a write from another origin (a web page).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission, trial or demonstration.
+          description: No such mission, trial, demonstration or token.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '414':
+          description: The request target is over 60 KiB.
           content:
             application/problem+json:
               schema:
@@ -916,8 +1102,14 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '431':
+          description: The headers are over 64 KiB.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '503':
-          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds.'
           content:
             application/problem+json:
               schema:
@@ -962,7 +1154,7 @@ paths:
               schema:
                 $ref: '#/components/schemas/TrialView'
         '400':
-          description: 'Invalid request: the detail names the field.'
+          description: 'Invalid path, query or body: the detail names the field.'
           content:
             application/problem+json:
               schema:
@@ -975,26 +1167,38 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '403':
           description: |-
-            The token's scope does not cover the route, a token limited to missions creates one,
-            or the write comes from another origin (a web page).
+            The token's scope does not cover the route; for writes also a token limited to missions
+            creating one, or a write from another origin (a web page).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission, trial or demonstration.
+          description: No such mission, trial, demonstration or token.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '408':
+          description: The body did not arrive in full within `--body-timeout`.
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '409':
-          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
+          description: Conflict with the current state (e.g. a completed trial, no robot free, a taken name).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '413':
           description: The body, or the number of items in it, is over the limit.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '414':
+          description: The request target is over 60 KiB.
           content:
             application/problem+json:
               schema:
@@ -1011,8 +1215,14 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '431':
+          description: The headers are over 64 KiB.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '503':
-          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds.'
           content:
             application/problem+json:
               schema:
@@ -1047,7 +1257,7 @@ paths:
               schema:
                 $ref: '#/components/schemas/TrialView'
         '400':
-          description: 'Invalid path or query: the detail names the field.'
+          description: 'Invalid path, query or body: the detail names the field.'
           content:
             application/problem+json:
               schema:
@@ -1059,13 +1269,21 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
         '403':
-          description: The token's scope does not cover the route.
+          description: |-
+            The token's scope does not cover the route; for writes also a token limited to missions
+            creating one, or a write from another origin (a web page).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission, trial or demonstration.
+          description: No such mission, trial, demonstration or token.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '414':
+          description: The request target is over 60 KiB.
           content:
             application/problem+json:
               schema:
@@ -1076,8 +1294,14 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '431':
+          description: The headers are over 64 KiB.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '503':
-          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds.'
           content:
             application/problem+json:
               schema:
@@ -1112,7 +1336,7 @@ paths:
               schema:
                 $ref: '#/components/schemas/TrialView'
         '400':
-          description: 'Invalid request: the detail names the field.'
+          description: 'Invalid path, query or body: the detail names the field.'
           content:
             application/problem+json:
               schema:
@@ -1125,26 +1349,38 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '403':
           description: |-
-            The token's scope does not cover the route, a token limited to missions creates one,
-            or the write comes from another origin (a web page).
+            The token's scope does not cover the route; for writes also a token limited to missions
+            creating one, or a write from another origin (a web page).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission, trial or demonstration.
+          description: No such mission, trial, demonstration or token.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '408':
+          description: The body did not arrive in full within `--body-timeout`.
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '409':
-          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
+          description: Conflict with the current state (e.g. a completed trial, no robot free, a taken name).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '413':
           description: The body, or the number of items in it, is over the limit.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '414':
+          description: The request target is over 60 KiB.
           content:
             application/problem+json:
               schema:
@@ -1161,8 +1397,14 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '431':
+          description: The headers are over 64 KiB.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '503':
-          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds.'
           content:
             application/problem+json:
               schema:
@@ -1205,7 +1447,7 @@ paths:
               schema:
                 $ref: '#/components/schemas/TrialView'
         '400':
-          description: 'Invalid request: the detail names the field.'
+          description: 'Invalid path, query or body: the detail names the field.'
           content:
             application/problem+json:
               schema:
@@ -1218,26 +1460,38 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '403':
           description: |-
-            The token's scope does not cover the route, a token limited to missions creates one,
-            or the write comes from another origin (a web page).
+            The token's scope does not cover the route; for writes also a token limited to missions
+            creating one, or a write from another origin (a web page).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission, trial or demonstration.
+          description: No such mission, trial, demonstration or token.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '408':
+          description: The body did not arrive in full within `--body-timeout`.
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '409':
-          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
+          description: Conflict with the current state (e.g. a completed trial, no robot free, a taken name).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '413':
           description: The body, or the number of items in it, is over the limit.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '414':
+          description: The request target is over 60 KiB.
           content:
             application/problem+json:
               schema:
@@ -1254,8 +1508,14 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '431':
+          description: The headers are over 64 KiB.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '503':
-          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds.'
           content:
             application/problem+json:
               schema:
@@ -1277,7 +1537,7 @@ paths:
               schema:
                 $ref: '#/components/schemas/TokenList'
         '400':
-          description: 'Invalid path or query: the detail names the field.'
+          description: 'Invalid path, query or body: the detail names the field.'
           content:
             application/problem+json:
               schema:
@@ -1289,13 +1549,21 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
         '403':
-          description: The token's scope does not cover the route.
+          description: |-
+            The token's scope does not cover the route; for writes also a token limited to missions
+            creating one, or a write from another origin (a web page).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission, trial or demonstration.
+          description: No such mission, trial, demonstration or token.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '414':
+          description: The request target is over 60 KiB.
           content:
             application/problem+json:
               schema:
@@ -1306,8 +1574,14 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '431':
+          description: The headers are over 64 KiB.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '503':
-          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds.'
           content:
             application/problem+json:
               schema:
@@ -1334,7 +1608,7 @@ paths:
               schema:
                 $ref: '#/components/schemas/CreatedToken'
         '400':
-          description: 'Invalid request: the detail names the field.'
+          description: 'Invalid path, query or body: the detail names the field.'
           content:
             application/problem+json:
               schema:
@@ -1347,26 +1621,38 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '403':
           description: |-
-            The token's scope does not cover the route, a token limited to missions creates one,
-            or the write comes from another origin (a web page).
+            The token's scope does not cover the route; for writes also a token limited to missions
+            creating one, or a write from another origin (a web page).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission, trial or demonstration.
+          description: No such mission, trial, demonstration or token.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '408':
+          description: The body did not arrive in full within `--body-timeout`.
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '409':
-          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
+          description: Conflict with the current state (e.g. a completed trial, no robot free, a taken name).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '413':
           description: The body, or the number of items in it, is over the limit.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '414':
+          description: The request target is over 60 KiB.
           content:
             application/problem+json:
               schema:
@@ -1383,8 +1669,14 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '431':
+          description: The headers are over 64 KiB.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '503':
-          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds.'
           content:
             application/problem+json:
               schema:
@@ -1408,7 +1700,7 @@ paths:
         '204':
           description: Revoked
         '400':
-          description: 'Invalid request: the detail names the field.'
+          description: 'Invalid path, query or body: the detail names the field.'
           content:
             application/problem+json:
               schema:
@@ -1421,26 +1713,38 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '403':
           description: |-
-            The token's scope does not cover the route, a token limited to missions creates one,
-            or the write comes from another origin (a web page).
+            The token's scope does not cover the route; for writes also a token limited to missions
+            creating one, or a write from another origin (a web page).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
-          description: No such mission, trial or demonstration.
+          description: No such mission, trial, demonstration or token.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '408':
+          description: The body did not arrive in full within `--body-timeout`.
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '409':
-          description: Conflict with the mission's state (e.g. a completed trial, no robot free).
+          description: Conflict with the current state (e.g. a completed trial, no robot free, a taken name).
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '413':
           description: The body, or the number of items in it, is over the limit.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '414':
+          description: The request target is over 60 KiB.
           content:
             application/problem+json:
               schema:
@@ -1457,8 +1761,14 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '431':
+          description: The headers are over 64 KiB.
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '503':
-          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.'
+          description: 'Busy, past the deadline, or stopping: retry after `Retry-After` seconds.'
           content:
             application/problem+json:
               schema:

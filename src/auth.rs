@@ -25,7 +25,7 @@ use subtle::ConstantTimeEq;
 use thiserror::Error;
 
 use crate::domain::Name;
-use crate::store::{NewToken, Store, StoreError, TokenRow};
+use crate::store::{NewToken, Store, StoreError, TokenInsert, TokenRow};
 
 /// What a token may do; each scope includes the ones before it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -250,26 +250,15 @@ impl Tokens {
             })
             .await?;
         match row {
-            Some(row) => Ok((self.info(row).await?, secret)),
-            None => {
-                if self
-                    .store
-                    .tokens()
-                    .await?
-                    .iter()
-                    .any(|t| t.name == name.as_str())
-                {
-                    Err(AuthError::Conflict(format!(
-                        "a token named {:?} exists already (revoked tokens keep their names)",
-                        name.as_str()
-                    )))
-                } else {
-                    Err(AuthError::Invalid {
-                        field: "missions".into(),
-                        reason: "missions: a listed mission does not exist".into(),
-                    })
-                }
-            }
+            TokenInsert::Inserted(row) => Ok((self.info(row).await?, secret)),
+            TokenInsert::NameTaken => Err(AuthError::Conflict(format!(
+                "a token named {:?} exists already (revoked tokens keep their names)",
+                name.as_str()
+            ))),
+            TokenInsert::NoSuchMission(id) => Err(AuthError::Invalid {
+                field: "missions".into(),
+                reason: format!("missions: there is no mission {id}"),
+            }),
         }
     }
 
@@ -311,10 +300,11 @@ impl Tokens {
         if !matches || row.revoked_at.is_some() {
             return Ok(None);
         }
-        self.touch(row.id).await?;
-        let info = self.info(row.clone()).await?;
+        let id = row.id;
+        self.touch(id).await?;
+        let info = self.info(row).await?;
         Ok(Some(Principal::Token {
-            id: row.id,
+            id,
             name: info.name,
             scope: info.scope,
             missions: info.missions,

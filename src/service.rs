@@ -208,10 +208,9 @@ pub struct Missions {
     timer: Option<Arc<dyn SuggestTimer>>,
     /// Engine jobs of the writers: one per core.
     jobs: Jobs,
-    /// Read-side jobs: one core fewer than the machine has (at least one).
+    /// Read-side jobs: one core fewer than the machine has (at least one). Both pools share
+    /// one root token, which cancels every engine job at shutdown.
     read_jobs: Jobs,
-    /// Cancels every engine job (at shutdown).
-    root: Cancel,
     /// Model reads computed (not answered from a cache).
     model_computations: Arc<std::sync::atomic::AtomicU64>,
     /// Writes in flight (waiting for their mission's writer lock or holding it).
@@ -357,12 +356,7 @@ impl Missions {
             slots: Mutex::new(HashMap::new()),
             timer,
             jobs: Jobs::new(cores, root.clone(), limits.engine_timeout),
-            read_jobs: Jobs::new(
-                cores.saturating_sub(1).max(1),
-                root.clone(),
-                limits.engine_timeout,
-            ),
-            root,
+            read_jobs: Jobs::new(cores.saturating_sub(1).max(1), root, limits.engine_timeout),
             model_computations: Arc::default(),
             writing: tokio::sync::watch::Sender::new(0),
         }
@@ -371,7 +365,7 @@ impl Missions {
     /// Cancels every engine job, running or queued, and every later one: the daemon is
     /// stopping. Requests whose work is cancelled answer 503 and store nothing.
     pub fn shutdown(&self) {
-        self.root.cancel();
+        self.jobs.root.cancel();
     }
 
     /// Engine jobs (writes and reads) whose closure is running now, including those whose
@@ -403,25 +397,22 @@ impl Missions {
     }
 
     /// Opens a write to an existing mission: counts it as in flight, takes the mission's writer
-    /// lock and checks (under the lock) that the mission exists. A missing mission leaves no
-    /// lock entry behind.
+    /// lock and reads (under the lock) the mission's row. A missing mission leaves no lock entry
+    /// behind.
     async fn write(&self, id: i64) -> Result<WriteGuard<'_>, ServiceError> {
         let writing = self.writing();
-        // Checked before a slot is made, so that requests to unknown ids create none; checked
-        // again under the lock, since a delete may have come in between.
-        self.mission(id).await?;
         let slot = self.slot(id);
         let writer = slot.writer.clone().lock_owned().await;
-        match self.store.mission(id).await? {
-            Some(row) => Ok(WriteGuard {
+        match self.store.mission(id).await {
+            Ok(Some(row)) => Ok(WriteGuard {
                 row,
                 _writer: writer,
                 _writing: writing,
             }),
-            None => {
+            missing => {
                 drop(writer);
                 self.forget(id, &slot);
-                Err(not_found(id))
+                Err(missing.map_or_else(ServiceError::from, |_| not_found(id)))
             }
         }
     }
@@ -662,6 +653,11 @@ impl Missions {
 
     pub async fn trial(&self, id: i64, number: i64) -> Result<TrialRow, ServiceError> {
         self.mission(id).await?;
+        self.trial_of(id, number).await
+    }
+
+    /// A trial of a mission known to exist (a write holds its lock).
+    async fn trial_of(&self, id: i64, number: i64) -> Result<TrialRow, ServiceError> {
         self.store
             .trial(id, number)
             .await?
@@ -726,11 +722,6 @@ impl Missions {
         if let Some(timer) = &self.timer {
             timer.observe(seconds);
         }
-        finite(
-            "prediction",
-            suggestion.predicted.iter().flat_map(|&(m, s)| [m, s]),
-        )?;
-        finite("aggregate", suggestion.aggregate.iter().flatten().copied())?;
         let predicted: Vec<Predicted> = suggestion
             .predicted
             .iter()
@@ -769,7 +760,7 @@ impl Missions {
         rewards: Vec<f64>,
     ) -> Result<(TrialRow, bool), ServiceError> {
         let _guard = self.write(id).await?;
-        let trial = self.trial(id, number).await?;
+        let trial = self.trial_of(id, number).await?;
         let engine = self.engine(id).await?;
         check_rewards(&rewards, engine.n_tasks())?;
         match trial.status.as_str() {
@@ -814,7 +805,7 @@ impl Missions {
     /// Abandons a pending trial (no-op if already abandoned; conflict if completed).
     pub async fn abandon(&self, id: i64, number: i64) -> Result<TrialRow, ServiceError> {
         let _guard = self.write(id).await?;
-        let trial = self.trial(id, number).await?;
+        let trial = self.trial_of(id, number).await?;
         match trial.status.as_str() {
             "pending" => Ok(self.store.abandon_trial(id, number).await?),
             "abandoned" => Ok(trial),
@@ -869,7 +860,6 @@ impl Missions {
                 Ok((predicted, observation.aggregate.clone()))
             })
             .await?;
-        finite("prediction", predicted.iter().flat_map(|p| [p.mean, p.std]))?;
         let per_task: Vec<(String, f64)> = names.into_iter().zip(rewards.iter().copied()).collect();
         let rewards_json = json(&rewards);
         let trial = self
@@ -998,7 +988,7 @@ impl Missions {
         id: i64,
         species: Vec<SpeciesSpec>,
     ) -> Result<MissionRow, ServiceError> {
-        let _guard = self.write(id).await?;
+        let guard = self.write(id).await?;
         if !self.pending(id).await?.is_empty() {
             return Err(ServiceError::Conflict(
                 "trials are pending: observe or abandon them before changing the team".into(),
@@ -1014,7 +1004,7 @@ impl Missions {
         let team = Team::new(&traits, &species)?;
         if &team == engine.team() {
             // The same team again: nothing changes (no new version, no new revision).
-            return self.mission(id).await;
+            return Ok(guard.row);
         }
         let team_json = json(&team);
         let (engine, state, ()) = self
@@ -1048,17 +1038,13 @@ fn model_report(
             points[i][active[k]] / totals[active[k]]
         }
     });
-    let model_error = |e: &crate::gp::GpError| match e {
-        crate::gp::GpError::Cancelled(c) => ServiceError::Cancelled(*c),
-        other => ServiceError::Internal(format!("model: {other}")),
-    };
     let mut out = Vec::with_capacity(selected.len());
     for &m in selected {
         let gp = engine.maps().gp(m);
         let (mean, std) = if points.is_empty() {
             (vec![], vec![])
         } else {
-            engine.maps().predict(m, &x).map_err(|e| model_error(&e))?
+            engine.maps().predict(m, &x).map_err(MissionError::from)?
         };
         let h = gp.hyperparameters();
         out.push(TaskPosterior {
@@ -1145,17 +1131,6 @@ fn check_points(request: &ModelRequest, team: &Team) -> Result<(), ServiceError>
         }
     }
     Ok(())
-}
-
-/// Refuses to store a non-finite number the engine computed (it would not read back): the
-/// request fails and changes nothing.
-fn finite(what: &str, values: impl IntoIterator<Item = f64>) -> Result<(), ServiceError> {
-    match values.into_iter().find(|v| !v.is_finite()) {
-        Some(v) => Err(ServiceError::Internal(format!(
-            "the engine computed a non-finite {what} ({v}); nothing was stored"
-        ))),
-        None => Ok(()),
-    }
 }
 
 /// Parses JSON the service itself stored; failing means a corrupt database.

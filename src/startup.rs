@@ -58,7 +58,7 @@ pub struct Settings {
     pub suggest_timeout: Duration,
     /// Longest the daemon takes to stop after the shutdown signal, whatever is in flight.
     pub shutdown_grace: Duration,
-    /// Host names served besides the loopback names and the bound address ([`HostPolicy`]).
+    /// Host names served besides `localhost` and IP addresses ([`HostPolicy`]).
     pub allowed_hosts: Vec<String>,
     /// Serve without authentication, whatever the address and the tokens (`--no-auth`).
     pub no_auth: bool,
@@ -142,7 +142,6 @@ impl Application {
         let listener = TcpListener::bind(settings.addr)
             .await
             .map_err(|e| anyhow::anyhow!("cannot listen on {}: {e}", settings.addr))?;
-        let listener_addr = listener.local_addr().ok();
         Ok(Application {
             listener,
             store,
@@ -156,7 +155,7 @@ impl Application {
             limits: Limits {
                 engine_timeout: settings.suggest_timeout,
             },
-            hosts: HostPolicy::new(listener_addr, &settings.allowed_hosts),
+            hosts: HostPolicy::new(&settings.allowed_hosts),
             auth: AuthPolicy {
                 disabled: settings.no_auth,
                 loopback,

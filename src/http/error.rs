@@ -25,48 +25,46 @@ pub struct Problem {
     pub field: Option<String>,
 }
 
-/// The errors a read route may answer (for the OpenAPI document).
+/// The errors any route under `/v1` may answer (for the OpenAPI document); write routes add
+/// [`WriteErrors`]. None of them changes anything.
 #[derive(utoipa::IntoResponses)]
 #[allow(dead_code)]
-pub enum ReadErrors {
-    /// Invalid path or query: the detail names the field.
+pub enum Errors {
+    /// Invalid path, query or body: the detail names the field.
     #[response(status = 400, content_type = "application/problem+json")]
     Invalid(Problem),
     /// No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).
     #[response(status = 401, content_type = "application/problem+json")]
     Unauthorized(Problem),
-    /// The token's scope does not cover the route.
+    /// The token's scope does not cover the route; for writes also a token limited to missions
+    /// creating one, or a write from another origin (a web page).
     #[response(status = 403, content_type = "application/problem+json")]
     Forbidden(Problem),
-    /// No such mission, trial or demonstration.
+    /// No such mission, trial, demonstration or token.
     #[response(status = 404, content_type = "application/problem+json")]
     NotFound(Problem),
+    /// The request target is over 60 KiB.
+    #[response(status = 414, content_type = "application/problem+json")]
+    UriTooLong(Problem),
     /// The `Host` is not one this daemon serves (see `--allowed-host`).
     #[response(status = 421, content_type = "application/problem+json")]
     Misdirected(Problem),
-    /// Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.
+    /// The headers are over 64 KiB.
+    #[response(status = 431, content_type = "application/problem+json")]
+    HeadersTooLarge(Problem),
+    /// Busy, past the deadline, or stopping: retry after `Retry-After` seconds.
     #[response(status = 503, content_type = "application/problem+json")]
     Unavailable(Problem),
 }
 
-/// The errors a write route may answer (for the OpenAPI document). Every one changes nothing.
+/// The errors only a write route adds to [`Errors`] (for the OpenAPI document).
 #[derive(utoipa::IntoResponses)]
 #[allow(dead_code)]
 pub enum WriteErrors {
-    /// Invalid request: the detail names the field.
-    #[response(status = 400, content_type = "application/problem+json")]
-    Invalid(Problem),
-    /// No token, or one that is malformed, unknown or revoked (`WWW-Authenticate: Bearer`).
-    #[response(status = 401, content_type = "application/problem+json")]
-    Unauthorized(Problem),
-    /// The token's scope does not cover the route, a token limited to missions creates one,
-    /// or the write comes from another origin (a web page).
-    #[response(status = 403, content_type = "application/problem+json")]
-    Forbidden(Problem),
-    /// No such mission, trial or demonstration.
-    #[response(status = 404, content_type = "application/problem+json")]
-    NotFound(Problem),
-    /// Conflict with the mission's state (e.g. a completed trial, no robot free).
+    /// The body did not arrive in full within `--body-timeout`.
+    #[response(status = 408, content_type = "application/problem+json")]
+    RequestTimeout(Problem),
+    /// Conflict with the current state (e.g. a completed trial, no robot free, a taken name).
     #[response(status = 409, content_type = "application/problem+json")]
     Conflict(Problem),
     /// The body, or the number of items in it, is over the limit.
@@ -75,12 +73,6 @@ pub enum WriteErrors {
     /// The body's `Content-Type` is missing or not accepted.
     #[response(status = 415, content_type = "application/problem+json")]
     UnsupportedMediaType(Problem),
-    /// The `Host` is not one this daemon serves (see `--allowed-host`).
-    #[response(status = 421, content_type = "application/problem+json")]
-    Misdirected(Problem),
-    /// Busy, past the deadline, or stopping: retry after `Retry-After` seconds; nothing changed.
-    #[response(status = 503, content_type = "application/problem+json")]
-    Unavailable(Problem),
 }
 
 #[derive(Debug)]

@@ -47,38 +47,36 @@ impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for ApiJson<T> {
             .map(|ct| ct.to_str().unwrap_or("").to_string());
         let bytes = Bytes::from_request(req, state)
             .await
-            .map_err(|e: BytesRejection| {
-                let status = e.status();
-                if status == StatusCode::PAYLOAD_TOO_LARGE {
-                    ApiError::status(
-                        status,
-                        "payload-too-large",
-                        "the body is larger than the limit",
-                    )
-                } else {
-                    ApiError::status(status, "malformed-body", e.body_text())
-                }
-            })?;
+            .map_err(body_rejection)?;
         let empty = bytes.iter().all(u8::is_ascii_whitespace);
-        match content_type.as_deref() {
-            Some(ct) if is_json(ct) => {}
-            None if empty => {}
-            None => {
-                return Err(ApiError::status(
-                    StatusCode::UNSUPPORTED_MEDIA_TYPE,
-                    "unsupported-media-type",
-                    "Content-Type is missing: a JSON body must say application/json",
-                ));
-            }
-            Some(ct) => {
-                return Err(ApiError::status(
-                    StatusCode::UNSUPPORTED_MEDIA_TYPE,
-                    "unsupported-media-type",
-                    format!("Content-Type must be application/json, not {ct:?}"),
-                ));
-            }
+        let refused = match content_type.as_deref() {
+            Some(ct) if is_json(ct) => None,
+            None if empty => None,
+            None => Some("Content-Type is missing: a JSON body must say application/json".into()),
+            Some(ct) => Some(format!("Content-Type must be application/json, not {ct:?}")),
+        };
+        if let Some(detail) = refused {
+            return Err(ApiError::status(
+                StatusCode::UNSUPPORTED_MEDIA_TYPE,
+                "unsupported-media-type",
+                detail,
+            ));
         }
         Ok(ApiJson(from_json(&bytes)?))
+    }
+}
+
+/// A body that could not be read: over the limit (413) or broken off (400).
+pub fn body_rejection(e: BytesRejection) -> ApiError {
+    let status = e.status();
+    if status == StatusCode::PAYLOAD_TOO_LARGE {
+        ApiError::status(
+            status,
+            "payload-too-large",
+            "the body is larger than the limit",
+        )
+    } else {
+        ApiError::status(status, "malformed-body", e.body_text())
     }
 }
 
@@ -103,40 +101,27 @@ impl<S: Send + Sync, T: DeserializeOwned + Send> FromRequestParts<S> for ApiPath
             Ok(p) => Ok(ApiPath(p.0)),
             Err(axum::extract::rejection::PathRejection::FailedToDeserializePathParams(e)) => {
                 let detail = e.body_text();
-                match e.into_kind() {
-                    ErrorKind::ParseErrorAtKey { key, value, .. } => Err(ApiError::invalid(
-                        key.clone(),
-                        format!(
-                            "{key}: {value:?} is not an integer between 1 and {}",
-                            i64::MAX
-                        ),
-                    )),
+                let (key, value) = match e.into_kind() {
+                    ErrorKind::ParseErrorAtKey { key, value, .. } => (key, value),
                     ErrorKind::ParseErrorAtIndex { index, value, .. } => {
-                        let key = parameter_name(parts, index);
-                        Err(ApiError::invalid(
-                            key.clone(),
-                            format!(
-                                "{key}: {value:?} is not an integer between 1 and {}",
-                                i64::MAX
-                            ),
-                        ))
+                        (parameter_name(parts, index), value)
                     }
-                    ErrorKind::ParseError { value, .. } => {
-                        let key = parameter_name(parts, 0);
-                        Err(ApiError::invalid(
+                    ErrorKind::ParseError { value, .. } => (parameter_name(parts, 0), value),
+                    ErrorKind::InvalidUtf8InPathParam { key } => {
+                        return Err(ApiError::invalid(
                             key.clone(),
-                            format!(
-                                "{key}: {value:?} is not an integer between 1 and {}",
-                                i64::MAX
-                            ),
-                        ))
+                            format!("{key}: not valid UTF-8"),
+                        ));
                     }
-                    ErrorKind::InvalidUtf8InPathParam { key } => Err(ApiError::invalid(
-                        key.clone(),
-                        format!("{key}: not valid UTF-8"),
-                    )),
-                    _ => Err(ApiError::invalid("path", format!("path: {detail}"))),
-                }
+                    _ => return Err(ApiError::invalid("path", format!("path: {detail}"))),
+                };
+                Err(ApiError::invalid(
+                    key.clone(),
+                    format!(
+                        "{key}: {value:?} is not an integer between 1 and {}",
+                        i64::MAX
+                    ),
+                ))
             }
             Err(e) => Err(ApiError::invalid(
                 "path",

@@ -16,7 +16,6 @@
 //!   handler cancels its engine work).
 
 use std::collections::HashSet;
-use std::net::SocketAddr;
 use std::time::Duration;
 
 use axum::extract::{Request, State};
@@ -35,24 +34,18 @@ pub struct HostPolicy {
 
 impl Default for HostPolicy {
     fn default() -> Self {
-        HostPolicy::new(None, &[])
+        HostPolicy::new(&[])
     }
 }
 
 impl HostPolicy {
-    /// The loopback names, the bound address (if any) and `extra` (names or `name:port`; the
-    /// port is ignored: a rebinding attack cannot choose it).
-    pub fn new(bound: Option<SocketAddr>, extra: &[String]) -> Self {
-        let mut names: HashSet<String> = ["localhost", "127.0.0.1", "[::1]", "::1"]
-            .into_iter()
-            .map(String::from)
+    /// `localhost` and `extra` (names or `name:port`; the port is ignored: a rebinding attack
+    /// cannot choose it). IP addresses, the bound one among them, need no entry.
+    pub fn new(extra: &[String]) -> Self {
+        let names = std::iter::once("localhost")
+            .chain(extra.iter().map(|e| host_of(e)))
+            .map(str::to_ascii_lowercase)
             .collect();
-        if let Some(addr) = bound {
-            names.insert(host_of(&addr.to_string()).to_string());
-        }
-        for e in extra {
-            names.insert(host_of(e).to_ascii_lowercase());
-        }
         HostPolicy { names }
     }
 
@@ -201,10 +194,7 @@ mod tests {
 
     #[test]
     fn hosts_are_matched_without_their_port() {
-        let policy = HostPolicy::new(
-            Some("10.1.2.3:8080".parse().unwrap()),
-            &["Cocoa.Example.org".into()],
-        );
+        let policy = HostPolicy::new(&["Cocoa.Example.org".into()]);
         for ok in [
             "localhost",
             "localhost:8080",

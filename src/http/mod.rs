@@ -26,7 +26,7 @@ use utoipa::OpenApi;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-pub use auth::{AuthPolicy, required_scope};
+pub use auth::AuthPolicy;
 pub use dto::*;
 pub use error::{ApiError, Problem};
 pub use guard::{HostPolicy, REQUEST_TIMEOUT};
@@ -149,7 +149,7 @@ pub fn openapi_yaml() -> String {
 }
 
 impl AppState {
-    /// Serves these `Host` names (the default: loopback names only).
+    /// Serves these `Host` names (the default: `localhost` and IP addresses only).
     pub fn with_hosts(mut self, hosts: HostPolicy) -> Self {
         self.hosts = Arc::new(hosts);
         self
@@ -214,7 +214,7 @@ async fn healthz(State(state): State<AppState>) -> Result<Json<Health>, ApiError
 
 /// Prometheus metrics: requests, latencies, suggestion timings.
 #[utoipa::path(get, path = "/metrics", tag = "service", security(("bearer" = ["read"]), ()),
-    responses((status = 200, description = "OpenMetrics text format", content_type = "application/openmetrics-text"), error::ReadErrors))]
+    responses((status = 200, description = "OpenMetrics text format", content_type = "application/openmetrics-text"), error::Errors))]
 async fn metrics_text(State(state): State<AppState>) -> impl IntoResponse {
     state
         .metrics

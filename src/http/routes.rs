@@ -10,8 +10,8 @@ use axum::response::{IntoResponse, Response};
 
 use super::AppState;
 use super::dto::*;
-use super::error::{ApiError, ReadErrors, WriteErrors};
-use super::extract::{ApiJson, ApiPath as Path, ApiQuery};
+use super::error::{ApiError, Errors, WriteErrors};
+use super::extract::{ApiJson, ApiPath as Path, ApiQuery, body_rejection, is_json};
 use crate::domain::SpeciesSpec;
 use crate::service::{CreateMission, ModelRequest, Predicted};
 use crate::store::{MissionRow, TeamRow, TrialFilter, TrialRow};
@@ -254,7 +254,7 @@ fn parse_rewards(value: &serde_json::Value, tasks: &[String]) -> ApiResult<Vec<f
 
 /// Creates a mission.
 #[utoipa::path(post, path = "/v1/missions", security(("bearer" = ["write"])), tag = "missions", request_body = CreateMissionBody,
-    responses((status = 201, description = "Created", body = MissionView), WriteErrors))]
+    responses((status = 201, description = "Created", body = MissionView), Errors, WriteErrors))]
 pub async fn create_mission(
     State(state): State<AppState>,
     ApiJson(body): ApiJson<CreateMissionBody>,
@@ -320,7 +320,7 @@ pub async fn create_mission(
 
 /// Lists missions in id order, paged by `after`.
 #[utoipa::path(get, path = "/v1/missions", security(("bearer" = ["read"])), tag = "missions", params(MissionQuery),
-    responses((status = 200, description = "OK", body = MissionList), ReadErrors))]
+    responses((status = 200, description = "OK", body = MissionList), Errors))]
 pub async fn list_missions(
     State(state): State<AppState>,
     who: Option<axum::Extension<crate::auth::Principal>>,
@@ -369,7 +369,7 @@ pub async fn list_missions(
 
 /// One mission.
 #[utoipa::path(get, path = "/v1/missions/{id}", security(("bearer" = ["read"])), tag = "missions", params(("id" = i64, Path)),
-    responses((status = 200, description = "OK", body = MissionView), ReadErrors))]
+    responses((status = 200, description = "OK", body = MissionView), Errors))]
 pub async fn get_mission(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -380,7 +380,7 @@ pub async fn get_mission(
 
 /// Deletes a mission and everything it recorded.
 #[utoipa::path(delete, path = "/v1/missions/{id}", security(("bearer" = ["write"])), tag = "missions", params(("id" = i64, Path)),
-    responses((status = 204, description = "Deleted"), WriteErrors))]
+    responses((status = 204, description = "Deleted"), Errors, WriteErrors))]
 pub async fn delete_mission(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -394,7 +394,7 @@ pub async fn delete_mission(
 /// oldest of them (200) instead of a new one (201).
 #[utoipa::path(post, path = "/v1/missions/{id}/trials", security(("bearer" = ["write"])), tag = "trials", params(("id" = i64, Path)),
     request_body(content = Option<TrialRequest>, description = "Empty to ask; allocation + rewards to record"),
-    responses((status = 201, description = "A new trial", body = TrialView), (status = 200, description = "The pending trial, again", body = TrialView), WriteErrors))]
+    responses((status = 201, description = "A new trial", body = TrialView), (status = 200, description = "The pending trial, again", body = TrialView), Errors, WriteErrors))]
 pub async fn post_trial(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -433,7 +433,7 @@ pub async fn post_trial(
 /// Lists trials (paged by `after`, filtered by `status` or `since_revision`); CSV with
 /// `Accept: text/csv`.
 #[utoipa::path(get, path = "/v1/missions/{id}/trials", security(("bearer" = ["read"])), tag = "trials", params(("id" = i64, Path), TrialQuery),
-    responses((status = 200, description = "OK", body = TrialPage, content_type = "application/json"), (status = 200, description = "CSV export", content_type = "text/csv"), ReadErrors))]
+    responses((status = 200, description = "OK", body = TrialPage, content_type = "application/json"), (status = 200, description = "CSV export", content_type = "text/csv"), Errors))]
 pub async fn list_trials(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -515,7 +515,7 @@ fn csv_export(names: &Names, rows: Vec<TrialRow>) -> ApiResult<Response> {
 
 /// One trial.
 #[utoipa::path(get, path = "/v1/missions/{id}/trials/{number}", security(("bearer" = ["read"])), tag = "trials", params(("id" = i64, Path), ("number" = i64, Path)),
-    responses((status = 200, description = "OK", body = TrialView), ReadErrors))]
+    responses((status = 200, description = "OK", body = TrialView), Errors))]
 pub async fn get_trial(
     State(state): State<AppState>,
     Path((id, number)): Path<(i64, i64)>,
@@ -531,7 +531,7 @@ pub async fn get_trial(
 /// no-op; other rewards for a completed trial are a conflict.
 #[utoipa::path(post, path = "/v1/missions/{id}/trials/{number}/observations", security(("bearer" = ["write"])), tag = "trials",
     params(("id" = i64, Path), ("number" = i64, Path)), request_body = ObservationBody,
-    responses((status = 200, description = "OK", body = TrialView), WriteErrors))]
+    responses((status = 200, description = "OK", body = TrialView), Errors, WriteErrors))]
 pub async fn observe(
     State(state): State<AppState>,
     Path((id, number)): Path<(i64, i64)>,
@@ -546,7 +546,7 @@ pub async fn observe(
 /// Abandons a pending trial: its robots are released and it will never be observed.
 #[utoipa::path(post, path = "/v1/missions/{id}/trials/{number}/abandon", security(("bearer" = ["write"])), tag = "trials",
     params(("id" = i64, Path), ("number" = i64, Path)),
-    responses((status = 200, description = "OK", body = TrialView), WriteErrors))]
+    responses((status = 200, description = "OK", body = TrialView), Errors, WriteErrors))]
 pub async fn abandon(
     State(state): State<AppState>,
     Path((id, number)): Path<(i64, i64)>,
@@ -561,7 +561,7 @@ pub async fn abandon(
 /// Replaces the team composition (counts, species added or removed; same traits). The
 /// trait-reward maps carry over.
 #[utoipa::path(put, path = "/v1/missions/{id}/team", security(("bearer" = ["write"])), tag = "missions", params(("id" = i64, Path)), request_body = TeamBody,
-    responses((status = 200, description = "OK", body = MissionView), WriteErrors))]
+    responses((status = 200, description = "OK", body = MissionView), Errors, WriteErrors))]
 pub async fn put_team(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -577,7 +577,7 @@ pub async fn put_team(
 /// The trait-reward maps: posterior mean and std at given trait points, and the allocation the
 /// model believes best now.
 #[utoipa::path(get, path = "/v1/missions/{id}/model", security(("bearer" = ["read"])), tag = "missions", params(("id" = i64, Path), ModelQuery),
-    responses((status = 200, description = "OK", body = ModelView), ReadErrors))]
+    responses((status = 200, description = "OK", body = ModelView), Errors))]
 pub async fn get_model(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -670,24 +670,14 @@ fn demo_body(spec: crate::domain::DemonstrationSpec) -> DemonstrationBody {
 /// upload; demonstrations already stored are recognised and not counted twice.
 #[utoipa::path(post, path = "/v1/missions/{id}/demonstrations", security(("bearer" = ["write"])), tag = "demonstrations", params(("id" = i64, Path)),
     request_body(content = DemonstrationBody, description = "A demonstration, an array of them, or a CSV body with Content-Type text/csv"),
-    responses((status = 201, description = "Stored", body = DemonstrationUploadResult), WriteErrors))]
+    responses((status = 201, description = "Stored", body = DemonstrationUploadResult), Errors, WriteErrors))]
 pub async fn upload_demonstrations(
     State(state): State<AppState>,
     Path(id): Path<i64>,
     headers: HeaderMap,
     body: Result<axum::body::Bytes, axum::extract::rejection::BytesRejection>,
 ) -> ApiResult<(StatusCode, Json<DemonstrationUploadResult>)> {
-    let body = body.map_err(|e| {
-        if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
-            ApiError::status(
-                e.status(),
-                "payload-too-large",
-                "the body is larger than the limit",
-            )
-        } else {
-            ApiError::status(e.status(), "malformed-body", e.body_text())
-        }
-    })?;
+    let body = body.map_err(body_rejection)?;
     let content_type = headers
         .get(header::CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())
@@ -703,7 +693,7 @@ pub async fn upload_demonstrations(
             .map_err(|e| internal("traits", e))?;
         crate::domain::parse_demonstrations_csv(text, &tasks, &traits)
             .map_err(|e| ApiError::invalid(e.field().to_string(), e.to_string()))?
-    } else if content_type.starts_with("application/json") {
+    } else if is_json(&content_type) {
         let value: serde_json::Value = serde_json::from_slice(&body)
             .map_err(|e| ApiError::malformed(format!("invalid JSON body: {e}"), None))?;
         let items = match value {
@@ -758,7 +748,7 @@ pub async fn upload_demonstrations(
 
 /// Lists a mission's demonstrations.
 #[utoipa::path(get, path = "/v1/missions/{id}/demonstrations", security(("bearer" = ["read"])), tag = "demonstrations", params(("id" = i64, Path)),
-    responses((status = 200, description = "OK", body = DemonstrationList), ReadErrors))]
+    responses((status = 200, description = "OK", body = DemonstrationList), Errors))]
 pub async fn list_demonstrations(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -781,7 +771,7 @@ pub async fn list_demonstrations(
 
 /// Deletes every demonstration of a mission; the maps are rebuilt without them.
 #[utoipa::path(delete, path = "/v1/missions/{id}/demonstrations", security(("bearer" = ["write"])), tag = "demonstrations", params(("id" = i64, Path)),
-    responses((status = 204, description = "Deleted"), WriteErrors))]
+    responses((status = 204, description = "Deleted"), Errors, WriteErrors))]
 pub async fn delete_demonstrations(
     State(state): State<AppState>,
     Path(id): Path<i64>,
@@ -793,7 +783,7 @@ pub async fn delete_demonstrations(
 /// Deletes one demonstration; the maps are rebuilt without it.
 #[utoipa::path(delete, path = "/v1/missions/{id}/demonstrations/{demonstration}", security(("bearer" = ["write"])), tag = "demonstrations",
     params(("id" = i64, Path), ("demonstration" = i64, Path)),
-    responses((status = 204, description = "Deleted"), WriteErrors))]
+    responses((status = 204, description = "Deleted"), Errors, WriteErrors))]
 pub async fn delete_demonstration(
     State(state): State<AppState>,
     Path((id, demonstration)): Path<(i64, i64)>,

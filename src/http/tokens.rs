@@ -6,7 +6,7 @@ use axum::http::StatusCode;
 
 use super::AppState;
 use super::dto::{CreateTokenBody, CreatedToken, TokenList, TokenView};
-use super::error::{ApiError, ReadErrors, WriteErrors};
+use super::error::{ApiError, Errors, WriteErrors};
 use super::extract::{ApiJson, ApiPath as Path};
 use crate::auth::{AuthError, Scope, TokenInfo};
 
@@ -37,7 +37,7 @@ impl From<AuthError> for ApiError {
 
 /// Creates a token; the answer holds its secret, shown this once.
 #[utoipa::path(post, path = "/v1/tokens", tag = "tokens", security(("bearer" = ["admin"])), request_body = CreateTokenBody,
-    responses((status = 201, description = "Created (the secret is shown once)", body = CreatedToken), WriteErrors))]
+    responses((status = 201, description = "Created (the secret is shown once)", body = CreatedToken), Errors, WriteErrors))]
 pub async fn create_token(
     State(state): State<AppState>,
     ApiJson(body): ApiJson<CreateTokenBody>,
@@ -63,7 +63,7 @@ pub async fn create_token(
 
 /// Lists the tokens (never their secrets), with when each was last used.
 #[utoipa::path(get, path = "/v1/tokens", tag = "tokens", security(("bearer" = ["admin"])),
-    responses((status = 200, description = "OK", body = TokenList), ReadErrors))]
+    responses((status = 200, description = "OK", body = TokenList), Errors))]
 pub async fn list_tokens(State(state): State<AppState>) -> Result<Json<TokenList>, ApiError> {
     let tokens = state.tokens.list().await?;
     Ok(Json(TokenList {
@@ -73,7 +73,7 @@ pub async fn list_tokens(State(state): State<AppState>) -> Result<Json<TokenList
 
 /// Revokes a token by name (revoking it again is a no-op).
 #[utoipa::path(delete, path = "/v1/tokens/{name}", tag = "tokens", security(("bearer" = ["admin"])), params(("name" = String, Path)),
-    responses((status = 204, description = "Revoked"), WriteErrors))]
+    responses((status = 204, description = "Revoked"), Errors, WriteErrors))]
 pub async fn revoke_token(
     State(state): State<AppState>,
     Path(name): Path<String>,

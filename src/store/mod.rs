@@ -16,7 +16,7 @@ use thiserror::Error;
 
 mod tokens;
 
-pub use tokens::{NewToken, TokenRow};
+pub use tokens::{NewToken, TokenInsert, TokenRow};
 
 #[derive(Debug, Error)]
 pub enum StoreError {

@@ -27,13 +27,22 @@ pub struct NewToken<'a> {
     pub missions: Option<&'a [i64]>,
 }
 
+/// What an insert did.
+#[derive(Debug)]
+pub enum TokenInsert {
+    Inserted(TokenRow),
+    /// A token of that name exists (revoked tokens keep their names); nothing was written.
+    NameTaken,
+    /// A listed mission does not exist; nothing was written.
+    NoSuchMission(i64),
+}
+
 const TOKEN_COLUMNS: &str =
     "id, name, public_id, hash, scope, limited, created_at, last_used_at, revoked_at";
 
 impl Store {
-    /// Inserts a token and its mission grants in one transaction; `Ok(None)` when the name is
-    /// taken or a mission does not exist (nothing is written then).
-    pub async fn insert_token(&self, token: &NewToken<'_>) -> Result<Option<TokenRow>, StoreError> {
+    /// Inserts a token and its mission grants in one transaction.
+    pub async fn insert_token(&self, token: &NewToken<'_>) -> Result<TokenInsert, StoreError> {
         // The first statement writes, so the transaction takes the write lock at once (waiting
         // up to the busy timeout) instead of failing to upgrade from a read.
         let mut tx = self.pool.begin().await?;
@@ -49,7 +58,7 @@ impl Store {
         .fetch_optional(&mut *tx)
         .await?;
         let Some(id) = id else {
-            return Ok(None);
+            return Ok(TokenInsert::NameTaken);
         };
         for &mission in token.missions.unwrap_or(&[]) {
             let exists: Option<(i64,)> = sqlx::query_as("SELECT id FROM missions WHERE id = $1")
@@ -57,7 +66,7 @@ impl Store {
                 .fetch_optional(&mut *tx)
                 .await?;
             if exists.is_none() {
-                return Ok(None);
+                return Ok(TokenInsert::NoSuchMission(mission));
             }
             sqlx::query(
                 "INSERT OR IGNORE INTO token_missions (token_id, mission_id) VALUES ($1, $2)",
@@ -74,7 +83,7 @@ impl Store {
         .fetch_one(&mut *tx)
         .await?;
         tx.commit().await?;
-        Ok(Some(row))
+        Ok(TokenInsert::Inserted(row))
     }
 
     /// The token with this public id, revoked or not.

@@ -1,28 +1,17 @@
 //! Demonstration priors have bounded cost: however many demonstrations a mission holds, each
 //! task's prior conditions on at most `prior_points` of them and fits on fewer.
 //!
-//! Timing (release build): `cargo test --release --locked --test engine_demos -- --ignored
+//! Timing (release build): `cargo test --release --locked --test engine demos:: -- --ignored
 //! --nocapture` uploads the maximum (10 x 1,000 demonstrations) to an 8-task mission.
 
 use std::time::Instant;
 
-use cocoa::domain::{Demonstration, SpeciesSpec, Team};
+use cocoa::domain::{Demonstration, Team};
+
+use crate::support::big_team;
 use cocoa::gp::PriorMean;
 use cocoa::mission::{Mission, prior_points};
 use cocoa::strategy::StrategySpec;
-
-fn team() -> Team {
-    let species: Vec<SpeciesSpec> = (0..8)
-        .map(|s| SpeciesSpec {
-            name: format!("s{s}"),
-            count: 15,
-            traits: (0..4)
-                .map(|u| 1.0 + ((s * 7 + u * 3) % 11) as f64)
-                .collect(),
-        })
-        .collect();
-    Team::new(&["a", "b", "c", "d"], &species).unwrap()
-}
 
 /// `n` demonstrations starting at index `from`, with a smooth reward per task.
 fn demonstrations(team: &Team, from: usize, n: usize, tasks: usize) -> Vec<Demonstration> {
@@ -59,7 +48,7 @@ fn mission(tasks: usize) -> Mission {
     let names: Vec<String> = (0..tasks).map(|m| format!("t{m}")).collect();
     Mission::new(
         &names,
-        team(),
+        big_team(),
         1000,
         9,
         StrategySpec::by_name("allocation-ucb").unwrap(),
@@ -82,7 +71,7 @@ fn priors_condition_on_a_bounded_subsample() {
     assert_eq!(prior_points(1, 150), 1000);
     assert_eq!(prior_points(256, 150), 157);
     assert_eq!(prior_points(10_000, 150), 150);
-    let team = team();
+    let team = big_team();
     let mut m = mission(2);
     m.add_demonstrations(demonstrations(&team, 0, 100, 2))
         .unwrap();
@@ -112,7 +101,7 @@ fn priors_condition_on_a_bounded_subsample() {
 #[test]
 #[ignore = "timing; run in a release build with --ignored --nocapture"]
 fn the_maximum_upload_answers_in_seconds() {
-    let team = team();
+    let team = big_team();
     let tasks = 8;
     let mut m = mission(tasks);
     let mut worst = 0.0f64;

@@ -5,7 +5,9 @@
 use std::time::{Duration, Instant};
 
 use cocoa::cancel::{Cancel, Cancelled};
-use cocoa::domain::{Demonstration, SpeciesSpec, Team};
+use cocoa::domain::Demonstration;
+
+use crate::support::big_team;
 use cocoa::mission::{Mission, MissionError};
 use cocoa::model::{MapConfig, TraitRewardMaps};
 use cocoa::strategy::{
@@ -15,21 +17,6 @@ use cocoa::strategy::{
 /// How late a cancelled call may return (the target is 100 ms; the rest is slack for a loaded
 /// test machine).
 const SLACK: Duration = Duration::from_millis(150);
-
-/// 8 species x 15 robots over 4 traits, deterministic trait values.
-fn big_team() -> Team {
-    let traits = ["a", "b", "c", "d"];
-    let species: Vec<SpeciesSpec> = (0..8)
-        .map(|s| SpeciesSpec {
-            name: format!("s{s}"),
-            count: 15,
-            traits: (0..4)
-                .map(|u| 1.0 + ((s * 7 + u * 3) % 11) as f64)
-                .collect(),
-        })
-        .collect();
-    Team::new(&traits, &species).unwrap()
-}
 
 fn tasks(n: usize) -> Vec<String> {
     (0..n).map(|m| format!("t{m}")).collect()
@@ -177,7 +164,7 @@ fn cmtab_setup_on_a_huge_coarse_set_stops_when_cancelled() {
 }
 
 /// `n` demonstrations of random-looking allocations of [`big_team`] over 8 tasks.
-pub fn demonstrations(n: usize) -> Vec<Demonstration> {
+fn demonstrations(n: usize) -> Vec<Demonstration> {
     let team = big_team();
     (0..n)
         .map(|k| {
