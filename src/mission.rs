@@ -19,10 +19,11 @@ use thiserror::Error;
 
 use crate::domain::{Allocation, Demonstration, DomainError, Name, Team, unique_names};
 use crate::gp::{GpError, PriorMean};
+use crate::model::MapsHead;
 use crate::model::TraitRewardMaps;
 use crate::strategy::{
-    Context, Observation, Proposal, Strategy, StrategyError, StrategySpec, StrategyState,
-    believed_best,
+    Arm, ArmChanges, Context, Observation, Proposal, Strategy, StrategyError, StrategyHead,
+    StrategySpec, StrategyState, believed_best,
 };
 
 /// Stream offsets: proposals use streams `0..`, model updates `2^40..`, the best-believed
@@ -79,6 +80,40 @@ pub struct Suggestion {
     pub aggregate: Vec<Vec<f64>>,
     /// Predicted reward per task: (mean, standard deviation).
     pub predicted: Vec<(f64, f64)>,
+}
+
+/// The format of [`EngineHead`] this version writes (and the only one it reads).
+pub const HEAD_FORMAT: u32 = 1;
+
+/// What is stored of an engine beyond the record (observations, team versions,
+/// demonstrations) and its configuration: the counters every random stream derives from, each
+/// map's hyper-parameters and jitter, and the strategy's small state. Its zooming arms are
+/// stored apart ([`Mission::arms`]). Small and of fixed size whatever the number of trials
+/// (apart from the arms).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EngineHead {
+    pub format: u32,
+    pub proposals: u64,
+    pub updates: u64,
+    pub maps: MapsHead,
+    pub strategy: StrategyHead,
+}
+
+/// Everything an engine is rebuilt from (see [`Mission::restore`]).
+#[derive(Debug, Clone)]
+pub struct EngineRecord {
+    pub config: MissionConfig,
+    /// The current team and its version.
+    pub team: Team,
+    pub team_version: u32,
+    /// Every observation, in the order the engine was told them.
+    pub history: Vec<Observation>,
+    /// Every demonstration, in the order they were added.
+    pub demonstrations: Vec<Demonstration>,
+    pub head: EngineHead,
+    /// The strategy's arms, ordered by key.
+    pub arms: Vec<(i64, Arm)>,
 }
 
 /// One mission's whole state.
@@ -159,6 +194,137 @@ impl Mission {
     }
     pub fn demonstrations(&self) -> &[Demonstration] {
         &self.demonstrations
+    }
+
+    /// The head of this engine (see [`EngineHead`]).
+    pub fn head(&self) -> EngineHead {
+        EngineHead {
+            format: HEAD_FORMAT,
+            proposals: self.proposals,
+            updates: self.updates,
+            maps: self.maps.head(),
+            strategy: self.strategy.head(),
+        }
+    }
+
+    /// The strategy's arms, ordered by key.
+    pub fn arms(&self) -> Vec<(i64, Arm)> {
+        self.strategy.arms()
+    }
+
+    /// The arms to store after `before` became this engine.
+    pub fn arm_changes(&self, before: &Mission) -> ArmChanges {
+        self.strategy.arm_changes(&before.strategy)
+    }
+
+    /// The engine of a record, equal bit for bit to the one whose head, arms and record
+    /// they are: the maps are rebuilt from the observations and demonstrations with the
+    /// stored hyper-parameters and jitters (no fit), the strategy from its head and arms.
+    pub fn restore(record: EngineRecord) -> Result<Self, MissionError> {
+        let EngineRecord {
+            config,
+            team,
+            team_version,
+            history,
+            demonstrations,
+            head,
+            arms,
+        } = record;
+        if head.format != HEAD_FORMAT {
+            return Err(MissionError::Invalid {
+                field: "head.format".into(),
+                reason: format!(
+                    "engine head format {} (this version reads {HEAD_FORMAT})",
+                    head.format
+                ),
+            });
+        }
+        let n_tasks = config.tasks.len();
+        let map_config = config.strategy.build().map_config();
+        let active = team.active_traits();
+        let totals = team.totals();
+        let inputs = |rows: &[&Vec<f64>]| {
+            DMatrix::from_fn(rows.len(), active.len(), |i, k| {
+                rows[i][active[k]] / totals[active[k]]
+            })
+        };
+        for (i, o) in history.iter().enumerate() {
+            if o.aggregate.len() != n_tasks || o.rewards.len() != n_tasks {
+                return Err(MissionError::Invalid {
+                    field: format!("history[{i}]"),
+                    reason: "does not match the mission's tasks".into(),
+                });
+            }
+        }
+        let data: Vec<(DMatrix<f64>, Vec<f64>)> = (0..n_tasks)
+            .map(|m| {
+                let rows: Vec<&Vec<f64>> = history.iter().map(|o| &o.aggregate[m]).collect();
+                (
+                    inputs(&rows),
+                    history.iter().map(|o| o.rewards[m]).collect(),
+                )
+            })
+            .collect();
+        let demos: Vec<(DMatrix<f64>, Vec<f64>)> = if head.maps.priors.is_empty() {
+            Vec::new()
+        } else {
+            (0..n_tasks)
+                .map(|m| {
+                    let rows: Vec<&Vec<f64>> =
+                        demonstrations.iter().map(|d| &d.aggregate[m]).collect();
+                    let y = demonstrations.iter().map(|d| d.rewards[m]).collect();
+                    (inputs(&rows), y)
+                })
+                .collect()
+        };
+        let cap = prior_points(n_tasks, map_config.refit.max_fit_points);
+        let maps =
+            TraitRewardMaps::restore(map_config, active.len(), &head.maps, &data, &demos, cap)?;
+        let counts = team.counts();
+        let ctx = Context {
+            team: &team,
+            available: &counts,
+            n_tasks,
+            horizon: config.horizon,
+            maps: &maps,
+            history: &history,
+        };
+        let strategy = StrategyState::restore(&config.strategy, head.strategy, arms, &ctx)?;
+        Ok(Mission {
+            config,
+            team,
+            team_version,
+            maps,
+            history,
+            strategy,
+            proposals: head.proposals,
+            updates: head.updates,
+            demonstrations,
+        })
+    }
+
+    /// An engine from the whole-engine state of the previous storage format (JSON of
+    /// [`Mission`]), completed as [`StrategyState::settle_legacy`] does; the flag is false when
+    /// that could not be done exactly.
+    pub fn from_legacy_state(state: &str) -> Result<(Self, bool), MissionError> {
+        let mut mission: Mission =
+            serde_json::from_str(state).map_err(|e| MissionError::Invalid {
+                field: "state".into(),
+                reason: format!("unreadable engine state: {e}"),
+            })?;
+        let counts = mission.team.counts();
+        let ctx = Context {
+            team: &mission.team,
+            available: &counts,
+            n_tasks: mission.n_tasks(),
+            horizon: mission.config.horizon,
+            maps: &mission.maps,
+            history: &mission.history,
+        };
+        let mut strategy = mission.strategy.clone();
+        let exact = strategy.settle_legacy(&ctx)?;
+        mission.strategy = strategy;
+        Ok((mission, exact))
     }
 
     /// Adds demonstrations and rebuilds the maps on them.
@@ -442,4 +608,172 @@ fn rows_of(m: &DMatrix<f64>) -> Vec<Vec<f64>> {
     (0..m.nrows())
         .map(|i| m.row(i).iter().copied().collect())
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use super::*;
+    use crate::domain::{DemonstrationSpec, SpeciesSpec};
+
+    fn species(counts: [u32; 3]) -> Vec<SpeciesSpec> {
+        [
+            ("drone", [1.0, 2.0]),
+            ("rover", [2.0, 0.5]),
+            ("truck", [0.5, 3.0]),
+        ]
+        .iter()
+        .zip(counts)
+        .map(|((name, traits), count)| SpeciesSpec {
+            name: (*name).into(),
+            count,
+            traits: traits.to_vec(),
+        })
+        .collect()
+    }
+
+    fn team(counts: [u32; 3]) -> Team {
+        Team::new(&["speed", "payload"], &species(counts)).expect("team")
+    }
+
+    fn rewards(rows: &[Vec<u32>]) -> Vec<f64> {
+        rows.iter()
+            .enumerate()
+            .map(|(m, row)| {
+                row.iter()
+                    .enumerate()
+                    .map(|(s, &x)| (s as f64 + 1.0) * (m as f64 + 1.0) * f64::from(x).sqrt())
+                    .sum::<f64>()
+                    - 0.3 * f64::from(row.iter().sum::<u32>()).powf(1.5)
+            })
+            .collect()
+    }
+
+    fn demo(allocation: Vec<Vec<u32>>) -> Demonstration {
+        let spec = DemonstrationSpec {
+            traits: vec!["speed".into(), "payload".into()],
+            species: species([2, 1, 1])[..2].to_vec(),
+            rewards: rewards(&allocation),
+            allocation,
+        };
+        let traits = team([1, 1, 1]).traits().to_vec();
+        Demonstration::from_spec(&spec, &traits, 2).expect("demonstration")
+    }
+
+    /// The record a store would hold of `m`, with `arms` as the stored arms.
+    fn record(m: &Mission, arms: &BTreeMap<i64, Arm>) -> EngineRecord {
+        EngineRecord {
+            config: m.config().clone(),
+            team: m.team().clone(),
+            team_version: m.team_version(),
+            history: m.history().to_vec(),
+            demonstrations: m.demonstrations().to_vec(),
+            head: m.head(),
+            arms: arms.iter().map(|(k, a)| (*k, a.clone())).collect(),
+        }
+    }
+
+    /// Same head, same arms, same predictions bit for bit, same next suggestion.
+    fn assert_same(restored: &Mission, m: &Mission, step: &str) {
+        assert_eq!(restored.head(), m.head(), "{step}: head");
+        assert_eq!(restored.arms(), m.arms(), "{step}: arms");
+        let probe = Allocation::new(vec![vec![1, 0, 1], vec![0, 1, 0]], m.team(), 2)
+            .expect("probe allocation");
+        let (a, b) = (
+            restored.predict_allocation(&probe).expect("predict"),
+            m.predict_allocation(&probe).expect("predict"),
+        );
+        let bits = |v: &[(f64, f64)]| -> Vec<(u64, u64)> {
+            v.iter().map(|(x, y)| (x.to_bits(), y.to_bits())).collect()
+        };
+        assert_eq!(bits(&a), bits(&b), "{step}: predictions");
+        let (mut r, mut o) = (restored.clone(), m.clone());
+        assert_eq!(
+            r.ask().expect("ask restored"),
+            o.ask().expect("ask original"),
+            "{step}: next suggestion"
+        );
+    }
+
+    #[test]
+    fn an_engine_is_rebuilt_from_its_head_arms_and_record_bit_for_bit() {
+        for name in StrategySpec::NAMES {
+            let spec = StrategySpec::by_name(name).expect("strategy");
+            let mut m = Mission::new(&["a", "b"], team([3, 2, 2]), 4, 5, spec).expect("mission");
+            let mut arms: BTreeMap<i64, Arm> = BTreeMap::new();
+            let mut reasons = std::collections::BTreeSet::new();
+            for step in 0..16 {
+                let before = m.clone();
+                match step {
+                    3 => m
+                        .add_demonstrations(vec![
+                            demo(vec![vec![1, 0], vec![1, 1]]),
+                            demo(vec![vec![2, 1], vec![0, 0]]),
+                        ])
+                        .expect("demonstrations"),
+                    6 => {
+                        let rows = vec![vec![1, 1, 0], vec![1, 0, 1]];
+                        let r = rewards(&rows);
+                        m.tell(rows, &r).expect("external");
+                    }
+                    9 => m.set_team(team([2, 2, 3])).expect("team"),
+                    12 => m
+                        .replace_demonstrations(Vec::new())
+                        .expect("no demonstrations"),
+                    _ => {
+                        let suggestion = m.ask().expect("ask");
+                        reasons.insert(suggestion.proposal.reason.clone());
+                        let rows = suggestion.proposal.allocation.rows().to_vec();
+                        let r = rewards(&rows);
+                        m.tell(rows, &r).expect("tell");
+                    }
+                }
+                // The store applies the arm changes of each write.
+                let changes = m.arm_changes(&before);
+                if changes.clear {
+                    arms.clear();
+                }
+                arms.extend(changes.upsert);
+                let step = format!("{name}, step {step}");
+                assert_eq!(
+                    arms.iter()
+                        .map(|(k, a)| (*k, a.clone()))
+                        .collect::<Vec<_>>(),
+                    m.arms(),
+                    "{step}: stored arms"
+                );
+                let restored = Mission::restore(record(&m, &arms)).expect("restore");
+                assert_same(&restored, &m, &step);
+                // The previous format's whole state converts to the same engine.
+                let legacy = serde_json::to_string(&m).expect("state");
+                let (converted, exact) = Mission::from_legacy_state(&legacy).expect("legacy");
+                assert!(exact, "{step}: legacy state settled exactly");
+                assert_same(&converted, &m, &step);
+            }
+            if name == "cmtab" {
+                assert!(
+                    reasons.contains("zoom") && reasons.contains("final"),
+                    "cmtab went through both phases: {reasons:?}"
+                );
+            }
+            let head = serde_json::to_string(&m.head()).expect("head");
+            assert!(head.len() < 2_000, "{name}: head of {} bytes", head.len());
+        }
+    }
+
+    #[test]
+    fn a_head_of_another_format_or_strategy_is_refused() {
+        let m = Mission::new(&["a", "b"], team([3, 2, 2]), 12, 5, StrategySpec::Random)
+            .expect("mission");
+        let mut r = record(&m, &BTreeMap::new());
+        r.head.format = HEAD_FORMAT + 1;
+        assert!(matches!(
+            Mission::restore(r),
+            Err(MissionError::Invalid { field, .. }) if field == "head.format"
+        ));
+        let mut r = record(&m, &BTreeMap::new());
+        r.head.strategy = StrategyHead::Us;
+        assert!(Mission::restore(r).is_err());
+    }
 }

@@ -347,6 +347,136 @@ impl TraitRewardMaps {
     }
 }
 
+/// What the engine head keeps of one Gaussian process: everything that is not its data.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GpHead {
+    pub hyperparameters: Hyperparameters,
+    /// The diagonal jitter its factor was built with (see [`GaussianProcess::jitter`]).
+    pub jitter: f64,
+    /// The jitter cap, when a numerical fallback raised it above the maps' configured one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_jitter: Option<f64>,
+}
+
+/// What the engine head keeps of the maps: per task, the online model's head and the
+/// observation count at its last fit; per task, the demonstration prior's head (empty without
+/// demonstrations). The data (observations, demonstrations) live in the record tables.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MapsHead {
+    pub tasks: Vec<GpHead>,
+    pub fitted_at: Vec<usize>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub priors: Vec<GpHead>,
+}
+
+impl GpHead {
+    fn of(gp: &GaussianProcess, config: &GpConfig) -> Self {
+        let max_jitter = gp.config().max_jitter;
+        GpHead {
+            hyperparameters: gp.hyperparameters().clone(),
+            jitter: gp.jitter(),
+            max_jitter: (max_jitter.to_bits() != config.max_jitter.to_bits()).then_some(max_jitter),
+        }
+    }
+
+    /// The model of `(x, y)` on top of `prior` with these hyper-parameters and this jitter,
+    /// bit for bit the one the head was taken from.
+    fn restore(
+        &self,
+        config: &GpConfig,
+        x: &DMatrix<f64>,
+        y: &[f64],
+        prior: PriorMean,
+    ) -> Result<GaussianProcess, GpError> {
+        let config = match self.max_jitter {
+            Some(max_jitter) => GpConfig {
+                max_jitter,
+                ..config.clone()
+            },
+            None => config.clone(),
+        };
+        GaussianProcess::restore(
+            &config,
+            x,
+            y,
+            prior,
+            self.hyperparameters.clone(),
+            self.jitter,
+        )
+    }
+}
+
+impl TraitRewardMaps {
+    /// The maps' head (see [`MapsHead`]).
+    pub fn head(&self) -> MapsHead {
+        let gp = &self.config.gp;
+        MapsHead {
+            tasks: self.gps.iter().map(|g| GpHead::of(g, gp)).collect(),
+            fitted_at: self.fitted_at.clone(),
+            priors: self
+                .priors
+                .iter()
+                .filter_map(|p| match p {
+                    PriorMean::Gp(g) => Some(GpHead::of(g, gp)),
+                    _ => None,
+                })
+                .collect(),
+        }
+    }
+
+    /// The maps rebuilt, without any fit, from their head, `data[m] = (inputs, rewards)` of
+    /// the online observations in the order they arrived, and `demos[m]` the demonstrations'
+    /// (inputs, rewards) each prior was built from (empty without demonstrations): equal bit for
+    /// bit to the maps the head was taken from when the data are theirs. `prior_points` is the
+    /// cap the priors were subsampled with (see [`TraitRewardMaps::fit_prior`]).
+    pub fn restore(
+        config: MapConfig,
+        dim: usize,
+        head: &MapsHead,
+        data: &[(DMatrix<f64>, Vec<f64>)],
+        demos: &[(DMatrix<f64>, Vec<f64>)],
+        prior_points: usize,
+    ) -> Result<Self, GpError> {
+        let tasks = data.len();
+        if head.tasks.len() != tasks
+            || head.fitted_at.len() != tasks
+            || !(head.priors.is_empty() || head.priors.len() == tasks)
+            || demos.len() != head.priors.len()
+        {
+            return Err(GpError::DimensionMismatch {
+                what: "engine head (tasks of the maps)",
+                expected: tasks,
+                found: head.tasks.len(),
+            });
+        }
+        let mut priors = Vec::with_capacity(head.priors.len());
+        for (p, (x, y)) in head.priors.iter().zip(demos) {
+            crate::cancel::check()?;
+            let (x, y) = subsample(x, y, prior_points);
+            let gp = p.restore(&config.gp, &x, &y, PriorMean::Zero)?;
+            priors.push(PriorMean::Gp(Box::new(gp)));
+        }
+        let (x0, y0) = Self::initial_data(&config, dim);
+        let mut gps = Vec::with_capacity(tasks);
+        for (m, (x, y)) in data.iter().enumerate() {
+            crate::cancel::check()?;
+            let x_all = stack(&x0, x);
+            let y_all: Vec<f64> = y0.iter().chain(y).copied().collect();
+            let prior = priors.get(m).cloned().unwrap_or(PriorMean::Zero);
+            gps.push(head.tasks[m].restore(&config.gp, &x_all, &y_all, prior)?);
+        }
+        Ok(TraitRewardMaps {
+            config,
+            dim,
+            gps,
+            fitted_at: head.fitted_at.clone(),
+            priors,
+        })
+    }
+}
+
 /// `cap` indices of `0..n` in an even stride that always includes the last (newest) one; all
 /// of `0..n` when `n <= cap`. Deterministic.
 pub fn strided(n: usize, cap: usize) -> Vec<usize> {

@@ -90,6 +90,15 @@ impl AllocationUcb {
         }
     }
 
+    /// The state's head: the previous UCB proposal.
+    pub fn head(&self) -> Option<Vec<Vec<u32>>> {
+        self.last.clone()
+    }
+
+    pub fn restore(options: AllocationUcbOptions, last: Option<Vec<Vec<u32>>>) -> Self {
+        AllocationUcb { options, last }
+    }
+
     /// `beta_t` from the natural logarithm of the domain size (for domains whose size
     /// overflows an `f64`): `beta_scale * 2 (ln|D| + 2 ln t + ln(pi^2 / (6 delta)))`.
     pub fn beta_ln(&self, t: usize, ln_size: f64) -> f64 {

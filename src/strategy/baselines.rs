@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 
 use super::cmtab::{coarse_tuples, ucb_scores};
 use super::common::{beta_schedule, project, zooming_radius};
-use super::{Context, Proposal, Strategy, StrategyError};
+use super::{Arm, ArmChanges, Context, Proposal, Strategy, StrategyError, list_changes};
 use crate::domain::Allocation;
 use crate::model::MapConfig;
 use crate::solver::CoverPolicy;
@@ -82,6 +82,15 @@ impl Fd {
             options,
             iteration: 0,
         }
+    }
+
+    /// The state's head: its step count.
+    pub fn head(&self) -> usize {
+        self.iteration
+    }
+
+    pub fn restore(options: FdOptions, iteration: usize) -> Self {
+        Fd { options, iteration }
     }
 }
 
@@ -181,6 +190,19 @@ pub struct Ia {
     iteration: usize,
 }
 
+/// IA's state as the engine head keeps it: all but its balls (stored as arms keyed
+/// `task << 32 | index`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IaHead {
+    /// Tasks with balls (`None` before the first proposal).
+    tasks: Option<usize>,
+    frozen: bool,
+    iteration: usize,
+}
+
+const IA_TASK_SHIFT: u32 = 32;
+
 impl Ia {
     pub fn new(options: IaOptions) -> Self {
         Ia {
@@ -189,6 +211,94 @@ impl Ia {
             frozen: false,
             iteration: 0,
         }
+    }
+
+    pub fn head(&self) -> IaHead {
+        IaHead {
+            tasks: self.balls.as_ref().map(Vec::len),
+            frozen: self.frozen,
+            iteration: self.iteration,
+        }
+    }
+
+    fn key(task: usize, index: usize) -> i64 {
+        ((task as i64) << IA_TASK_SHIFT) | index as i64
+    }
+
+    pub fn arms(&self) -> Vec<(i64, Arm)> {
+        let mut out = Vec::new();
+        for (task, balls) in self.balls.iter().flatten().enumerate() {
+            out.extend(
+                balls
+                    .iter()
+                    .enumerate()
+                    .map(|(i, b)| (Self::key(task, i), task_arm(b))),
+            );
+        }
+        out
+    }
+
+    /// The arms that differ from `before`'s (see [`list_changes`]), task by task.
+    pub fn arm_changes(&self, before: &Ia) -> ArmChanges {
+        let (old, new) = match (&before.balls, &self.balls) {
+            (Some(old), Some(new)) if old.len() == new.len() => (old, new),
+            (None, None) => return ArmChanges::default(),
+            _ => {
+                return ArmChanges {
+                    clear: true,
+                    upsert: self.arms(),
+                };
+            }
+        };
+        let mut changes = ArmChanges::default();
+        for (task, (o, n)) in old.iter().zip(new).enumerate() {
+            let c = list_changes(o, n, true, |i| Self::key(task, i), task_arm, |a, b| a == b);
+            if c.clear {
+                return ArmChanges {
+                    clear: true,
+                    upsert: self.arms(),
+                };
+            }
+            changes.upsert.extend(c.upsert);
+        }
+        changes
+    }
+
+    /// The state of `head` and `arms` (ordered by key).
+    pub fn restore(
+        options: IaOptions,
+        head: IaHead,
+        arms: Vec<(i64, Arm)>,
+    ) -> Result<Self, StrategyError> {
+        let balls = match head.tasks {
+            None => None,
+            Some(tasks) => {
+                let mut balls: Vec<Vec<TaskBall>> = vec![Vec::new(); tasks];
+                for (key, arm) in arms {
+                    let task = (key >> IA_TASK_SHIFT) as usize;
+                    let index = (key & ((1 << IA_TASK_SHIFT) - 1)) as usize;
+                    match balls.get_mut(task) {
+                        Some(list) if list.len() == index => list.push(TaskBall {
+                            center: arm.center,
+                            radius: arm.radius,
+                            pulls: arm.pulls,
+                        }),
+                        _ => {
+                            return Err(StrategyError::Infeasible(format!(
+                                "stored IA arm {key} is out of sequence"
+                            )));
+                        }
+                    }
+                }
+                Some(balls)
+            }
+        };
+        Ok(Ia {
+            options,
+            balls,
+            frozen: head.frozen,
+            iteration: head.iteration,
+        })
     }
 
     fn initial_balls(&self, n_tasks: usize, dim: usize) -> Vec<Vec<TaskBall>> {
@@ -270,6 +380,14 @@ impl Strategy for Ia {
         self.balls = None;
         self.frozen = false;
         self.iteration = 0;
+    }
+}
+
+fn task_arm(b: &TaskBall) -> Arm {
+    Arm {
+        center: b.center.clone(),
+        radius: b.radius,
+        pulls: b.pulls,
     }
 }
 

@@ -44,7 +44,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::common::{believed_best, beta_schedule, project, zooming_radius};
-use super::{Context, Observation, Proposal, Strategy, StrategyError};
+use super::{
+    Arm, ArmChanges, Context, Observation, Proposal, Strategy, StrategyError, list_changes,
+};
 use crate::cancel::{self, Cancelled};
 use crate::domain::Allocation;
 use crate::gp::PriorMean;
@@ -159,7 +161,47 @@ impl Ball {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 enum Phase {
     Zoom,
-    Final { candidates: Vec<Allocation> },
+    Final {
+        candidates: Vec<Allocation>,
+        /// What the candidates were built from (absent in states written before it was kept).
+        #[serde(default)]
+        basis: Option<FinalBasis>,
+    },
+}
+
+/// The inputs the final phase's candidates derive from (with the team and the record): the
+/// number of observations then (the best of them centres the box) and the robots available.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FinalBasis {
+    pub history_len: usize,
+    pub available: Vec<u32>,
+}
+
+/// CMTAB's state as the engine head keeps it: everything but the balls (stored as arms, see
+/// [`crate::strategy::Arm`]) and what derives from them and the record (the balls'
+/// neighbourhoods, the final phase's candidates).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CmtabHead {
+    frame: Option<Frame>,
+    /// `None` while zooming; the final phase's basis otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    final_basis: Option<FinalBasis>,
+    iteration: usize,
+    believed_due: bool,
+}
+
+/// The zooming state without its balls.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Frame {
+    n_tasks: usize,
+    dim: usize,
+    lo: i32,
+    hi: i32,
+    one: i32,
+    coarse_size: usize,
 }
 
 /// The zooming state, built from the team on the first proposal.
@@ -359,7 +401,9 @@ impl Cmtab {
                 })))
             }
             None => {
+                // A dead ball is never scored: its neighbourhood goes too (as on a restore).
                 ball.radius = 0.0;
+                ball.neighbourhood = Vec::new();
                 Ok(Some(Err(())))
             }
         }
@@ -472,8 +516,177 @@ impl Cmtab {
 
     fn enter_final_phase(&mut self, ctx: &Context) -> Result<(), StrategyError> {
         let candidates = self.final_candidates(ctx)?;
-        self.phase = Phase::Final { candidates };
+        self.phase = Phase::Final {
+            candidates,
+            basis: Some(FinalBasis {
+                history_len: ctx.history.len(),
+                available: ctx.available.to_vec(),
+            }),
+        };
         Ok(())
+    }
+
+    /// The head of this state (see [`CmtabHead`]).
+    pub fn head(&self) -> CmtabHead {
+        CmtabHead {
+            frame: self.zooming.as_ref().map(|z| Frame {
+                n_tasks: z.n_tasks,
+                dim: z.dim,
+                lo: z.lo,
+                hi: z.hi,
+                one: z.one,
+                coarse_size: z.coarse_size,
+            }),
+            final_basis: match &self.phase {
+                Phase::Zoom => None,
+                Phase::Final { basis, .. } => Some(basis.clone().unwrap_or(FinalBasis {
+                    history_len: 0,
+                    available: Vec::new(),
+                })),
+            },
+            iteration: self.iteration,
+            believed_due: self.believed_due,
+        }
+    }
+
+    /// The balls as arms, keyed by their index.
+    pub fn arms(&self) -> Vec<(i64, Arm)> {
+        self.zooming.as_ref().map_or_else(Vec::new, |z| {
+            z.balls
+                .iter()
+                .enumerate()
+                .map(|(i, b)| (i as i64, ball_arm(b)))
+                .collect()
+        })
+    }
+
+    /// The arms that differ from `before`'s (balls only change in place or are appended; a
+    /// state whose balls were dropped or rebuilt is rewritten whole).
+    pub fn arm_changes(&self, before: &Cmtab) -> ArmChanges {
+        let empty = Vec::new();
+        let old = before.zooming.as_ref().map_or(&empty, |z| &z.balls);
+        let new = self.zooming.as_ref().map_or(&empty, |z| &z.balls);
+        let same_frame = before.head().frame == self.head().frame;
+        list_changes(
+            old,
+            new,
+            same_frame,
+            |i| i as i64,
+            ball_arm,
+            |a, b| {
+                a.radius.to_bits() == b.radius.to_bits()
+                    && a.pulls == b.pulls
+                    && a.center == b.center
+            },
+        )
+    }
+
+    /// The state of `head` and `arms` (ordered by key), rebuilt with what derives from them:
+    /// the balls' neighbourhoods, and the final phase's candidates from the record in `ctx`
+    /// (the mission's history, team and all its robots).
+    pub fn restore(
+        options: CmtabOptions,
+        head: CmtabHead,
+        arms: Vec<(i64, Arm)>,
+        ctx: &Context,
+    ) -> Result<Self, StrategyError> {
+        let step = options.lattice_step;
+        let zooming = head.frame.map(|f| {
+            let mut zooming = Zooming {
+                n_tasks: f.n_tasks,
+                dim: f.dim,
+                lo: f.lo,
+                hi: f.hi,
+                one: f.one,
+                balls: Vec::with_capacity(arms.len()),
+                coarse_size: f.coarse_size,
+            };
+            for (_, arm) in arms {
+                let neighbourhood = if arm.radius > 0.0 {
+                    neighbourhood(&arm.center, arm.radius, &zooming, step)
+                } else {
+                    Vec::new()
+                };
+                zooming.balls.push(Ball {
+                    center: arm.center,
+                    radius: arm.radius,
+                    pulls: arm.pulls,
+                    neighbourhood,
+                });
+            }
+            zooming
+        });
+        let mut cmtab = Cmtab {
+            options,
+            zooming,
+            phase: Phase::Zoom,
+            iteration: head.iteration,
+            believed_due: head.believed_due,
+        };
+        if let Some(mut basis) = head.final_basis {
+            if basis.available.len() != ctx.team.n_species() {
+                // A legacy state whose basis was never found: the record of now.
+                basis = FinalBasis {
+                    history_len: ctx.history.len(),
+                    available: ctx.available.to_vec(),
+                };
+            }
+            let history = ctx.history.get(..basis.history_len).ok_or_else(|| {
+                StrategyError::Infeasible(format!(
+                    "stored final phase built on {} observations; the mission has {}",
+                    basis.history_len,
+                    ctx.history.len()
+                ))
+            })?;
+            let then = Context {
+                history,
+                available: &basis.available,
+                ..*ctx
+            };
+            let candidates = cmtab.final_candidates(&then)?;
+            cmtab.phase = Phase::Final {
+                candidates,
+                basis: Some(basis),
+            };
+        }
+        Ok(cmtab)
+    }
+
+    /// Finds the basis of a final phase written before bases were kept: the observation count
+    /// (with every robot available, as with one pending trial at most) whose candidates are
+    /// the stored ones. Returns false when none is (the state keeps its candidates until it
+    /// is next stored, then rebuilds them from the basis of now).
+    pub fn settle_legacy(&mut self, ctx: &Context) -> Result<bool, StrategyError> {
+        let Phase::Final { candidates, basis } = &self.phase else {
+            return Ok(true);
+        };
+        if basis.is_some() {
+            return Ok(true);
+        }
+        for history_len in (0..=ctx.history.len()).rev() {
+            let then = Context {
+                history: &ctx.history[..history_len],
+                ..*ctx
+            };
+            if &self.final_candidates(&then)? == candidates {
+                let basis = FinalBasis {
+                    history_len,
+                    available: ctx.available.to_vec(),
+                };
+                if let Phase::Final { basis: b, .. } = &mut self.phase {
+                    *b = Some(basis);
+                }
+                return Ok(true);
+            }
+        }
+        let basis = FinalBasis {
+            history_len: ctx.history.len(),
+            available: ctx.available.to_vec(),
+        };
+        if let Phase::Final { basis: b, .. } = &mut self.phase {
+            *b = Some(basis);
+        }
+        Ok(false)
     }
 
     /// Allocations whose normalised aggregate is within `k * radius_limit` of the best observed
@@ -541,7 +754,7 @@ impl Cmtab {
     }
 
     fn final_step(&self, ctx: &Context) -> Result<Proposal, StrategyError> {
-        let Phase::Final { candidates } = &self.phase else {
+        let Phase::Final { candidates, .. } = &self.phase else {
             unreachable!("final_step outside the final phase")
         };
         if candidates.is_empty() {
@@ -628,7 +841,9 @@ impl Strategy for Cmtab {
             if self.in_final_phase() {
                 // Candidates were built for the robots available then; rebuild if that changed.
                 let fits = match &self.phase {
-                    Phase::Final { candidates } => candidates.iter().all(|c| c.fits(ctx.available)),
+                    Phase::Final { candidates, .. } => {
+                        candidates.iter().all(|c| c.fits(ctx.available))
+                    }
                     Phase::Zoom => true,
                 };
                 if !fits {
@@ -778,6 +993,14 @@ fn lattice_grid(zooming: &Zooming, step: f64) -> DMatrix<f64> {
 
 /// Per task, the distinct lattice points nearest to `c_m + delta 1` for
 /// `delta in {0, r, -r, r/2, -r/2}`, clamped to the lattice range (ties round up).
+fn ball_arm(b: &Ball) -> Arm {
+    Arm {
+        center: b.center.clone(),
+        radius: b.radius,
+        pulls: b.pulls,
+    }
+}
+
 fn neighbourhood(center: &[f64], r: f64, zooming: &Zooming, step: f64) -> Vec<Vec<Vec<i32>>> {
     let (m, dim) = (zooming.n_tasks, zooming.dim);
     (0..m)

@@ -441,6 +441,161 @@ fn cmtab_refusal(n_tasks: usize, n_traits: usize, d: u32, work: f64) -> (String,
     )
 }
 
+/// One zooming arm as stored apart from the engine head: a ball's centre, radius and pulls.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Arm {
+    pub center: Vec<f64>,
+    pub radius: f64,
+    pub pulls: u32,
+}
+
+/// How a strategy's stored arms change with one write: `clear` drops every stored arm first;
+/// `upsert` writes (inserts or replaces) these, by key.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ArmChanges {
+    pub clear: bool,
+    pub upsert: Vec<(i64, Arm)>,
+}
+
+impl ArmChanges {
+    pub fn is_empty(&self) -> bool {
+        !self.clear && self.upsert.is_empty()
+    }
+}
+
+/// The changes from the arm list `old` to `new`, whose arms are changed in place or appended
+/// (`same` tells equal arms apart); a list that shrank, or whose frame changed
+/// (`!same_frame`), is rewritten whole.
+fn list_changes<T>(
+    old: &[T],
+    new: &[T],
+    same_frame: bool,
+    key: impl Fn(usize) -> i64,
+    arm: impl Fn(&T) -> Arm,
+    same: impl Fn(&T, &T) -> bool,
+) -> ArmChanges {
+    if !same_frame || new.len() < old.len() {
+        return ArmChanges {
+            clear: true,
+            upsert: new
+                .iter()
+                .enumerate()
+                .map(|(i, b)| (key(i), arm(b)))
+                .collect(),
+        };
+    }
+    let upsert = new
+        .iter()
+        .enumerate()
+        .filter(|(i, b)| old.get(*i).is_none_or(|o| !same(o, b)))
+        .map(|(i, b)| (key(i), arm(b)))
+        .collect();
+    ArmChanges {
+        clear: false,
+        upsert,
+    }
+}
+
+/// What the engine head keeps of a strategy's state: its small part. Options come from the
+/// mission's [`StrategySpec`]; zooming balls are stored as arms; what derives from those and
+/// from the record is rebuilt.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "name", rename_all = "lowercase", deny_unknown_fields)]
+pub enum StrategyHead {
+    Cmtab(cmtab::CmtabHead),
+    #[serde(rename = "allocation-ucb")]
+    AllocationUcb {
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        last: Option<Vec<Vec<u32>>>,
+    },
+    Fd {
+        iteration: usize,
+    },
+    Ia(baselines::IaHead),
+    Us,
+    Random,
+}
+
+impl StrategyState {
+    /// The small part of the state (see [`StrategyHead`]).
+    pub fn head(&self) -> StrategyHead {
+        match self {
+            StrategyState::Cmtab(s) => StrategyHead::Cmtab(s.head()),
+            StrategyState::AllocationUcb(s) => StrategyHead::AllocationUcb { last: s.head() },
+            StrategyState::Fd(s) => StrategyHead::Fd {
+                iteration: s.head(),
+            },
+            StrategyState::Ia(s) => StrategyHead::Ia(s.head()),
+            StrategyState::Us(_) => StrategyHead::Us,
+            StrategyState::Random(_) => StrategyHead::Random,
+        }
+    }
+
+    /// Every arm, ordered by key.
+    pub fn arms(&self) -> Vec<(i64, Arm)> {
+        match self {
+            StrategyState::Cmtab(s) => s.arms(),
+            StrategyState::Ia(s) => s.arms(),
+            _ => Vec::new(),
+        }
+    }
+
+    /// The arms to write after `before` became `self` (the same strategy).
+    pub fn arm_changes(&self, before: &StrategyState) -> ArmChanges {
+        match (self, before) {
+            (StrategyState::Cmtab(s), StrategyState::Cmtab(b)) => s.arm_changes(b),
+            (StrategyState::Ia(s), StrategyState::Ia(b)) => s.arm_changes(b),
+            _ => ArmChanges {
+                clear: true,
+                upsert: self.arms(),
+            },
+        }
+    }
+
+    /// The state of `spec` with this `head` and these `arms` (ordered by key), what derives
+    /// from them rebuilt against the record in `ctx`.
+    pub fn restore(
+        spec: &StrategySpec,
+        head: StrategyHead,
+        arms: Vec<(i64, Arm)>,
+        ctx: &Context,
+    ) -> Result<StrategyState, StrategyError> {
+        let mismatch = || {
+            StrategyError::Infeasible(format!(
+                "the stored strategy head is not one of {}",
+                spec.name()
+            ))
+        };
+        Ok(match (spec, head) {
+            (StrategySpec::Cmtab(o), StrategyHead::Cmtab(head)) => {
+                StrategyState::Cmtab(Cmtab::restore(o.clone(), head, arms, ctx)?)
+            }
+            (StrategySpec::AllocationUcb(o), StrategyHead::AllocationUcb { last }) => {
+                StrategyState::AllocationUcb(AllocationUcb::restore(o.clone(), last))
+            }
+            (StrategySpec::Fd(o), StrategyHead::Fd { iteration }) => {
+                StrategyState::Fd(Fd::restore(o.clone(), iteration))
+            }
+            (StrategySpec::Ia(o), StrategyHead::Ia(head)) => {
+                StrategyState::Ia(Ia::restore(o.clone(), head, arms)?)
+            }
+            (StrategySpec::Us(_), StrategyHead::Us)
+            | (StrategySpec::Random, StrategyHead::Random) => spec.build(),
+            _ => return Err(mismatch()),
+        })
+    }
+
+    /// Completes a state read from a whole-engine state of the previous storage format (see
+    /// [`Cmtab::settle_legacy`]); false when it could not be completed exactly.
+    pub fn settle_legacy(&mut self, ctx: &Context) -> Result<bool, StrategyError> {
+        match self {
+            StrategyState::Cmtab(s) => s.settle_legacy(ctx),
+            _ => Ok(true),
+        }
+    }
+}
+
 /// A running strategy and its state (serialisable, for persistence).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(tag = "name", content = "state", rename_all = "lowercase")]
