@@ -18,6 +18,7 @@ mod error;
 pub mod limits;
 mod name;
 mod team;
+mod trial;
 
 pub use allocation::Allocation;
 pub use demo_csv::parse_demonstrations_csv;
@@ -25,3 +26,4 @@ pub use demonstration::{Demonstration, DemonstrationSpec};
 pub use error::DomainError;
 pub use name::{Name, unique_names};
 pub use team::{Species, SpeciesSpec, Team};
+pub use trial::{Predicted, TrialSource, TrialStatus};

@@ -76,11 +76,7 @@ async fn principal(state: &AppState, authorization: Option<&str>) -> Result<Prin
     if state.auth.disabled {
         return Ok(Principal::Anonymous);
     }
-    let internal = |e: crate::auth::AuthError| {
-        ApiError::from(crate::service::ServiceError::Internal(format!(
-            "tokens: {e}"
-        )))
-    };
+    let internal = ApiError::from;
     match authorization {
         None => {
             if state.auth.loopback && !state.tokens.any_active().await.map_err(internal)? {

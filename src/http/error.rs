@@ -83,6 +83,37 @@ pub struct ApiError {
     field: Option<String>,
     /// Seconds for a `Retry-After` header (503s).
     retry_after: Option<u32>,
+    /// The cause of a 500, for the log (never for the client).
+    cause: Option<InternalCause>,
+}
+
+/// The cause of an internal error, carried in the response's extensions to [`log_internal`],
+/// which logs it once, with its cause chain, inside the request's trace span.
+#[derive(Debug, Clone)]
+pub struct InternalCause(pub std::sync::Arc<dyn std::error::Error + Send + Sync>);
+
+impl std::fmt::Display for InternalCause {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.0)?;
+        let mut source = self.0.source();
+        while let Some(cause) = source {
+            write!(f, ": {cause}")?;
+            source = cause.source();
+        }
+        Ok(())
+    }
+}
+
+/// Middleware (inside the trace layer): logs the cause of every 500 once, with its chain.
+pub async fn log_internal(
+    request: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
+    let response = next.run(request).await;
+    if let Some(cause) = response.extensions().get::<InternalCause>() {
+        tracing::error!(error = %cause, "internal error");
+    }
+    response
 }
 
 impl ApiError {
@@ -94,6 +125,7 @@ impl ApiError {
             detail: detail.into(),
             field: None,
             retry_after: Some(retry_after),
+            cause: None,
         }
     }
 
@@ -104,6 +136,7 @@ impl ApiError {
             detail: detail.into(),
             field: Some(field.into()),
             retry_after: None,
+            cause: None,
         }
     }
 
@@ -114,6 +147,7 @@ impl ApiError {
             detail: detail.into(),
             field,
             retry_after: None,
+            cause: None,
         }
     }
 
@@ -125,6 +159,7 @@ impl ApiError {
             detail: detail.into(),
             field: None,
             retry_after: None,
+            cause: None,
         }
     }
 
@@ -135,6 +170,7 @@ impl ApiError {
             detail: detail.into(),
             field: None,
             retry_after: None,
+            cause: None,
         }
     }
 
@@ -145,17 +181,19 @@ impl ApiError {
             detail: detail.into(),
             field: None,
             retry_after: None,
+            cause: None,
         }
     }
 
-    fn internal(detail: String) -> Self {
-        tracing::error!(error = %detail, "internal error");
+    /// 500: the cause goes to the log (see [`log_internal`]), not to the client.
+    pub fn internal(cause: impl std::error::Error + Send + Sync + 'static) -> Self {
         ApiError {
             status: StatusCode::INTERNAL_SERVER_ERROR,
             code: "internal",
             detail: "internal error; see the server log".into(),
             field: None,
             retry_after: None,
+            cause: Some(InternalCause(std::sync::Arc::new(cause))),
         }
     }
 }
@@ -191,7 +229,7 @@ impl From<ServiceError> for ApiError {
                 "the engine work was cancelled (the daemon is stopping); nothing was stored",
                 5,
             ),
-            other => ApiError::internal(other.to_string()),
+            other => ApiError::internal(other),
         }
     }
 }
@@ -231,6 +269,9 @@ impl IntoResponse for ApiError {
                 header::WWW_AUTHENTICATE,
                 HeaderValue::from_static("Bearer realm=\"cocoa\""),
             );
+        }
+        if let Some(cause) = self.cause {
+            response.extensions_mut().insert(cause);
         }
         if let Some(seconds) = self.retry_after {
             response

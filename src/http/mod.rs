@@ -188,6 +188,7 @@ pub fn router(state: AppState) -> Router {
             state.clone(),
             guard::guard,
         ))
+        .layer(axum::middleware::from_fn(error::log_internal))
         .layer(TraceLayer::new_for_http())
         .with_state(state)
 }
@@ -196,7 +197,7 @@ pub fn router(state: AppState) -> Router {
 #[utoipa::path(get, path = "/healthz", tag = "service",
     responses((status = 200, description = "OK", body = Health), (status = 503, description = "Unavailable", body = Problem, content_type = "application/problem+json")))]
 async fn healthz(State(state): State<AppState>) -> Result<Json<Health>, ApiError> {
-    match state.store.ping().await {
+    match state.missions.ping().await {
         Ok(()) => Ok(Json(Health {
             status: "ok".into(),
             version: env!("CARGO_PKG_VERSION").into(),

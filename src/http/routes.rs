@@ -1,8 +1,6 @@
 //! Handlers of the `/v1` API. Each parses its input into domain values, calls the service and
 //! shapes the answer; none holds SQL or numerics.
 
-use std::collections::BTreeMap;
-
 use axum::Json;
 use axum::extract::State;
 use axum::http::{HeaderMap, StatusCode, header};
@@ -12,23 +10,14 @@ use super::AppState;
 use super::dto::*;
 use super::error::{ApiError, Errors, WriteErrors};
 use super::extract::{ApiJson, ApiPath as Path, ApiQuery, body_rejection, is_json};
-use crate::domain::SpeciesSpec;
-use crate::service::{CreateMission, ModelRequest, Predicted};
-use crate::store::{MissionRow, TeamRow, TrialFilter, TrialRow};
+use crate::domain::{SpeciesSpec, TrialStatus};
+use crate::service::{
+    CreateMission, Labelled, Labels, MissionDetail, ModelRequest, TeamRecord, TrialFilter,
+    TrialRecord,
+};
 use crate::strategy::StrategySpec;
 
 type ApiResult<T> = Result<T, ApiError>;
-
-fn internal(what: &str, e: impl std::fmt::Display) -> ApiError {
-    ApiError::from(crate::service::ServiceError::Internal(format!(
-        "{what}: {e}"
-    )))
-}
-
-/// Parses JSON the service itself stored; failing means a corrupt database (500).
-fn stored<T: serde::de::DeserializeOwned>(what: &str, text: &str) -> ApiResult<T> {
-    serde_json::from_str(text).map_err(|e| internal(&format!("stored {what}"), e))
-}
 
 fn species_specs(species: Vec<SpeciesBody>) -> Vec<SpeciesSpec> {
     species
@@ -41,12 +30,12 @@ fn species_specs(species: Vec<SpeciesBody>) -> Vec<SpeciesSpec> {
         .collect()
 }
 
-fn team_view(row: &TeamRow) -> ApiResult<TeamView> {
-    let team: crate::domain::Team = stored("team", &row.team)?;
-    Ok(TeamView {
-        version: row.version,
-        first_trial: row.first_trial,
-        species: team
+fn team_view(record: &TeamRecord) -> TeamView {
+    TeamView {
+        version: i64::from(record.version),
+        first_trial: record.first_trial,
+        species: record
+            .team
             .species()
             .iter()
             .map(|s| SpeciesBody {
@@ -55,87 +44,50 @@ fn team_view(row: &TeamRow) -> ApiResult<TeamView> {
                 traits: s.traits.clone(),
             })
             .collect(),
-        created_at: row.created_at.clone(),
-    })
+        created_at: record.created_at.clone(),
+    }
 }
 
-async fn mission_view(state: &AppState, row: MissionRow) -> ApiResult<MissionView> {
-    let spec: CreateMission = stored("spec", &row.spec)?;
-    let teams = state.missions.store().teams(row.id).await?;
-    let teams: Vec<TeamView> = teams.iter().map(team_view).collect::<ApiResult<_>>()?;
-    let options = serde_json::to_value(&spec.strategy)
+fn mission_view(detail: MissionDetail) -> MissionView {
+    let MissionDetail { mission, teams } = detail;
+    let teams: Vec<TeamView> = teams.iter().map(team_view).collect();
+    let options = serde_json::to_value(&mission.spec.strategy)
         .ok()
         .and_then(|v| v.get("options").cloned())
         .unwrap_or(serde_json::Value::Null);
-    Ok(MissionView {
-        id: row.id,
-        name: row.name,
-        tasks: spec.tasks,
-        traits: spec.traits,
-        strategy: row.strategy,
+    MissionView {
+        id: mission.id,
+        strategy: mission.strategy().to_string(),
+        name: mission.name,
+        tasks: mission.spec.tasks.iter().map(|t| t.to_string()).collect(),
+        traits: mission.spec.traits.iter().map(|t| t.to_string()).collect(),
         strategy_options: options,
-        horizon: row.horizon,
-        max_pending: row.max_pending,
-        seed: spec.seed,
-        team: teams
-            .last()
-            .cloned()
-            .ok_or_else(|| internal("teams", "no team"))?,
+        horizon: mission.spec.horizon as i64,
+        max_pending: i64::from(mission.spec.max_pending),
+        seed: mission.spec.seed,
+        // The service never returns a mission without a team.
+        team: teams.last().cloned().unwrap_or_else(|| TeamView {
+            version: 0,
+            first_trial: 1,
+            species: Vec::new(),
+            created_at: String::new(),
+        }),
         teams,
-        trials_completed: row.trials_completed,
-        best_total: row.best_total,
-        revision: row.revision,
-        created_at: row.created_at,
-        updated_at: row.updated_at,
-    })
+        trials_completed: mission.trials_completed,
+        best_total: mission.best_total,
+        revision: mission.revision,
+        created_at: mission.created_at,
+        updated_at: mission.updated_at,
+    }
 }
 
-/// Task, species and trait names a mission's trials are shown with.
-struct Names {
-    tasks: Vec<String>,
-    traits: Vec<String>,
-    /// Species names per team version.
-    species: BTreeMap<i64, Vec<String>>,
-}
-
-async fn names(state: &AppState, id: i64) -> ApiResult<Names> {
-    let row = state.missions.mission(id).await?;
-    let spec: CreateMission = stored("spec", &row.spec)?;
-    let teams = state.missions.store().teams(id).await?;
-    let species = teams
-        .iter()
-        .map(|t| {
-            Ok((
-                t.version,
-                team_view(t)?.species.into_iter().map(|s| s.name).collect(),
-            ))
-        })
-        .collect::<ApiResult<_>>()?;
-    Ok(Names {
-        tasks: spec.tasks,
-        traits: spec.traits,
-        species,
-    })
-}
-
-fn trial_view(names: &Names, row: TrialRow) -> ApiResult<TrialView> {
-    let allocation: Vec<Vec<u32>> = stored("allocation", &row.allocation)?;
-    let aggregate: Vec<Vec<f64>> = stored("aggregate", &row.aggregate)?;
-    let predicted: Vec<Predicted> = stored("prediction", &row.prediction)?;
-    let target: Option<Vec<Vec<f64>>> = match &row.target {
-        Some(t) => Some(stored("target", t)?),
-        None => None,
-    };
-    let rewards: Option<Vec<f64>> = match &row.rewards {
-        Some(r) => Some(stored("rewards", r)?),
-        None => None,
-    };
-    let species = names
+fn trial_view(labels: &Labels, trial: TrialRecord) -> TrialView {
+    let species = labels
         .species
-        .get(&row.team_version)
-        .cloned()
-        .unwrap_or_default();
-    let coalition = names
+        .get(&trial.team_version)
+        .map_or(&[][..], Vec::as_slice);
+    let rows = trial.allocation.rows();
+    let coalition = labels
         .tasks
         .iter()
         .enumerate()
@@ -143,37 +95,41 @@ fn trial_view(names: &Names, row: TrialRow) -> ApiResult<TrialView> {
             task: task.clone(),
             robots: species
                 .iter()
-                .zip(&allocation[m])
+                .zip(rows.get(m).map_or(&[][..], Vec::as_slice))
                 .filter(|(_, n)| **n > 0)
                 .map(|(s, n)| (s.clone(), *n))
                 .collect(),
-            traits: names
+            traits: labels
                 .traits
                 .iter()
                 .cloned()
-                .zip(aggregate[m].iter().copied())
+                .zip(trial.aggregate.get(m).into_iter().flatten().copied())
                 .collect(),
-            predicted_mean: predicted.get(m).map_or(f64::NAN, |p| p.mean),
-            predicted_std: predicted.get(m).map_or(f64::NAN, |p| p.std),
-            reward: rewards.as_ref().map(|r| r[m]),
+            predicted_mean: trial.prediction.get(m).map_or(f64::NAN, |p| p.mean),
+            predicted_std: trial.prediction.get(m).map_or(f64::NAN, |p| p.std),
+            reward: trial.rewards.as_ref().and_then(|r| r.get(m).copied()),
         })
         .collect();
-    Ok(TrialView {
-        number: row.number,
-        status: row.status,
-        source: row.source,
-        team_version: row.team_version,
+    TrialView {
+        number: trial.number,
+        status: trial.status.as_str().into(),
+        source: trial.source.as_str().into(),
+        team_version: i64::from(trial.team_version),
         coalition,
-        allocation,
-        aggregate,
-        target,
-        reason: row.reason,
-        rewards,
-        total: row.total,
-        revision: row.revision,
-        created_at: row.created_at,
-        completed_at: row.completed_at,
-    })
+        allocation: rows.to_vec(),
+        aggregate: trial.aggregate,
+        target: trial.target,
+        reason: trial.reason,
+        rewards: trial.rewards,
+        total: trial.total,
+        revision: trial.revision,
+        created_at: trial.created_at,
+        completed_at: trial.completed_at,
+    }
+}
+
+fn labelled_trial(trial: Labelled<TrialRecord>) -> TrialView {
+    trial_view(&trial.labels, trial.value)
 }
 
 /// A page size: 100 by default, 1 to 1000.
@@ -314,8 +270,8 @@ pub async fn create_mission(
         seed: body.seed.unwrap_or_else(|| rand::random::<u64>() >> 11),
         max_pending: body.max_pending.unwrap_or(1),
     };
-    let row = state.missions.create(request).await?;
-    Ok((StatusCode::CREATED, Json(mission_view(&state, row).await?)))
+    let detail = state.missions.create(request).await?;
+    Ok((StatusCode::CREATED, Json(mission_view(detail))))
 }
 
 /// Lists missions in id order, paged by `after`.
@@ -334,33 +290,23 @@ pub async fn list_missions(
     }
     let mut rows = state
         .missions
-        .store()
         .missions(after, limit + 1, granted_to)
         .await?;
-    let next_after = one_page(&mut rows, limit, |r| r.id);
-    let mut missions = Vec::with_capacity(rows.len());
-    for row in rows {
-        let teams = state.missions.store().teams(row.id).await?;
-        let robots = match teams.last() {
-            Some(t) => team_view(t)?
-                .species
-                .iter()
-                .map(|s| u64::from(s.count))
-                .sum(),
-            None => 0,
-        };
-        missions.push(MissionSummary {
-            id: row.id,
-            name: row.name,
-            strategy: row.strategy,
-            robots,
-            horizon: row.horizon,
-            trials_completed: row.trials_completed,
-            best_total: row.best_total,
-            revision: row.revision,
-            updated_at: row.updated_at,
-        });
-    }
+    let next_after = one_page(&mut rows, limit, |r| r.mission.id);
+    let missions = rows
+        .into_iter()
+        .map(|listing| MissionSummary {
+            id: listing.mission.id,
+            strategy: listing.mission.strategy().to_string(),
+            name: listing.mission.name,
+            robots: listing.robots,
+            horizon: listing.mission.spec.horizon as i64,
+            trials_completed: listing.mission.trials_completed,
+            best_total: listing.mission.best_total,
+            revision: listing.mission.revision,
+            updated_at: listing.mission.updated_at,
+        })
+        .collect();
     Ok(Json(MissionList {
         missions,
         next_after,
@@ -374,8 +320,7 @@ pub async fn get_mission(
     State(state): State<AppState>,
     Path(id): Path<i64>,
 ) -> ApiResult<Json<MissionView>> {
-    let row = state.missions.mission(id).await?;
-    Ok(Json(mission_view(&state, row).await?))
+    Ok(Json(mission_view(state.missions.mission(id).await?)))
 }
 
 /// Deletes a mission and everything it recorded.
@@ -402,22 +347,19 @@ pub async fn post_trial(
 ) -> ApiResult<(StatusCode, Json<TrialView>)> {
     match (body.allocation, body.rewards) {
         (None, None) => {
-            let (row, created) = state.missions.ask(id).await?;
+            let (trial, created) = state.missions.ask(id).await?;
             let status = if created {
                 StatusCode::CREATED
             } else {
                 StatusCode::OK
             };
-            // Names are read after the write, so a team change cannot slip in between.
-            let names = names(&state, id).await?;
-            Ok((status, Json(trial_view(&names, row)?)))
+            Ok((status, Json(labelled_trial(trial))))
         }
         (Some(allocation), Some(rewards)) => {
-            let tasks = names(&state, id).await?.tasks;
+            let tasks = state.missions.labels(id).await?.tasks;
             let rewards = parse_rewards(&rewards, &tasks)?;
-            let row = state.missions.external(id, allocation, rewards).await?;
-            let names = names(&state, id).await?;
-            Ok((StatusCode::CREATED, Json(trial_view(&names, row)?)))
+            let trial = state.missions.external(id, allocation, rewards).await?;
+            Ok((StatusCode::CREATED, Json(labelled_trial(trial))))
         }
         (Some(_), None) => Err(ApiError::invalid(
             "rewards",
@@ -440,76 +382,71 @@ pub async fn list_trials(
     headers: HeaderMap,
     ApiQuery(query): ApiQuery<TrialQuery>,
 ) -> ApiResult<Response> {
-    if let Some(status) = &query.status
-        && !["pending", "completed", "abandoned"].contains(&status.as_str())
-    {
-        return Err(ApiError::invalid(
-            "status",
-            "status: must be pending, completed or abandoned",
-        ));
-    }
+    let status = match query.status.as_deref() {
+        None => None,
+        Some(text) => Some(TrialStatus::parse(text).ok_or_else(|| {
+            ApiError::invalid("status", "status: must be pending, completed or abandoned")
+        })?),
+    };
     let limit = page_limit(query.limit)?;
     let csv = headers
         .get(header::ACCEPT)
         .and_then(|v| v.to_str().ok())
         .is_some_and(|v| v.contains("text/csv"));
-    let row = state.missions.mission(id).await?;
     let filter = TrialFilter {
-        status: query.status,
+        status,
         after: query.after,
         since_revision: query.since_revision,
         limit: if csv { i64::MAX } else { limit + 1 },
     };
-    let mut rows = state.missions.trials(id, &filter).await?;
-    // Names after the rows: every team version a listed trial names is then known.
-    let names = names(&state, id).await?;
+    let Labelled { labels, value } = state.missions.trials(id, &filter).await?;
+    let mut rows = value.trials;
     if csv {
-        return csv_export(&names, rows);
+        return csv_export(&labels, rows);
     }
     let next_after = one_page(&mut rows, limit, |r| r.number);
-    let trials = rows
-        .into_iter()
-        .map(|r| trial_view(&names, r))
-        .collect::<ApiResult<_>>()?;
+    let trials = rows.into_iter().map(|r| trial_view(&labels, r)).collect();
     Ok(Json(TrialPage {
         trials,
         next_after,
-        revision: row.revision,
+        revision: value.revision,
     })
     .into_response())
 }
 
-fn csv_export(names: &Names, rows: Vec<TrialRow>) -> ApiResult<Response> {
+fn csv_export(labels: &Labels, rows: Vec<TrialRecord>) -> ApiResult<Response> {
     let mut out = csv::Writer::from_writer(Vec::new());
     let mut header_row = vec!["number", "status", "source", "team_version", "allocation"]
         .into_iter()
         .map(String::from)
         .collect::<Vec<_>>();
-    header_row.extend(names.tasks.iter().map(|t| format!("reward_{t}")));
+    header_row.extend(labels.tasks.iter().map(|t| format!("reward_{t}")));
     header_row.extend(["total", "created_at", "completed_at"].map(String::from));
-    out.write_record(&header_row)
-        .map_err(|e| internal("csv", e))?;
+    out.write_record(&header_row).map_err(ApiError::internal)?;
     for row in rows {
-        let rewards: Option<Vec<f64>> = row
-            .rewards
-            .as_deref()
-            .and_then(|r| serde_json::from_str(r).ok());
         let mut record = vec![
             row.number.to_string(),
-            row.status,
-            row.source,
+            row.status.as_str().to_string(),
+            row.source.as_str().to_string(),
             row.team_version.to_string(),
-            row.allocation,
+            serde_json::to_string(row.allocation.rows()).map_err(ApiError::internal)?,
         ];
-        for m in 0..names.tasks.len() {
-            record.push(rewards.as_ref().map_or(String::new(), |r| r[m].to_string()));
+        for m in 0..labels.tasks.len() {
+            record.push(
+                row.rewards
+                    .as_ref()
+                    .and_then(|r| r.get(m))
+                    .map_or(String::new(), |r| r.to_string()),
+            );
         }
         record.push(row.total.map_or(String::new(), |t| t.to_string()));
         record.push(row.created_at);
         record.push(row.completed_at.unwrap_or_default());
-        out.write_record(&record).map_err(|e| internal("csv", e))?;
+        out.write_record(&record).map_err(ApiError::internal)?;
     }
-    let body = out.into_inner().map_err(|e| internal("csv", e))?;
+    let body = out
+        .into_inner()
+        .map_err(|e| ApiError::internal(e.into_error()))?;
     Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], body).into_response())
 }
 
@@ -520,11 +457,9 @@ pub async fn get_trial(
     State(state): State<AppState>,
     Path((id, number)): Path<(i64, i64)>,
 ) -> ApiResult<Json<TrialView>> {
-    let names = names(&state, id).await?;
-    Ok(Json(trial_view(
-        &names,
+    Ok(Json(labelled_trial(
         state.missions.trial(id, number).await?,
-    )?))
+    )))
 }
 
 /// Posts the observed reward of every task of a pending trial. The same rewards again are a
@@ -537,10 +472,10 @@ pub async fn observe(
     Path((id, number)): Path<(i64, i64)>,
     ApiJson(body): ApiJson<ObservationBody>,
 ) -> ApiResult<Json<TrialView>> {
-    let names = names(&state, id).await?;
-    let rewards = parse_rewards(&body.rewards, &names.tasks)?;
-    let (row, _) = state.missions.observe(id, number, rewards).await?;
-    Ok(Json(trial_view(&names, row)?))
+    let tasks = state.missions.labels(id).await?.tasks;
+    let rewards = parse_rewards(&body.rewards, &tasks)?;
+    let (trial, _) = state.missions.observe(id, number, rewards).await?;
+    Ok(Json(labelled_trial(trial)))
 }
 
 /// Abandons a pending trial: its robots are released and it will never be observed.
@@ -551,11 +486,9 @@ pub async fn abandon(
     State(state): State<AppState>,
     Path((id, number)): Path<(i64, i64)>,
 ) -> ApiResult<Json<TrialView>> {
-    let names = names(&state, id).await?;
-    Ok(Json(trial_view(
-        &names,
+    Ok(Json(labelled_trial(
         state.missions.abandon(id, number).await?,
-    )?))
+    )))
 }
 
 /// Replaces the team composition (counts, species added or removed; same traits). The
@@ -567,11 +500,11 @@ pub async fn put_team(
     Path(id): Path<i64>,
     ApiJson(body): ApiJson<TeamBody>,
 ) -> ApiResult<Json<MissionView>> {
-    let row = state
+    let detail = state
         .missions
         .set_team(id, species_specs(body.species))
         .await?;
-    Ok(Json(mission_view(&state, row).await?))
+    Ok(Json(mission_view(detail)))
 }
 
 /// The trait-reward maps: posterior mean and std at given trait points, and the allocation the
@@ -583,7 +516,6 @@ pub async fn get_model(
     Path(id): Path<i64>,
     ApiQuery(query): ApiQuery<ModelQuery>,
 ) -> ApiResult<Json<ModelView>> {
-    state.missions.mission(id).await?;
     let normalised = match query.space.as_deref() {
         None | Some("raw") => false,
         Some("normalised" | "normalized") => true,
@@ -684,13 +616,13 @@ pub async fn upload_demonstrations(
         .unwrap_or("")
         .to_string();
     let specs = if content_type.starts_with("text/csv") {
-        let names = names(&state, id).await?;
+        let labels = state.missions.labels(id).await?;
         let text = std::str::from_utf8(&body)
             .map_err(|_| ApiError::malformed("the CSV body is not UTF-8", None))?;
         let tasks =
-            crate::domain::unique_names(&names.tasks, "tasks").map_err(|e| internal("tasks", e))?;
-        let traits = crate::domain::unique_names(&names.traits, "traits")
-            .map_err(|e| internal("traits", e))?;
+            crate::domain::unique_names(&labels.tasks, "tasks").map_err(ApiError::internal)?;
+        let traits =
+            crate::domain::unique_names(&labels.traits, "traits").map_err(ApiError::internal)?;
         crate::domain::parse_demonstrations_csv(text, &tasks, &traits)
             .map_err(|e| ApiError::invalid(e.field().to_string(), e.to_string()))?
     } else if is_json(&content_type) {
@@ -734,14 +666,13 @@ pub async fn upload_demonstrations(
             "demonstrations: the upload is empty",
         ));
     }
-    let (added, duplicates) = state.missions.add_demonstrations(id, specs).await?;
-    let total = state.missions.store().demonstrations(id).await?.len();
+    let uploaded = state.missions.add_demonstrations(id, specs).await?;
     Ok((
         StatusCode::CREATED,
         Json(DemonstrationUploadResult {
-            added,
-            duplicates,
-            total,
+            added: uploaded.added,
+            duplicates: uploaded.duplicates,
+            total: uploaded.total,
         }),
     ))
 }
@@ -753,19 +684,17 @@ pub async fn list_demonstrations(
     State(state): State<AppState>,
     Path(id): Path<i64>,
 ) -> ApiResult<Json<DemonstrationList>> {
-    state.missions.mission(id).await?;
-    let rows = state.missions.store().demonstrations(id).await?;
-    let demonstrations = rows
+    let demonstrations = state
+        .missions
+        .demonstrations(id)
+        .await?
         .into_iter()
-        .map(|r| {
-            let spec: crate::domain::DemonstrationSpec = stored("demonstration", &r.body)?;
-            Ok(StoredDemonstration {
-                id: r.id,
-                created_at: r.created_at,
-                demonstration: demo_body(spec),
-            })
+        .map(|r| StoredDemonstration {
+            id: r.id,
+            created_at: r.created_at,
+            demonstration: demo_body(r.spec),
         })
-        .collect::<ApiResult<_>>()?;
+        .collect();
     Ok(Json(DemonstrationList { demonstrations }))
 }
 

@@ -30,7 +30,7 @@ impl From<AuthError> for ApiError {
             }
             AuthError::NotFound(detail) => ApiError::not_found(detail),
             AuthError::Store(e) => ApiError::from(e),
-            other => ApiError::from(crate::service::ServiceError::Internal(other.to_string())),
+            other => ApiError::internal(other),
         }
     }
 }

@@ -1,0 +1,140 @@
+//! Engine cells: per mission, the writer lock and the engine as last committed, with the cache
+//! of reads computed from it; and the count of writes in flight, which reads yield to.
+//!
+//! A cell exists only for a mission the database holds: a write finds the mission before it
+//! makes one ([`Missions::write`](super::Missions)), and drops it again if the mission was
+//! deleted meanwhile; a deleted mission's cell goes with it.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, RwLock};
+
+use super::reads::ReadCache;
+use crate::mission::Mission;
+
+/// Longest a read-side job waits for the writes in flight to finish before it starts.
+pub(super) const READ_YIELD: std::time::Duration = std::time::Duration::from_millis(50);
+
+/// The engine as last committed, with the cache of reads computed from it.
+#[derive(Clone)]
+pub(super) struct Snapshot {
+    pub(super) engine: Arc<Mission>,
+    pub(super) reads: Arc<ReadCache>,
+}
+
+pub(super) struct Cell {
+    pub(super) writer: Arc<tokio::sync::Mutex<()>>,
+    snapshot: RwLock<Option<Snapshot>>,
+}
+
+/// Whether a published engine may keep the read cache of the snapshot it replaces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Reads {
+    /// The maps and the team are those of the replaced snapshot.
+    Unchanged,
+    /// Anything else.
+    Changed,
+}
+
+#[derive(Default)]
+pub(super) struct Cells {
+    cells: Mutex<HashMap<i64, Arc<Cell>>>,
+    /// Writes in flight (waiting for their mission's writer lock or holding it).
+    writing: tokio::sync::watch::Sender<usize>,
+}
+
+/// A write in flight, counted while it lives.
+pub(super) struct Writing<'a>(&'a tokio::sync::watch::Sender<usize>);
+
+impl Drop for Writing<'_> {
+    fn drop(&mut self) {
+        self.0.send_modify(|n| *n -= 1);
+    }
+}
+
+impl Cells {
+    pub(super) fn writing(&self) -> Writing<'_> {
+        self.writing.send_modify(|n| *n += 1);
+        Writing(&self.writing)
+    }
+
+    /// Waits until no write is in flight, at most [`READ_YIELD`].
+    pub(super) async fn yield_to_writers(&self) {
+        let mut writing = self.writing.subscribe();
+        let _ = tokio::time::timeout(READ_YIELD, writing.wait_for(|&n| n == 0)).await;
+    }
+
+    /// The cell of a mission, if it has one.
+    pub(super) fn get(&self, id: i64) -> Option<Arc<Cell>> {
+        self.cells.lock().expect("cells lock").get(&id).cloned()
+    }
+
+    /// The cell of a mission known to exist, made if it has none.
+    pub(super) fn get_or_make(&self, id: i64) -> Arc<Cell> {
+        self.cells
+            .lock()
+            .expect("cells lock")
+            .entry(id)
+            .or_insert_with(|| {
+                Arc::new(Cell {
+                    writer: Arc::default(),
+                    snapshot: RwLock::new(None),
+                })
+            })
+            .clone()
+    }
+
+    /// The engine as last committed, if this process holds it.
+    pub(super) fn snapshot(&self, id: i64) -> Option<Snapshot> {
+        self.get(id)?
+            .snapshot
+            .read()
+            .expect("snapshot lock")
+            .clone()
+    }
+
+    /// Keeps `engine` (loaded from the database) unless a write published one meanwhile;
+    /// returns the snapshot kept.
+    pub(super) fn keep_loaded(&self, id: i64, engine: Mission) -> Snapshot {
+        let cell = self.get_or_make(id);
+        let mut guard = cell.snapshot.write().expect("snapshot lock");
+        guard
+            .get_or_insert_with(|| Snapshot {
+                engine: Arc::new(engine),
+                reads: Arc::default(),
+            })
+            .clone()
+    }
+
+    /// Publishes the engine a write committed.
+    pub(super) fn publish(&self, id: i64, engine: Mission, reads: Reads) {
+        let cell = self.get_or_make(id);
+        let mut guard = cell.snapshot.write().expect("snapshot lock");
+        let reads = match (reads, guard.as_ref()) {
+            (Reads::Unchanged, Some(old)) => old.reads.clone(),
+            _ => Arc::default(),
+        };
+        *guard = Some(Snapshot {
+            engine: Arc::new(engine),
+            reads,
+        });
+    }
+
+    /// Drops the cell of a mission that is gone, unless another request still holds it.
+    pub(super) fn forget(&self, id: i64, cell: &Arc<Cell>) {
+        let mut cells = self.cells.lock().expect("cells lock");
+        if cells.get(&id).is_some_and(|c| Arc::ptr_eq(c, cell)) && Arc::strong_count(cell) <= 2 {
+            cells.remove(&id);
+        }
+    }
+
+    /// Drops the cell of a deleted mission.
+    pub(super) fn remove(&self, id: i64) {
+        self.cells.lock().expect("cells lock").remove(&id);
+    }
+
+    /// Cells held now (one per mission with a cached engine or a write in flight).
+    #[cfg(test)]
+    pub(super) fn len(&self) -> usize {
+        self.cells.lock().expect("cells lock").len()
+    }
+}

@@ -1,0 +1,174 @@
+//! The rules of missions: creation (checked against every documented limit before any engine
+//! work), reading with the team history, listing, deletion, and replacing the team (refused
+//! while trials are pending; the same team again changes nothing).
+
+use serde::{Deserialize, Serialize};
+
+use super::cells::Reads;
+use super::{Missions, ServiceError, not_found};
+use crate::domain::{Name, SpeciesSpec, Team, limits};
+use crate::mission::Mission;
+use crate::store::{EngineWrite, MissionRecord, MissionSpec, NewMission, TeamRecord};
+use crate::strategy::{ArmChanges, StrategySpec};
+
+/// A mission to create, already parsed.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CreateMission {
+    pub name: String,
+    pub tasks: Vec<String>,
+    pub traits: Vec<String>,
+    pub species: Vec<SpeciesSpec>,
+    pub strategy: StrategySpec,
+    pub horizon: usize,
+    pub seed: u64,
+    pub max_pending: u32,
+}
+
+/// A mission with every version of its team (the last is the current one).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MissionDetail {
+    pub mission: MissionRecord,
+    pub teams: Vec<TeamRecord>,
+}
+
+/// A mission as listed: its record and the robots of its current team.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MissionListing {
+    pub mission: MissionRecord,
+    pub robots: u64,
+}
+
+impl Missions {
+    pub async fn create(&self, request: CreateMission) -> Result<MissionDetail, ServiceError> {
+        let _writing = self.cells.writing();
+        let name = Name::parse(&request.name, "name")?;
+        if request.max_pending == 0 || request.max_pending > limits::MAX_PENDING {
+            return Err(ServiceError::invalid(
+                "max_pending",
+                format!("must be between 1 and {}", limits::MAX_PENDING),
+            ));
+        }
+        if request.horizon == 0 || request.horizon > limits::MAX_HORIZON {
+            return Err(ServiceError::invalid(
+                "horizon",
+                format!("must be between 1 and {}", limits::MAX_HORIZON),
+            ));
+        }
+        limits::check_len(request.tasks.len(), limits::MAX_TASKS, "tasks")?;
+        let team = Team::new(&request.traits, &request.species)?;
+        let req = request.clone();
+        let engine_team = team.clone();
+        let engine = self
+            .jobs
+            .run(move || {
+                Ok(Mission::new(
+                    &req.tasks,
+                    engine_team,
+                    req.horizon,
+                    req.seed,
+                    req.strategy.clone(),
+                )?)
+            })
+            .await?;
+        let spec = MissionSpec {
+            tasks: engine.config().tasks.clone(),
+            traits: team.traits().to_vec(),
+            strategy: request.strategy,
+            horizon: request.horizon,
+            seed: request.seed,
+            max_pending: request.max_pending,
+        };
+        let head = engine.head();
+        let arms = ArmChanges {
+            clear: false,
+            upsert: engine.arms(),
+        };
+        let id = self
+            .store
+            .insert_mission(&NewMission {
+                name: name.as_str(),
+                spec: &spec,
+                team: &team,
+                engine: EngineWrite {
+                    head: &head,
+                    arms: &arms,
+                },
+            })
+            .await?;
+        self.mission(id).await
+    }
+
+    pub async fn mission(&self, id: i64) -> Result<MissionDetail, ServiceError> {
+        let mission = self.store.mission(id).await?.ok_or_else(|| not_found(id))?;
+        self.detail(mission).await
+    }
+
+    async fn detail(&self, mission: MissionRecord) -> Result<MissionDetail, ServiceError> {
+        let teams = self.store.teams(mission.id).await?;
+        if teams.is_empty() {
+            return Err(ServiceError::Store(crate::store::StoreError::Corrupt {
+                what: format!("teams of mission {}", mission.id),
+                source: "a mission without a team".into(),
+            }));
+        }
+        Ok(MissionDetail { mission, teams })
+    }
+
+    /// Missions with an id above `after`, in id order, at most `limit`; with `granted_to`, only
+    /// those that token is limited to.
+    pub async fn missions(
+        &self,
+        after: i64,
+        limit: i64,
+        granted_to: Option<i64>,
+    ) -> Result<Vec<MissionListing>, ServiceError> {
+        let mut out = Vec::new();
+        for mission in self.store.missions(after, limit, granted_to).await? {
+            let robots = self.store.teams(mission.id).await?.last().map_or(0, |t| {
+                t.team.species().iter().map(|s| u64::from(s.count)).sum()
+            });
+            out.push(MissionListing { mission, robots });
+        }
+        Ok(out)
+    }
+
+    pub async fn delete(&self, id: i64) -> Result<(), ServiceError> {
+        let guard = self.write(id).await?;
+        if !self.store.delete_mission(id).await? {
+            return Err(not_found(id));
+        }
+        self.cells.remove(id);
+        drop(guard);
+        Ok(())
+    }
+
+    /// Replaces the team; refused while trials are pending.
+    pub async fn set_team(
+        &self,
+        id: i64,
+        species: Vec<SpeciesSpec>,
+    ) -> Result<MissionDetail, ServiceError> {
+        let guard = self.write(id).await?;
+        if !self.pending(id).await?.is_empty() {
+            return Err(ServiceError::Conflict(
+                "trials are pending: observe or abandon them before changing the team".into(),
+            ));
+        }
+        let engine = self.engine(id).await?;
+        let team = Team::new(engine.team().traits(), &species)?;
+        if &team == engine.team() {
+            // The same team again: nothing changes (no new version, no new revision).
+            return self.detail(guard.mission).await;
+        }
+        let new_team = team.clone();
+        let changed = self
+            .change(engine, move |engine| engine.set_team(new_team))
+            .await?;
+        self.store
+            .set_team(id, changed.engine.team_version(), &team, &changed.write())
+            .await?;
+        self.publish(id, changed.engine, Reads::Changed);
+        drop(guard);
+        self.mission(id).await
+    }
+}

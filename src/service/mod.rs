@@ -1,0 +1,208 @@
+//! The application layer of the daemon: the database as the source of truth, one writer per
+//! mission, the engine computed off the async executor, view-ready records out.
+//!
+//! Every write to a mission takes that mission's writer lock ([`cells`]), computes on a copy of
+//! the engine in a blocking job ([`jobs`]), stores the record and the engine's head and changed
+//! arms in one transaction, and only then publishes the new engine as the mission's snapshot.
+//! Reads use the snapshot (or the database) and never take a writer lock; model reads have a
+//! pool and a cache of their own ([`reads`]). A crash at any point leaves the last committed
+//! state, from which the next suggestion is the one the uninterrupted process would have made.
+//!
+//! The business rules are per resource: [`missions`](self) (create, read, list, delete, the
+//! team), trials (ask, observe, abandon, external) and demonstrations. What comes out is typed
+//! records ([`crate::store`]'s, decoded once) with the labels they are shown with; the HTTP
+//! layer never reaches the store.
+
+mod cells;
+mod demonstrations;
+mod error;
+mod jobs;
+mod missions;
+mod reads;
+mod trials;
+
+#[cfg(test)]
+mod tests;
+
+use std::sync::Arc;
+
+use crate::mission::{EngineHead, Mission, MissionError};
+use crate::store::{EngineWrite, MissionRecord, Store};
+use crate::strategy::ArmChanges;
+
+use cells::{Cells, Reads, Snapshot};
+use jobs::Jobs;
+
+pub use error::ServiceError;
+pub use jobs::Limits;
+pub use missions::{CreateMission, MissionDetail, MissionListing};
+pub use reads::{BestBelieved, ModelReport, ModelRequest, TaskPosterior};
+pub use trials::{Labelled, Labels, TrialList};
+
+pub use crate::store::{DemonstrationRecord, TeamRecord, TrialFilter, TrialRecord};
+
+/// Time spent computing suggestions, for the metrics.
+pub trait SuggestTimer: Send + Sync {
+    fn observe(&self, seconds: f64);
+}
+
+/// Missions, their engines and their storage.
+pub struct Missions {
+    store: Store,
+    cells: Cells,
+    timer: Option<Arc<dyn SuggestTimer>>,
+    /// Engine jobs of the writers: one per core.
+    jobs: Jobs,
+    /// Read-side jobs: one core fewer than the machine has (at least one). Both pools share
+    /// one root token, which cancels every engine job at shutdown.
+    read_jobs: Jobs,
+    /// Model reads computed (not answered from a cache).
+    model_computations: Arc<std::sync::atomic::AtomicU64>,
+}
+
+/// An open write to one mission: its record as read under the writer lock, the lock, and the
+/// in-flight count.
+struct WriteGuard<'a> {
+    mission: MissionRecord,
+    _writer: tokio::sync::OwnedMutexGuard<()>,
+    _writing: cells::Writing<'a>,
+}
+
+/// An engine changed by a write, with what the write stores of it.
+struct Changed<R> {
+    engine: Mission,
+    head: EngineHead,
+    arms: ArmChanges,
+    out: R,
+}
+
+impl<R> Changed<R> {
+    fn write(&self) -> EngineWrite<'_> {
+        EngineWrite {
+            head: &self.head,
+            arms: &self.arms,
+        }
+    }
+}
+
+fn not_found(id: i64) -> ServiceError {
+    ServiceError::not_found(format!("mission {id}"))
+}
+
+impl Missions {
+    pub fn new(store: Store, timer: Option<Arc<dyn SuggestTimer>>) -> Self {
+        Self::with_limits(store, timer, Limits::default())
+    }
+
+    pub fn with_limits(store: Store, timer: Option<Arc<dyn SuggestTimer>>, limits: Limits) -> Self {
+        let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+        let root = crate::cancel::Cancel::new();
+        Missions {
+            store,
+            cells: Cells::default(),
+            timer,
+            jobs: Jobs::new(cores, root.clone(), limits.engine_timeout),
+            read_jobs: Jobs::new(cores.saturating_sub(1).max(1), root, limits.engine_timeout),
+            model_computations: Arc::default(),
+        }
+    }
+
+    /// Cancels every engine job, running or queued, and every later one: the daemon is
+    /// stopping. Requests whose work is cancelled answer 503 and store nothing.
+    pub fn shutdown(&self) {
+        self.jobs.root.cancel();
+    }
+
+    /// Engine jobs (writes and reads) whose closure is running now, including those whose
+    /// request has already gone and that are stopping.
+    pub fn engine_jobs_running(&self) -> usize {
+        self.jobs.running() + self.read_jobs.running()
+    }
+
+    /// A cheap round trip to the database, for health checks.
+    pub async fn ping(&self) -> Result<(), ServiceError> {
+        Ok(self.store.ping().await?)
+    }
+
+    /// Model reads computed so far (those answered from a snapshot's cache are not counted).
+    #[cfg(test)]
+    fn model_computations(&self) -> u64 {
+        self.model_computations
+            .load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    #[cfg(test)]
+    fn store(&self) -> &Store {
+        &self.store
+    }
+
+    /// Opens a write to an existing mission: counts it as in flight, takes the mission's writer
+    /// lock and reads (under the lock) the mission's record. A mission this process has no cell
+    /// for is looked up first, so that a missing one never gets a cell.
+    async fn write(&self, id: i64) -> Result<WriteGuard<'_>, ServiceError> {
+        let writing = self.cells.writing();
+        let cell = match self.cells.get(id) {
+            Some(cell) => cell,
+            None => {
+                self.store.mission(id).await?.ok_or_else(|| not_found(id))?;
+                self.cells.get_or_make(id)
+            }
+        };
+        let writer = cell.writer.clone().lock_owned().await;
+        match self.store.mission(id).await {
+            Ok(Some(mission)) => Ok(WriteGuard {
+                mission,
+                _writer: writer,
+                _writing: writing,
+            }),
+            missing => {
+                drop(writer);
+                self.cells.forget(id, &cell);
+                Err(missing.map_or_else(ServiceError::from, |_| not_found(id)))
+            }
+        }
+    }
+
+    /// The engine as last committed (from memory, else rebuilt from the database).
+    async fn engine(&self, id: i64) -> Result<Arc<Mission>, ServiceError> {
+        Ok(self.snapshot(id).await?.engine)
+    }
+
+    async fn snapshot(&self, id: i64) -> Result<Snapshot, ServiceError> {
+        if let Some(snapshot) = self.cells.snapshot(id) {
+            return Ok(snapshot);
+        }
+        let stored = self.store.engine(id).await?.ok_or_else(|| not_found(id))?;
+        let engine = self
+            .jobs
+            .run(move || Ok(Mission::restore(stored.record).map_err(ServiceError::Engine)?))
+            .await?;
+        Ok(self.cells.keep_loaded(id, engine))
+    }
+
+    /// Applies `change` to a copy of the engine, off the executor; returns the changed engine,
+    /// what the write stores of it, and what `change` returned. Nothing is published or stored
+    /// here.
+    async fn change<R: Send + 'static>(
+        &self,
+        engine: Arc<Mission>,
+        change: impl FnOnce(&mut Mission) -> Result<R, MissionError> + Send + 'static,
+    ) -> Result<Changed<R>, ServiceError> {
+        self.jobs
+            .run(move || {
+                let mut changed = (*engine).clone();
+                let out = change(&mut changed)?;
+                Ok(Changed {
+                    head: changed.head(),
+                    arms: changed.arm_changes(&engine),
+                    engine: changed,
+                    out,
+                })
+            })
+            .await
+    }
+
+    fn publish(&self, id: i64, engine: Mission, reads: Reads) {
+        self.cells.publish(id, engine, reads);
+    }
+}

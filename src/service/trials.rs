@@ -1,0 +1,366 @@
+//! The rules of trials: ask (a new pending trial, or the oldest pending one while
+//! `max_pending` are in flight), observe (exactly once; the same rewards again are a no-op),
+//! abandon, external trials (which must fit beside the pending ones), and the labels trials are
+//! shown with.
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use super::cells::Reads;
+use super::{Missions, ServiceError, not_found};
+use crate::domain::{Allocation, Predicted, TrialSource, TrialStatus};
+use crate::store::{NewTrial, TrialFilter, TrialRecord};
+
+/// What a mission's trials are shown with: its task and trait names, and the species names of
+/// each team version.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Labels {
+    pub tasks: Vec<String>,
+    pub traits: Vec<String>,
+    pub species: BTreeMap<u32, Vec<String>>,
+}
+
+/// A value with the labels it is shown with.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Labelled<T> {
+    pub labels: Labels,
+    pub value: T,
+}
+
+/// A page of trials and the mission's revision when it was read.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrialList {
+    pub trials: Vec<TrialRecord>,
+    pub revision: i64,
+}
+
+impl Missions {
+    /// The labels of a mission's trials.
+    pub async fn labels(&self, id: i64) -> Result<Labels, ServiceError> {
+        let mission = self.store.mission(id).await?.ok_or_else(|| not_found(id))?;
+        let species = self
+            .store
+            .teams(id)
+            .await?
+            .into_iter()
+            .map(|t| {
+                let names = t
+                    .team
+                    .species()
+                    .iter()
+                    .map(|s| s.name.to_string())
+                    .collect();
+                (t.version, names)
+            })
+            .collect();
+        Ok(Labels {
+            tasks: mission.spec.tasks.iter().map(|t| t.to_string()).collect(),
+            traits: mission.spec.traits.iter().map(|t| t.to_string()).collect(),
+            species,
+        })
+    }
+
+    /// `value` with the labels of mission `id` (read after it, so that every team version it
+    /// names is known).
+    async fn labelled<T>(&self, id: i64, value: T) -> Result<Labelled<T>, ServiceError> {
+        Ok(Labelled {
+            labels: self.labels(id).await?,
+            value,
+        })
+    }
+
+    pub async fn trial(&self, id: i64, number: i64) -> Result<Labelled<TrialRecord>, ServiceError> {
+        let labels = self.labels(id).await?;
+        let trial = self.trial_of(id, number).await?;
+        Ok(Labelled {
+            labels,
+            value: trial,
+        })
+    }
+
+    /// A trial of a mission known to exist.
+    async fn trial_of(&self, id: i64, number: i64) -> Result<TrialRecord, ServiceError> {
+        self.store
+            .trial(id, number)
+            .await?
+            .ok_or_else(|| ServiceError::not_found(format!("trial {number} of mission {id}")))
+    }
+
+    pub async fn trials(
+        &self,
+        id: i64,
+        filter: &TrialFilter,
+    ) -> Result<Labelled<TrialList>, ServiceError> {
+        let mission = self.store.mission(id).await?.ok_or_else(|| not_found(id))?;
+        let trials = self.store.trials(id, filter).await?;
+        self.labelled(
+            id,
+            TrialList {
+                trials,
+                revision: mission.revision,
+            },
+        )
+        .await
+    }
+
+    pub(super) async fn pending(&self, id: i64) -> Result<Vec<TrialRecord>, ServiceError> {
+        Ok(self
+            .store
+            .trials(
+                id,
+                &TrialFilter {
+                    status: Some(TrialStatus::Pending),
+                    limit: i64::MAX,
+                    ..TrialFilter::default()
+                },
+            )
+            .await?)
+    }
+
+    /// The next coalition: a new pending trial, or the oldest pending one when `max_pending`
+    /// trials are already in flight. Returns the trial and whether it is new.
+    pub async fn ask(&self, id: i64) -> Result<(Labelled<TrialRecord>, bool), ServiceError> {
+        let (trial, created) = {
+            let guard = self.write(id).await?;
+            let pending = self.pending(id).await?;
+            if pending.len() >= guard.mission.spec.max_pending as usize {
+                (pending[0].clone(), false)
+            } else {
+                (self.suggest(id, &pending).await?, true)
+            }
+        };
+        Ok((self.labelled(id, trial).await?, created))
+    }
+
+    /// A new suggestion beside the `pending` trials, stored (under the writer lock).
+    async fn suggest(&self, id: i64, pending: &[TrialRecord]) -> Result<TrialRecord, ServiceError> {
+        let engine = self.engine(id).await?;
+        let reserved = reserved(pending);
+        let available: Vec<u32> = engine
+            .team()
+            .counts()
+            .iter()
+            .zip(reserved.iter().chain(std::iter::repeat(&0)))
+            .map(|(&n, &r)| n.saturating_sub(u32::try_from(r).unwrap_or(u32::MAX)))
+            .collect();
+        if available.iter().all(|&n| n == 0) {
+            return Err(ServiceError::Conflict(format!(
+                "no robot is free: the {} pending trials hold the whole team; observe or abandon one first",
+                pending.len()
+            )));
+        }
+        let changed = self
+            .change(engine, move |engine| {
+                let start = Instant::now();
+                let suggestion = engine.ask_within(&available)?;
+                Ok((suggestion, start.elapsed().as_secs_f64()))
+            })
+            .await?;
+        let (suggestion, seconds) = &changed.out;
+        if let Some(timer) = &self.timer {
+            timer.observe(*seconds);
+        }
+        let predicted: Vec<Predicted> = suggestion
+            .predicted
+            .iter()
+            .map(|&(mean, std)| Predicted { mean, std })
+            .collect();
+        let trial = self
+            .store
+            .insert_trial(
+                id,
+                &NewTrial {
+                    status: TrialStatus::Pending,
+                    source: TrialSource::Suggested,
+                    team_version: changed.engine.team_version(),
+                    allocation: suggestion.proposal.allocation.rows(),
+                    aggregate: &suggestion.aggregate,
+                    prediction: &predicted,
+                    target: suggestion.proposal.target.as_deref(),
+                    reason: &suggestion.proposal.reason,
+                    rewards: None,
+                },
+                &changed.write(),
+            )
+            .await?;
+        // A suggestion borrows the maps and the team (`Mission::ask_within` takes them as
+        // shared references in its context): reads computed before it still hold.
+        self.publish(id, changed.engine, Reads::Unchanged);
+        Ok(trial)
+    }
+
+    /// Records the rewards of a pending trial. Posting the same rewards for a completed trial is
+    /// a no-op (returns `false`); other rewards, or an abandoned trial, are a conflict.
+    pub async fn observe(
+        &self,
+        id: i64,
+        number: i64,
+        rewards: Vec<f64>,
+    ) -> Result<(Labelled<TrialRecord>, bool), ServiceError> {
+        let (trial, created) = {
+            let _guard = self.write(id).await?;
+            let trial = self.trial_of(id, number).await?;
+            let engine = self.engine(id).await?;
+            check_rewards(&rewards, engine.n_tasks())?;
+            match trial.status {
+                TrialStatus::Completed => {
+                    let previous = trial.rewards.clone().unwrap_or_default();
+                    if previous != rewards {
+                        return Err(ServiceError::Conflict(format!(
+                            "trial {number} is already completed with other rewards {previous:?}"
+                        )));
+                    }
+                    (trial, false)
+                }
+                TrialStatus::Abandoned => {
+                    return Err(ServiceError::Conflict(format!(
+                        "trial {number} was abandoned; it cannot be observed"
+                    )));
+                }
+                TrialStatus::Pending => {
+                    let names = task_names(&engine);
+                    let rows = trial.allocation.rows().to_vec();
+                    let r = rewards.clone();
+                    let changed = self
+                        .change(engine, move |engine| engine.tell(rows, &r).map(|_| ()))
+                        .await?;
+                    let trial = self
+                        .store
+                        .complete_trial(id, number, &rewards, &names, &changed.write())
+                        .await?;
+                    self.publish(id, changed.engine, Reads::Changed);
+                    (trial, true)
+                }
+            }
+        };
+        Ok((self.labelled(id, trial).await?, created))
+    }
+
+    /// Abandons a pending trial (no-op if already abandoned; conflict if completed).
+    pub async fn abandon(
+        &self,
+        id: i64,
+        number: i64,
+    ) -> Result<Labelled<TrialRecord>, ServiceError> {
+        let trial = {
+            let _guard = self.write(id).await?;
+            let trial = self.trial_of(id, number).await?;
+            match trial.status {
+                TrialStatus::Pending => self.store.abandon_trial(id, number).await?,
+                TrialStatus::Abandoned => trial,
+                TrialStatus::Completed => {
+                    return Err(ServiceError::Conflict(format!(
+                        "trial {number} is completed; it cannot be abandoned"
+                    )));
+                }
+            }
+        };
+        self.labelled(id, trial).await
+    }
+
+    /// Records an allocation chosen outside the service, with its rewards.
+    pub async fn external(
+        &self,
+        id: i64,
+        allocation: Vec<Vec<u32>>,
+        rewards: Vec<f64>,
+    ) -> Result<Labelled<TrialRecord>, ServiceError> {
+        let trial = {
+            let _guard = self.write(id).await?;
+            let engine = self.engine(id).await?;
+            check_rewards(&rewards, engine.n_tasks())?;
+            let checked = Allocation::new(allocation, engine.team(), engine.n_tasks())?;
+            // Robots reserved by pending trials are busy: an external trial must fit beside them.
+            let pending = self.pending(id).await?;
+            if !pending.is_empty() {
+                let mut used = checked.used();
+                for (u, r) in used.iter_mut().zip(reserved(&pending)) {
+                    *u += r;
+                }
+                if let Some(s) =
+                    (0..used.len()).find(|&s| used[s] > u64::from(engine.team().species()[s].count))
+                {
+                    return Err(ServiceError::Conflict(format!(
+                        "allocation: species {:?} has robots reserved by pending trials; the external trial does not fit beside them",
+                        engine.team().species()[s].name.as_str()
+                    )));
+                }
+            }
+            let names = task_names(&engine);
+            let r = rewards.clone();
+            let rows = checked.rows().to_vec();
+            let changed = self
+                .change(engine, move |engine| {
+                    let predicted: Vec<Predicted> = engine
+                        .predict_allocation(&checked)?
+                        .into_iter()
+                        .map(|(mean, std)| Predicted { mean, std })
+                        .collect();
+                    let observation = engine.tell(checked.rows().to_vec(), &r)?;
+                    Ok((predicted, observation.aggregate.clone()))
+                })
+                .await?;
+            let (predicted, aggregate) = &changed.out;
+            let trial = self
+                .store
+                .insert_trial(
+                    id,
+                    &NewTrial {
+                        status: TrialStatus::Completed,
+                        source: TrialSource::External,
+                        team_version: changed.engine.team_version(),
+                        allocation: &rows,
+                        aggregate,
+                        prediction: predicted,
+                        target: None,
+                        reason: "external",
+                        rewards: Some((&rewards, &names)),
+                    },
+                    &changed.write(),
+                )
+                .await?;
+            self.publish(id, changed.engine, Reads::Changed);
+            trial
+        };
+        self.labelled(id, trial).await
+    }
+}
+
+fn task_names(engine: &crate::mission::Mission) -> Vec<String> {
+    engine
+        .config()
+        .tasks
+        .iter()
+        .map(|t| t.to_string())
+        .collect()
+}
+
+/// Robots of each species held by pending trials.
+fn reserved(pending: &[TrialRecord]) -> Vec<u64> {
+    let mut held: Vec<u64> = Vec::new();
+    for trial in pending {
+        for row in trial.allocation.rows() {
+            if held.len() < row.len() {
+                held.resize(row.len(), 0);
+            }
+            for (h, &x) in held.iter_mut().zip(row) {
+                *h += u64::from(x);
+            }
+        }
+    }
+    held
+}
+
+fn check_rewards(rewards: &[f64], n_tasks: usize) -> Result<(), ServiceError> {
+    if rewards.len() != n_tasks {
+        return Err(ServiceError::invalid(
+            "rewards",
+            format!(
+                "expected {n_tasks} rewards (one per task), found {}",
+                rewards.len()
+            ),
+        ));
+    }
+    crate::domain::limits::check_rewards(rewards, "rewards")?;
+    Ok(())
+}
