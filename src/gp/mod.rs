@@ -9,9 +9,9 @@
 //! refactorisation, batch posterior prediction and serde persistence of data plus
 //! hyper-parameters only. The numbers match scikit-learn's `GaussianProcessRegressor(
 //! ConstantKernel(1.0, (1e-5, 1e5)) * RBF(1.0, (1e-2, 1e2)) + WhiteKernel(1e-2, (1e-4, 1e-1)),
-//! normalize_y=True)` (checked by `tests/gp_reference.rs` against a committed fixture).
-//! This module must never panic on caller input (every failure is a [`GpError`]), never do I/O
-//! and never know about tasks, robots or strategies.
+//! normalize_y=True)` (checked by `tests/numerics/gp_reference.rs` against a committed
+//! fixture). This module must never panic on caller input (every failure is a [`GpError`]),
+//! never do I/O and never know about tasks, robots or strategies.
 //!
 //! Files: `config` (settings, hyper-parameters, log-space conversions), `kernel` (the only
 //! place kernel values are computed), `cholesky` (factor, append, solves, jitter levels),

@@ -1,5 +1,9 @@
-//! The daemon over real HTTP on a real SQLite file. One module per resource.
+//! Everything that talks to a real daemon or the `cocoa` binary: the application over real
+//! HTTP on a real SQLite file (one module per resource), the dashboard's assets, the real
+//! `cocoa serve` process and the command-line tools.
 
+mod cli;
+mod dashboard;
 mod demonstrations;
 mod fuzz;
 mod health;
@@ -7,6 +11,7 @@ mod helpers;
 mod hostile;
 mod missions;
 mod openapi;
+mod process;
 mod restart;
 mod tokens;
 mod transport;

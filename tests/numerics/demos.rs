@@ -1,7 +1,7 @@
 //! Demonstration priors have bounded cost: however many demonstrations a mission holds, each
 //! task's prior conditions on at most `prior_points` of them and fits on fewer.
 //!
-//! Timing (release build): `cargo test --release --locked --test engine demos:: -- --ignored
+//! Timing (release build): `cargo test --release --locked --test numerics demos:: -- --ignored
 //! --nocapture` uploads the maximum (10 x 1,000 demonstrations) to an 8-task mission.
 
 use std::time::Instant;

@@ -27,7 +27,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
 
-const FIXTURE: &str = include_str!("fixtures/gp/sklearn_reference.json");
+const FIXTURE: &str = include_str!("../fixtures/gp/sklearn_reference.json");
 
 #[derive(Deserialize)]
 struct Fixture {
