@@ -147,8 +147,8 @@ fn problems_generate_is_reproducible_and_names_bad_arguments() {
 
 #[test]
 fn simulate_runs_on_generated_problems_and_keeps_them() {
-    let out = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("simulate-generate");
-    let _ = std::fs::remove_dir_all(&out);
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
     let (code, stdout, stderr) = cocoa(&[
         "simulate",
         "--generate",
@@ -188,8 +188,8 @@ fn simulate_runs_on_generated_problems_and_keeps_them() {
 fn simulate_transfers_from_another_team_and_refuses_teams_of_other_tasks() {
     let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data");
     let paper = data.join("paper-problems.json");
-    let out = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("simulate-transfer");
-    let _ = std::fs::remove_dir_all(&out);
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
     let (code, stdout, stderr) = cocoa(&[
         "simulate",
         "--problems",
@@ -285,19 +285,12 @@ fn cocoa_in(dir: &std::path::Path, args: &[&str]) -> (i32, String, String) {
     )
 }
 
-/// An empty directory of its own under the target's temporary directory.
-fn empty_dir(tag: &str) -> std::path::PathBuf {
-    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(tag);
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
 #[test]
 fn demos_takes_its_band_as_lo_comma_hi_and_runs_from_any_directory() {
-    let dir = empty_dir("demos-anywhere");
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
     let (code, stdout, stderr) = cocoa_in(
-        &dir,
+        dir,
         &[
             "demos",
             "--team",
@@ -313,22 +306,22 @@ fn demos_takes_its_band_as_lo_comma_hi_and_runs_from_any_directory() {
     assert_eq!(demos.as_array().unwrap().len(), 3);
     // The default band is the same 1,2; the same seed gives the same demonstrations.
     let (code, default_band, stderr) =
-        cocoa_in(&dir, &["demos", "--team", "paper-team-1", "--count", "3"]);
+        cocoa_in(dir, &["demos", "--team", "paper-team-1", "--count", "3"]);
     assert_eq!(code, 0, "{stderr}");
     assert_eq!(default_band, stdout);
     // Fractions and spaces.
-    let (code, _, stderr) = cocoa_in(&dir, &["demos", "--count", "2", "--band", "0.5, 1.5"]);
+    let (code, _, stderr) = cocoa_in(dir, &["demos", "--count", "2", "--band", "0.5, 1.5"]);
     assert_eq!(code, 0, "{stderr}");
     // Bad bands are refused by name.
     for bad in ["2,1", "1", "1,2,3", "a,2", "1 2"] {
-        let (code, _, stderr) = cocoa_in(&dir, &["demos", "--count", "2", "--band", bad]);
+        let (code, _, stderr) = cocoa_in(dir, &["demos", "--count", "2", "--band", bad]);
         assert_eq!(code, 2, "--band {bad}: {stderr}");
         assert!(stderr.contains("--band"), "--band {bad}: {stderr}");
     }
     // Another file is still read with --problems.
     let paper = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/paper-problems.json");
     let (code, from_file, stderr) = cocoa_in(
-        &dir,
+        dir,
         &[
             "demos",
             "--team",
@@ -344,11 +337,11 @@ fn demos_takes_its_band_as_lo_comma_hi_and_runs_from_any_directory() {
         from_file, stdout,
         "the built-in file is data/paper-problems.json"
     );
-    let (code, _, stderr) = cocoa_in(&dir, &["demos", "--problems", "no-such.json"]);
+    let (code, _, stderr) = cocoa_in(dir, &["demos", "--problems", "no-such.json"]);
     assert_eq!(code, 1);
     assert!(stderr.contains("no-such.json"), "{stderr}");
     assert_eq!(
-        std::fs::read_dir(&dir).unwrap().count(),
+        std::fs::read_dir(dir).unwrap().count(),
         0,
         "nothing written"
     );
@@ -356,9 +349,10 @@ fn demos_takes_its_band_as_lo_comma_hi_and_runs_from_any_directory() {
 
 #[test]
 fn simulate_takes_its_demo_band_as_lo_comma_hi_and_runs_from_any_directory() {
-    let dir = empty_dir("simulate-anywhere");
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
     let (code, stdout, stderr) = cocoa_in(
-        &dir,
+        dir,
         &[
             "simulate",
             "--teams",
@@ -383,7 +377,7 @@ fn simulate_takes_its_demo_band_as_lo_comma_hi_and_runs_from_any_directory() {
     assert_eq!(code, 0, "{stderr}");
     assert!(stdout.contains("random"), "{stdout}");
     assert!(dir.join("out/trials.csv").exists());
-    let (code, _, stderr) = cocoa_in(&dir, &["simulate", "--demo-band", "3,1"]);
+    let (code, _, stderr) = cocoa_in(dir, &["simulate", "--demo-band", "3,1"]);
     assert_eq!(code, 2, "{stderr}");
     assert!(stderr.contains("--demo-band"), "{stderr}");
 }

@@ -1,28 +1,7 @@
 //! The dashboard's static assets, served by the real daemon: status, content types, and that
 //! the page references its script and stylesheet and carries the ids the browser test uses.
 
-use std::path::PathBuf;
-
-use cocoa::startup::{Application, Settings};
-use tokio::sync::oneshot;
-
-/// A temporary directory removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new() -> Self {
-        let dir = std::env::temp_dir().join(format!("cocoa-test-dashboard-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).expect("temp dir");
-        TempDir(dir)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
+use crate::helpers::spawn_app;
 
 struct Served {
     status: u16,
@@ -49,20 +28,11 @@ async fn fetch(client: &reqwest::Client, url: String) -> Served {
 
 #[tokio::test]
 async fn the_dashboard_is_served_with_its_assets() {
-    let dir = TempDir::new();
-    let settings = Settings::new("127.0.0.1:0".parse().unwrap(), dir.0.join("cocoa.db"));
-    let app = Application::build(&settings)
-        .await
-        .expect("application builds");
-    let addr = app.local_addr().unwrap();
-    let (tx, rx) = oneshot::channel::<()>();
-    let handle = tokio::spawn(app.run_until(async move {
-        let _ = rx.await;
-    }));
-    let client = reqwest::Client::new();
-    let url = |path: &str| format!("http://{addr}{path}");
+    let app = spawn_app().await;
+    let client = &app.client;
+    let url = |path: &str| app.url(path);
 
-    let index = fetch(&client, url("/")).await;
+    let index = fetch(client, url("/")).await;
     assert_eq!(index.status, 200, "{}", index.body);
     assert!(
         index.content_type.starts_with("text/html"),
@@ -85,7 +55,7 @@ async fn the_dashboard_is_served_with_its_assets() {
         assert!(index.body.contains(&format!("id=\"{id}\"")), "no #{id}");
     }
 
-    let script = fetch(&client, url("/dashboard/app.js")).await;
+    let script = fetch(client, url("/dashboard/app.js")).await;
     assert_eq!(script.status, 200);
     assert!(
         script.content_type.starts_with("text/javascript"),
@@ -94,7 +64,7 @@ async fn the_dashboard_is_served_with_its_assets() {
     );
     assert!(script.body.contains("/v1/missions"));
 
-    let style = fetch(&client, url("/dashboard/style.css")).await;
+    let style = fetch(client, url("/dashboard/style.css")).await;
     assert_eq!(style.status, 200);
     assert!(
         style.content_type.starts_with("text/css"),
@@ -114,12 +84,11 @@ async fn the_dashboard_is_served_with_its_assets() {
     }
 
     // The API is unchanged by the dashboard's routes.
-    let missions = fetch(&client, url("/v1/missions")).await;
+    let missions = fetch(client, url("/v1/missions")).await;
     assert_eq!(missions.status, 200);
     assert!(missions.content_type.starts_with("application/json"));
-    let unknown = fetch(&client, url("/dashboard/nope.js")).await;
+    let unknown = fetch(client, url("/dashboard/nope.js")).await;
     assert_eq!(unknown.status, 404);
 
-    tx.send(()).unwrap();
-    handle.await.unwrap().unwrap();
+    app.stop().await;
 }

@@ -1,9 +1,11 @@
 //! `spawn_app()`: a fresh SQLite file, the real application on port 0, and a client.
 
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use cocoa::startup::{Application, Settings};
+use tempfile::TempDir;
 use tokio::sync::oneshot;
 
 pub struct TestApp {
@@ -12,38 +14,31 @@ pub struct TestApp {
     pub client: reqwest::Client,
     shutdown: Option<oneshot::Sender<()>>,
     handle: Option<tokio::task::JoinHandle<anyhow::Result<()>>>,
-    _dir: TempDir,
+    /// The directory of a database file the app made for itself (none for [`spawn_on`]).
+    _dir: Option<TempDir>,
 }
 
-/// A temporary directory removed on drop.
-pub struct TempDir(pub PathBuf);
-
-impl TempDir {
-    pub fn new(tag: &str) -> Self {
-        use std::sync::atomic::{AtomicU64, Ordering};
-        static NEXT: AtomicU64 = AtomicU64::new(0);
-        let n = NEXT.fetch_add(1, Ordering::Relaxed);
-        let dir = std::env::temp_dir().join(format!("cocoa-test-{tag}-{}-{n}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).expect("temp dir");
-        TempDir(dir)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
+/// The application with the default settings on a fresh database file.
 pub async fn spawn_app() -> TestApp {
-    let dir = TempDir::new("api");
-    let db = dir.0.join("cocoa.db");
-    spawn_on(db, dir).await
+    spawn_with(|_| {}).await
 }
 
-pub async fn spawn_on(db: PathBuf, dir: TempDir) -> TestApp {
-    let settings = Settings::new("127.0.0.1:0".parse().unwrap(), db.clone());
+/// The application on a fresh database file, with settings changed by `tune`.
+pub async fn spawn_with(tune: impl FnOnce(&mut Settings)) -> TestApp {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let mut app = spawn_tuned(dir.path().join("cocoa.db"), tune).await;
+    app._dir = Some(dir);
+    app
+}
+
+/// The application on the database file `db` (which the caller keeps, across restarts).
+pub async fn spawn_on(db: &Path) -> TestApp {
+    spawn_tuned(db.to_path_buf(), |_| {}).await
+}
+
+async fn spawn_tuned(db: PathBuf, tune: impl FnOnce(&mut Settings)) -> TestApp {
+    let mut settings = Settings::new("127.0.0.1:0".parse().unwrap(), db.clone());
+    tune(&mut settings);
     let app = Application::build(&settings)
         .await
         .expect("application builds");
@@ -58,7 +53,7 @@ pub async fn spawn_on(db: PathBuf, dir: TempDir) -> TestApp {
         client: reqwest::Client::new(),
         shutdown: Some(tx),
         handle: Some(handle),
-        _dir: dir,
+        _dir: None,
     }
 }
 
@@ -83,6 +78,16 @@ impl TestApp {
         if let Some(handle) = self.handle.take() {
             handle.await.unwrap().unwrap();
         }
+    }
+
+    /// Stops the server gracefully; fails if it takes longer than `limit`.
+    pub async fn stop_within(mut self, limit: Duration) {
+        let _ = self.shutdown.take().unwrap().send(());
+        tokio::time::timeout(limit, self.handle.take().unwrap())
+            .await
+            .expect("the daemon stops within its grace")
+            .unwrap()
+            .unwrap();
     }
 
     /// POST a JSON body; returns status and the parsed body (Null if empty).

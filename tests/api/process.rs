@@ -2,7 +2,6 @@
 //! within its shutdown grace, the database is intact and holds every acknowledged observation.
 //! On every interface it serves only with a token (or an explicit `--no-auth`).
 
-use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -13,24 +12,6 @@ const GRACE_S: u64 = 3;
 
 /// A trial number and the rewards whose observation the daemon acknowledged (200).
 type Acknowledged = (i64, Vec<f64>);
-
-/// A temporary directory removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(tag: &str) -> Self {
-        let dir = std::env::temp_dir().join(format!("cocoa-process-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        TempDir(dir)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
 
 /// Kills the child if the test fails before it exits.
 struct Daemon(Child);
@@ -126,9 +107,9 @@ async fn engine_jobs_running(client: &reqwest::Client, base: &str) -> f64 {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sigterm_during_heavy_work_exits_within_the_grace_and_keeps_every_acknowledged_observation()
 {
-    let dir = TempDir::new("sigterm");
-    let db = dir.0.join("cocoa.db");
-    let log_path = dir.0.join("daemon.log");
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("cocoa.db");
+    let log_path = dir.path().join("daemon.log");
     let port = free_port();
     let base = format!("http://127.0.0.1:{port}");
     let log = std::fs::File::create(&log_path).unwrap();
@@ -377,8 +358,8 @@ fn serve_everywhere(db: &std::path::Path, extra: &[&str]) -> (bool, String) {
 
 #[test]
 fn on_every_interface_the_daemon_needs_a_token_or_an_explicit_no_auth() {
-    let dir = TempDir::new("exposed");
-    let db = dir.0.join("cocoa.db");
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("cocoa.db");
     let (serving, log) = serve_everywhere(&db, &[]);
     assert!(!serving, "an empty database on 0.0.0.0 is refused: {log}");
     assert!(

@@ -1,6 +1,6 @@
 use serde_json::json;
 
-use crate::helpers::{TempDir, mission_body, paper_problem, rewards_of, spawn_app, spawn_on};
+use crate::helpers::{mission_body, paper_problem, rewards_of, spawn_app, spawn_on};
 
 /// Runs `n` ask/observe cycles and returns the allocations.
 async fn cycles(
@@ -43,20 +43,20 @@ async fn restart_mid_mission(strategy: &str) {
 
     // The same mission, with the daemon stopped gracefully after 8 trials and killed (its task
     // aborted, no shutdown) after 16, each time restarted on the same file.
-    let dir = TempDir::new("restart");
-    let db = dir.0.join("cocoa.db");
-    let app = spawn_on(db.clone(), TempDir::new("unused")).await;
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("cocoa.db");
+    let app = spawn_on(&db).await;
     let id = app
         .create_mission(&mission_body(&problem, strategy, 21))
         .await;
     let mut got = cycles(&app, id, &problem, 8).await;
     app.stop().await;
-    let app = spawn_on(db.clone(), TempDir::new("unused")).await;
+    let app = spawn_on(&db).await;
     got.extend(cycles(&app, id, &problem, 8).await);
     // A pending trial survives the kill.
     let (_, pending) = app.ask(id).await;
     app.kill();
-    let app = spawn_on(db.clone(), TempDir::new("unused")).await;
+    let app = spawn_on(&db).await;
     let (status, again) = app.ask(id).await;
     assert_eq!(status, 200);
     assert_eq!(again["number"], pending["number"]);

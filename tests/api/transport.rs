@@ -1,51 +1,15 @@
 //! The transport's limits, over real sockets: slow headers, idle keep-alive connections, the
 //! connection cap. Each test runs its own daemon with short limits.
 
-use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
-use cocoa::startup::{Application, Settings};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
-use tokio::sync::oneshot;
 
-use crate::helpers::TempDir;
+use crate::helpers::spawn_with;
 
-struct Daemon {
-    addr: SocketAddr,
-    stop: Option<oneshot::Sender<()>>,
-    handle: tokio::task::JoinHandle<anyhow::Result<()>>,
-    _dir: TempDir,
-}
-
-impl Daemon {
-    async fn start(tune: impl FnOnce(&mut Settings)) -> Self {
-        let dir = TempDir::new("transport");
-        let mut settings = Settings::new("127.0.0.1:0".parse().unwrap(), dir.0.join("cocoa.db"));
-        tune(&mut settings);
-        let app = Application::build(&settings).await.expect("builds");
-        let addr = app.local_addr().unwrap();
-        let (tx, rx) = oneshot::channel::<()>();
-        let handle = tokio::spawn(app.run_until(async move {
-            let _ = rx.await;
-        }));
-        Daemon {
-            addr,
-            stop: Some(tx),
-            handle,
-            _dir: dir,
-        }
-    }
-
-    async fn stop(mut self) {
-        let _ = self.stop.take().unwrap().send(());
-        tokio::time::timeout(Duration::from_secs(15), self.handle)
-            .await
-            .expect("the daemon stops within its grace")
-            .unwrap()
-            .unwrap();
-    }
-}
+/// How long a daemon may take to stop gracefully.
+const STOP: Duration = Duration::from_secs(15);
 
 const HEALTH: &[u8] = b"GET /healthz HTTP/1.1\r\nHost: localhost\r\n\r\n";
 
@@ -91,7 +55,7 @@ async fn closed_within(stream: &mut TcpStream, patience: Duration) -> Option<Dur
 
 #[tokio::test]
 async fn slow_header_connections_are_cut_while_a_normal_client_is_served() {
-    let daemon = Daemon::start(|s| s.header_timeout = Duration::from_secs(1)).await;
+    let daemon = spawn_with(|s| s.header_timeout = Duration::from_secs(1)).await;
     let addr = daemon.addr;
     let attack_start = Instant::now();
     let attackers: Vec<_> = (0..50)
@@ -147,12 +111,12 @@ async fn slow_header_connections_are_cut_while_a_normal_client_is_served() {
             "a slow-header connection was held {held:?}"
         );
     }
-    daemon.stop().await;
+    daemon.stop_within(STOP).await;
 }
 
 #[tokio::test]
 async fn idle_keep_alive_connections_are_closed_after_the_idle_timeout() {
-    let daemon = Daemon::start(|s| {
+    let daemon = spawn_with(|s| {
         s.idle_timeout = Duration::from_secs(1);
         s.header_timeout = Duration::from_secs(10);
     })
@@ -174,13 +138,13 @@ async fn idle_keep_alive_connections_are_closed_after_the_idle_timeout() {
         closed >= Duration::from_millis(900),
         "closed after {closed:?}, before the idle timeout"
     );
-    daemon.stop().await;
+    daemon.stop_within(STOP).await;
 }
 
 #[tokio::test]
 async fn past_the_connection_cap_new_connections_are_refused_until_slots_free() {
     let cap = 8;
-    let daemon = Daemon::start(|s| {
+    let daemon = spawn_with(|s| {
         s.max_connections = cap;
         s.idle_timeout = Duration::from_secs(2);
     })
@@ -241,12 +205,12 @@ async fn past_the_connection_cap_new_connections_are_refused_until_slots_free() 
         status, 200,
         "a new client is served once the slots are free"
     );
-    daemon.stop().await;
+    daemon.stop_within(STOP).await;
 }
 
 #[tokio::test]
 async fn a_body_that_does_not_arrive_in_time_is_answered_408() {
-    let daemon = Daemon::start(|s| s.body_timeout = Duration::from_millis(500)).await;
+    let daemon = spawn_with(|s| s.body_timeout = Duration::from_millis(500)).await;
     let mut stream = TcpStream::connect(daemon.addr).await.unwrap();
     stream
         .write_all(
@@ -266,14 +230,14 @@ async fn a_body_that_does_not_arrive_in_time_is_answered_408() {
             .await
             .is_some()
     );
-    daemon.stop().await;
+    daemon.stop_within(STOP).await;
 }
 
 #[tokio::test]
 async fn shutdown_cuts_connections_still_open_after_the_grace() {
     // A connection that never finishes its headers (the header timeout is long) is cut when
     // the grace is over, and the daemon stops within it.
-    let daemon = Daemon::start(|s| {
+    let daemon = spawn_with(|s| {
         s.header_timeout = Duration::from_secs(30);
         s.shutdown_grace = Duration::from_secs(1);
     })
@@ -285,7 +249,7 @@ async fn shutdown_cuts_connections_still_open_after_the_grace() {
         .unwrap();
     tokio::time::sleep(Duration::from_millis(200)).await;
     let start = Instant::now();
-    daemon.stop().await;
+    daemon.stop_within(STOP).await;
     assert!(
         start.elapsed() < Duration::from_secs(3),
         "stopped after {:?}",
@@ -300,7 +264,7 @@ async fn shutdown_cuts_connections_still_open_after_the_grace() {
 
 #[tokio::test]
 async fn names_given_with_allowed_host_are_served_other_names_are_misdirected() {
-    let daemon = Daemon::start(|s| s.allowed_hosts = vec!["cocoa.example.org".into()]).await;
+    let daemon = spawn_with(|s| s.allowed_hosts = vec!["cocoa.example.org".into()]).await;
     let ask = async |host: &str| {
         let mut stream = TcpStream::connect(daemon.addr).await.unwrap();
         let request = format!("GET /healthz HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n");
@@ -324,5 +288,5 @@ async fn names_given_with_allowed_host_are_served_other_names_are_misdirected() 
         assert!(answer.starts_with("http/1.1 421"), "{host}: {answer}");
         assert!(answer.contains("application/problem+json"), "{answer}");
     }
-    daemon.stop().await;
+    daemon.stop_within(STOP).await;
 }
