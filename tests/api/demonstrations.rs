@@ -13,9 +13,7 @@ fn demo(problem: &cocoa::sim::Problem, allocation: &[Vec<u32>]) -> serde_json::V
 }
 
 async fn count(app: &crate::helpers::TestApp, id: i64) -> usize {
-    let (_, list) = app
-        .get_json(&format!("/v1/missions/{id}/demonstrations"))
-        .await;
+    let list = app.demonstrations(id).await;
     list["demonstrations"].as_array().unwrap().len()
 }
 
@@ -23,26 +21,16 @@ async fn count(app: &crate::helpers::TestApp, id: i64) -> usize {
 async fn json_and_csv_uploads_are_stored_once_and_warm_the_maps() {
     let app = spawn_app().await;
     let problem = paper_problem();
-    let id = app
-        .create_mission(&mission_body(&problem, "cmtab", 1))
-        .await;
+    let id = app.new_mission(&mission_body(&problem, "cmtab", 1)).await;
     let one = demo(&problem, problem.optimum_allocation.rows());
-    let (status, r) = app
-        .post(&format!("/v1/missions/{id}/demonstrations"), &one)
-        .await;
-    assert_eq!((status, r["added"].as_u64()), (201, Some(1)), "{r}");
+    let r = app.upload_demonstrations(id, &one).await;
+    assert_eq!(r["added"].as_u64(), Some(1), "{r}");
     // The same one again, inside an array with a new one: only the new one counts.
     let other = demo(
         &problem,
         &[vec![1, 0, 0, 0], vec![0, 1, 0, 0], vec![0, 0, 1, 0]],
     );
-    let (status, r) = app
-        .post(
-            &format!("/v1/missions/{id}/demonstrations"),
-            &json!([one, other]),
-        )
-        .await;
-    assert_eq!(status, 201);
+    let r = app.upload_demonstrations(id, &json!([one, other])).await;
     assert_eq!(
         (
             r["added"].as_u64(),
@@ -75,35 +63,14 @@ async fn json_and_csv_uploads_are_stored_once_and_warm_the_maps() {
     }
     row.extend(["1.0", "2.0", "3.0", "6.0"].map(String::from));
     let csv = format!("{}\n{}\n", header.join(","), row.join(","));
-    let response = app
-        .client
-        .post(app.url(&format!("/v1/missions/{id}/demonstrations")))
-        .header("content-type", "text/csv")
-        .body(csv)
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(
-        response.status().as_u16(),
-        201,
-        "{}",
-        response.text().await.unwrap()
-    );
+    app.upload_csv(id, &csv).await;
     assert_eq!(count(&app, id).await, 3);
     // The named layout.
     let named = "x.task-1.a,x.task-2.a,x.task-3.a,q.a.speed,q.a.payload,q.a.battery,reward.task-1,reward.task-2,reward.task-3\n2,2,2,30,400,40,5,6,7\n";
-    let response = app
-        .client
-        .post(app.url(&format!("/v1/missions/{id}/demonstrations")))
-        .header("content-type", "text/csv")
-        .body(named)
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(response.status().as_u16(), 201);
+    app.upload_csv(id, named).await;
     assert_eq!(count(&app, id).await, 4);
     // The model now expects the demonstrated optimum to be good.
-    let (_, model) = app.get_json(&format!("/v1/missions/{id}/model")).await;
+    let model = app.model(id, "").await;
     let best: f64 = model["best_predicted_total"].as_f64().unwrap();
     assert!(best > 0.5 * problem.optimum, "{best}");
     app.stop().await;
@@ -113,9 +80,7 @@ async fn json_and_csv_uploads_are_stored_once_and_warm_the_maps() {
 async fn every_bad_upload_names_the_item_or_row_and_column_and_stores_nothing() {
     let app = spawn_app().await;
     let problem = paper_problem();
-    let id = app
-        .create_mission(&mission_body(&problem, "cmtab", 2))
-        .await;
+    let id = app.new_mission(&mission_body(&problem, "cmtab", 2)).await;
     let good = demo(&problem, problem.optimum_allocation.rows());
     let mut short = good.clone();
     short["rewards"] = json!([1.0]);
@@ -129,9 +94,7 @@ async fn every_bad_upload_names_the_item_or_row_and_column_and_stores_nothing() 
         (unknown, "demonstrations[0]"),
         (json!([]), "demonstrations"),
     ] {
-        let (status, p) = app
-            .post(&format!("/v1/missions/{id}/demonstrations"), &body)
-            .await;
+        let (status, p) = app.upload_demonstrations_raw(id, &body).await;
         assert_eq!(status, 400, "{p}");
         assert!(
             p["detail"].as_str().unwrap().contains(field),
@@ -139,31 +102,12 @@ async fn every_bad_upload_names_the_item_or_row_and_column_and_stores_nothing() 
         );
     }
     let bad_csv = "x.task-1.a,x.task-2.a,x.task-3.a,q.a.speed,q.a.payload,q.a.battery,reward.task-1,reward.task-2,reward.task-3\n2,2,2,30,400,40,5,6,7\n1,1,1,30,oops,40,5,6,7\n";
-    let response = app
-        .client
-        .post(app.url(&format!("/v1/missions/{id}/demonstrations")))
-        .header("content-type", "text/csv")
-        .body(bad_csv)
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(response.status().as_u16(), 400);
-    let p: serde_json::Value = response.json().await.unwrap();
+    let (status, p) = app.upload_raw(id, "text/csv", bad_csv).await;
+    assert_eq!(status, 400);
     assert_eq!(p["field"], "row 2, column q.a.payload", "{p}");
-    let response = app
-        .client
-        .post(app.url(&format!("/v1/missions/{id}/demonstrations")))
-        .header("content-type", "text/plain")
-        .body("x")
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(response.status().as_u16(), 415);
+    assert_eq!(app.upload_raw(id, "text/plain", "x").await.0, 415);
     assert_eq!(count(&app, id).await, 0, "nothing was stored");
-    assert_eq!(
-        app.post("/v1/missions/999/demonstrations", &good).await.0,
-        404
-    );
+    assert_eq!(app.upload_demonstrations_raw(999, &good).await.0, 404);
     app.stop().await;
 }
 
@@ -171,47 +115,29 @@ async fn every_bad_upload_names_the_item_or_row_and_column_and_stores_nothing() 
 async fn demonstrations_can_arrive_mid_mission_and_be_deleted() {
     let app = spawn_app().await;
     let problem = paper_problem();
-    let id = app
-        .create_mission(&mission_body(&problem, "cmtab", 3))
-        .await;
+    let id = app.new_mission(&mission_body(&problem, "cmtab", 3)).await;
     for n in 1..=3 {
-        let (_, trial) = app.ask(id).await;
+        let trial = app.ask(id).await;
         app.observe(id, n, &json!(rewards_of(&problem, &trial)))
             .await;
     }
-    let (status, _) = app
-        .post(
-            &format!("/v1/missions/{id}/demonstrations"),
-            &demo(&problem, problem.optimum_allocation.rows()),
-        )
+    app.upload_demonstrations(id, &demo(&problem, problem.optimum_allocation.rows()))
         .await;
-    assert_eq!(status, 201);
-    let (_, model) = app.get_json(&format!("/v1/missions/{id}/model")).await;
+    let model = app.model(id, "").await;
     assert_eq!(
         model["tasks"][0]["observations"], 4,
         "the online data stay (phantom + 3 trials)"
     );
-    let (status, trial) = app.ask(id).await;
-    assert_eq!(status, 201, "{trial}");
-    let (_, list) = app
-        .get_json(&format!("/v1/missions/{id}/demonstrations"))
-        .await;
+    app.ask(id).await;
+    let list = app.demonstrations(id).await;
     let demo_id = list["demonstrations"][0]["id"].as_i64().unwrap();
-    assert_eq!(
-        app.delete(&format!("/v1/missions/{id}/demonstrations/{demo_id}"))
-            .await,
-        204
-    );
+    app.delete_demonstration(id, demo_id).await;
     assert_eq!(
         app.delete(&format!("/v1/missions/{id}/demonstrations/{demo_id}"))
             .await,
         404
     );
-    assert_eq!(
-        app.delete(&format!("/v1/missions/{id}/demonstrations"))
-            .await,
-        204
-    );
+    app.delete_demonstrations(id).await;
     assert_eq!(count(&app, id).await, 0);
     app.stop().await;
 }

@@ -70,9 +70,7 @@ fn species(rng: &mut ChaCha8Rng) -> Value {
 /// One random write; returns (what, status, body).
 async fn write(app: &TestApp, id: i64, rng: &mut ChaCha8Rng) -> (String, u16, Value) {
     let pending = || async {
-        let (_, page) = app
-            .get_json(&format!("/v1/missions/{id}/trials?status=pending"))
-            .await;
+        let (_, page) = app.trials_raw(id, "?status=pending").await;
         page["trials"]
             .as_array()
             .and_then(|t| t.first())
@@ -87,18 +85,18 @@ async fn write(app: &TestApp, id: i64, rng: &mut ChaCha8Rng) -> (String, u16, Va
                 let n = rng.random_range(1..4);
                 numbers(rng, n)
             };
-            let (s, b) = app.observe(id, number, &rewards).await;
+            let (s, b) = app.observe_raw(id, number, &rewards).await;
             (format!("observe {number} {rewards}"), s, b)
         }
         1 => {
             let allocation = json!([[count(rng), count(rng)], [count(rng), count(rng)]]);
             let body = json!({"allocation": allocation, "rewards": numbers(rng, 2)});
-            let (s, b) = app.post(&format!("/v1/missions/{id}/trials"), &body).await;
+            let (s, b) = app.add_trial_raw(id, &body).await;
             (format!("external {body}"), s, b)
         }
         2 => {
             let body = json!({"species": species(rng)});
-            let (s, b) = app.put(&format!("/v1/missions/{id}/team"), &body).await;
+            let (s, b) = app.change_team_raw(id, &body).await;
             (format!("team {body}"), s, b)
         }
         3 => {
@@ -108,9 +106,7 @@ async fn write(app: &TestApp, id: i64, rng: &mut ChaCha8Rng) -> (String, u16, Va
                 "allocation": [[count(rng)], [count(rng)]],
                 "rewards": numbers(rng, 2)
             });
-            let (s, b) = app
-                .post(&format!("/v1/missions/{id}/demonstrations"), &demo)
-                .await;
+            let (s, b) = app.upload_demonstrations_raw(id, &demo).await;
             (format!("demonstration {demo}"), s, b)
         }
         4 => {
@@ -125,7 +121,7 @@ async fn write(app: &TestApp, id: i64, rng: &mut ChaCha8Rng) -> (String, u16, Va
             (format!("abandon {number}"), s, b)
         }
         5 => {
-            let (s, b) = app.ask(id).await;
+            let (s, b) = app.ask_raw(id).await;
             ("ask".into(), s, b)
         }
         _ => {
@@ -196,11 +192,11 @@ async fn creations(app: &TestApp, rng: &mut ChaCha8Rng) {
             }
         }
         let (_, before) = app.get_json("/v1/missions?limit=1000").await;
-        let (status, answer) = app.post("/v1/missions", &body).await;
+        let (status, answer) = app.create_mission_raw(&body).await;
         assert!(status < 500, "create {body} -> {status} {answer}");
         if status == 201 {
             let id = answer["id"].as_i64().unwrap();
-            let (status, trial) = app.ask(id).await;
+            let (status, trial) = app.ask_raw(id).await;
             assert!(status < 500, "ask after create {body} -> {status} {trial}");
             let (status, model) = app.get_json(&format!("/v1/missions/{id}/model")).await;
             assert_eq!(status, 200, "model after create {body}: {model}");
@@ -219,7 +215,7 @@ async fn hostile_numbers_in_every_write_never_break_a_mission() {
         .expect("read the database");
     let mut rng = ChaCha8Rng::seed_from_u64(20261215);
     creations(&app, &mut rng).await;
-    let id = app.create_mission(&small_mission("fuzzed")).await;
+    let id = app.new_mission(&small_mission("fuzzed")).await;
     let mut accepted = 0;
     let mut refused = 0;
     for step in 0..150 {
@@ -228,7 +224,7 @@ async fn hostile_numbers_in_every_write_never_break_a_mission() {
         assert!(status < 500, "step {step}: {what} -> {status} {body}");
         if (200..300).contains(&status) {
             accepted += 1;
-            let (s, trial) = app.ask(id).await;
+            let (s, trial) = app.ask_raw(id).await;
             assert!(
                 [200, 201, 409].contains(&s),
                 "step {step}: ask after {what} -> {s} {trial}"

@@ -3,10 +3,8 @@ use crate::helpers::spawn_app;
 #[tokio::test]
 async fn healthz_answers_ok_on_a_fresh_database_file() {
     let app = spawn_app().await;
-    let (status, body) = app.get("/healthz").await;
-    assert_eq!(status, 200, "{body}");
-    let json: serde_json::Value = serde_json::from_str(&body).unwrap();
-    assert_eq!(json["status"], "ok");
+    let health = app.health().await;
+    assert_eq!(health["status"], "ok");
     assert!(
         app.db.exists(),
         "the database file is created on first start"

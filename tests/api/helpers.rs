@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use cocoa::startup::{Application, Settings};
+use serde_json::Value;
 use tempfile::TempDir;
 use tokio::sync::oneshot;
 
@@ -144,31 +145,6 @@ impl TestApp {
         read(response).await
     }
 
-    /// Creates a mission from a body and returns its id.
-    pub async fn create_mission(&self, body: &serde_json::Value) -> i64 {
-        let (status, mission) = self.post("/v1/missions", body).await;
-        assert_eq!(status, 201, "{mission}");
-        mission["id"].as_i64().unwrap()
-    }
-
-    /// Asks for the next trial; returns (status, trial).
-    pub async fn ask(&self, id: i64) -> (u16, serde_json::Value) {
-        self.post_empty(&format!("/v1/missions/{id}/trials")).await
-    }
-
-    pub async fn observe(
-        &self,
-        id: i64,
-        number: i64,
-        rewards: &serde_json::Value,
-    ) -> (u16, serde_json::Value) {
-        self.post(
-            &format!("/v1/missions/{id}/trials/{number}/observations"),
-            &serde_json::json!({"rewards": rewards}),
-        )
-        .await
-    }
-
     /// GET `path`; returns status and body text.
     pub async fn get(&self, path: &str) -> (u16, String) {
         let response = self
@@ -180,6 +156,206 @@ impl TestApp {
         let status = response.status().as_u16();
         (status, response.text().await.expect("body"))
     }
+}
+
+/// One helper per endpoint: each asserts the endpoint's success status (failing with the
+/// request, the status and the body) and returns the decoded body; a `_raw` variant returns
+/// the status and body as they came, for tests of refusals.
+impl TestApp {
+    /// `POST /v1/missions`: 201 and the mission.
+    pub async fn create_mission(&self, body: &Value) -> Value {
+        expect(
+            "POST /v1/missions",
+            201,
+            self.create_mission_raw(body).await,
+        )
+    }
+
+    pub async fn create_mission_raw(&self, body: &Value) -> (u16, Value) {
+        self.post("/v1/missions", body).await
+    }
+
+    /// The id of a mission created from `body`.
+    pub async fn new_mission(&self, body: &Value) -> i64 {
+        let mission = self.create_mission(body).await;
+        mission["id"].as_i64().expect("a mission id")
+    }
+
+    /// `GET /v1/missions{query}`: 200 and the page.
+    pub async fn missions(&self, query: &str) -> Value {
+        let path = format!("/v1/missions{query}");
+        expect_get(&path, self.get_json(&path).await)
+    }
+
+    /// `GET /v1/missions/{id}`: 200 and the mission.
+    pub async fn mission(&self, id: i64) -> Value {
+        let path = format!("/v1/missions/{id}");
+        expect_get(&path, self.get_json(&path).await)
+    }
+
+    pub async fn mission_raw(&self, id: i64) -> (u16, Value) {
+        self.get_json(&format!("/v1/missions/{id}")).await
+    }
+
+    /// `DELETE /v1/missions/{id}`: 204.
+    pub async fn delete_mission(&self, id: i64) {
+        self.expect_deleted(&format!("/v1/missions/{id}")).await;
+    }
+
+    /// `POST /v1/missions/{id}/trials` without a body, a new trial: 201 and the trial.
+    pub async fn ask(&self, id: i64) -> Value {
+        expect(
+            &format!("POST /v1/missions/{id}/trials"),
+            201,
+            self.ask_raw(id).await,
+        )
+    }
+
+    /// The same ask while the mission is at its pending limit: 200 and a pending trial.
+    pub async fn ask_again(&self, id: i64) -> Value {
+        expect(
+            &format!("POST /v1/missions/{id}/trials"),
+            200,
+            self.ask_raw(id).await,
+        )
+    }
+
+    pub async fn ask_raw(&self, id: i64) -> (u16, Value) {
+        self.post_empty(&format!("/v1/missions/{id}/trials")).await
+    }
+
+    /// `POST /v1/missions/{id}/trials` with a body (an external trial): 201 and the trial.
+    pub async fn add_trial(&self, id: i64, body: &Value) -> Value {
+        expect(
+            &format!("POST /v1/missions/{id}/trials"),
+            201,
+            self.add_trial_raw(id, body).await,
+        )
+    }
+
+    pub async fn add_trial_raw(&self, id: i64, body: &Value) -> (u16, Value) {
+        self.post(&format!("/v1/missions/{id}/trials"), body).await
+    }
+
+    /// `GET /v1/missions/{id}/trials{query}`: 200 and the page.
+    pub async fn trials(&self, id: i64, query: &str) -> Value {
+        let path = format!("/v1/missions/{id}/trials{query}");
+        expect_get(&path, self.get_json(&path).await)
+    }
+
+    pub async fn trials_raw(&self, id: i64, query: &str) -> (u16, Value) {
+        self.get_json(&format!("/v1/missions/{id}/trials{query}"))
+            .await
+    }
+
+    /// `POST /v1/missions/{id}/trials/{number}/observations`: 200 and the trial.
+    pub async fn observe(&self, id: i64, number: i64, rewards: &Value) -> Value {
+        let what = format!("POST /v1/missions/{id}/trials/{number}/observations");
+        expect(&what, 200, self.observe_raw(id, number, rewards).await)
+    }
+
+    pub async fn observe_raw(&self, id: i64, number: i64, rewards: &Value) -> (u16, Value) {
+        self.post(
+            &format!("/v1/missions/{id}/trials/{number}/observations"),
+            &serde_json::json!({"rewards": rewards}),
+        )
+        .await
+    }
+
+    /// `POST /v1/missions/{id}/trials/{number}/abandon`: 200 and the trial.
+    pub async fn abandon(&self, id: i64, number: i64) -> Value {
+        let path = format!("/v1/missions/{id}/trials/{number}/abandon");
+        expect(&format!("POST {path}"), 200, self.post_empty(&path).await)
+    }
+
+    /// `PUT /v1/missions/{id}/team`: 200 and the mission.
+    pub async fn change_team(&self, id: i64, body: &Value) -> Value {
+        let what = format!("PUT /v1/missions/{id}/team");
+        expect(&what, 200, self.change_team_raw(id, body).await)
+    }
+
+    pub async fn change_team_raw(&self, id: i64, body: &Value) -> (u16, Value) {
+        self.put(&format!("/v1/missions/{id}/team"), body).await
+    }
+
+    /// `GET /v1/missions/{id}/model{query}`: 200 and the model.
+    pub async fn model(&self, id: i64, query: &str) -> Value {
+        let path = format!("/v1/missions/{id}/model{query}");
+        expect_get(&path, self.get_json(&path).await)
+    }
+
+    pub async fn model_raw(&self, id: i64, query: &str) -> (u16, Value) {
+        self.get_json(&format!("/v1/missions/{id}/model{query}"))
+            .await
+    }
+
+    /// `POST /v1/missions/{id}/demonstrations` with JSON: 201 and the upload's counts.
+    pub async fn upload_demonstrations(&self, id: i64, body: &Value) -> Value {
+        let what = format!("POST /v1/missions/{id}/demonstrations");
+        expect(&what, 201, self.upload_demonstrations_raw(id, body).await)
+    }
+
+    pub async fn upload_demonstrations_raw(&self, id: i64, body: &Value) -> (u16, Value) {
+        self.post(&format!("/v1/missions/{id}/demonstrations"), body)
+            .await
+    }
+
+    /// The same upload as a CSV file: 201 and the upload's counts.
+    pub async fn upload_csv(&self, id: i64, csv: &str) -> Value {
+        let what = format!("POST /v1/missions/{id}/demonstrations");
+        expect(&what, 201, self.upload_raw(id, "text/csv", csv).await)
+    }
+
+    /// An upload of `body` as `content_type`.
+    pub async fn upload_raw(&self, id: i64, content_type: &str, body: &str) -> (u16, Value) {
+        let response = self
+            .client
+            .post(self.url(&format!("/v1/missions/{id}/demonstrations")))
+            .header("content-type", content_type)
+            .body(body.to_string())
+            .send()
+            .await
+            .expect("request");
+        read(response).await
+    }
+
+    /// `GET /v1/missions/{id}/demonstrations`: 200 and the list.
+    pub async fn demonstrations(&self, id: i64) -> Value {
+        let path = format!("/v1/missions/{id}/demonstrations");
+        expect_get(&path, self.get_json(&path).await)
+    }
+
+    /// `DELETE /v1/missions/{id}/demonstrations/{demonstration}`: 204.
+    pub async fn delete_demonstration(&self, id: i64, demonstration: i64) {
+        self.expect_deleted(&format!("/v1/missions/{id}/demonstrations/{demonstration}"))
+            .await;
+    }
+
+    /// `DELETE /v1/missions/{id}/demonstrations`: 204.
+    pub async fn delete_demonstrations(&self, id: i64) {
+        self.expect_deleted(&format!("/v1/missions/{id}/demonstrations"))
+            .await;
+    }
+
+    /// `GET /healthz`: 200 and the health report.
+    pub async fn health(&self) -> Value {
+        expect_get("/healthz", self.get_json("/healthz").await)
+    }
+
+    async fn expect_deleted(&self, path: &str) {
+        let status = self.delete(path).await;
+        assert_eq!(status, 204, "DELETE {path}: {status}");
+    }
+}
+
+/// The body of an answer that has the status `want`; fails naming the request otherwise.
+fn expect(what: &str, want: u16, (status, body): (u16, Value)) -> Value {
+    assert_eq!(status, want, "{what} answered {status}: {body}");
+    body
+}
+
+fn expect_get(path: &str, answer: (u16, Value)) -> Value {
+    expect(&format!("GET {path}"), 200, answer)
 }
 
 async fn read(response: reqwest::Response) -> (u16, serde_json::Value) {

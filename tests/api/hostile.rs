@@ -29,12 +29,10 @@ fn species(traits: [f64; 3]) -> Value {
 
 /// A mission with one completed trial; returns its id.
 async fn mission_with_a_trial(app: &TestApp) -> i64 {
-    let id = app.create_mission(&team_body()).await;
-    let (status, trial) = app.ask(id).await;
-    assert_eq!(status, 201, "{trial}");
+    let id = app.new_mission(&team_body()).await;
+    let trial = app.ask(id).await;
     let number = trial["number"].as_i64().unwrap();
-    let (status, body) = app.observe(id, number, &json!([1, 2, 3])).await;
-    assert_eq!(status, 200, "{body}");
+    app.observe(id, number, &json!([1, 2, 3])).await;
     id
 }
 
@@ -52,28 +50,22 @@ fn assert_problem(status: u16, body: &Value, expected: u16, field: Option<&str>)
 }
 
 async fn revision(app: &TestApp, id: i64) -> i64 {
-    let (status, body) = app.get_json(&format!("/v1/missions/{id}")).await;
-    assert_eq!(status, 200, "{body}");
-    body["revision"].as_i64().unwrap()
+    app.mission(id).await["revision"].as_i64().unwrap()
 }
 
 /// The mission answers asks and model reads.
 async fn still_usable(app: &TestApp, id: i64) {
-    let (status, body) = app.ask(id).await;
+    let (status, body) = app.ask_raw(id).await;
     assert!(status == 200 || status == 201, "ask: {status} {body}");
-    let (status, body) = app.get_json(&format!("/v1/missions/{id}/trials")).await;
-    assert_eq!(status, 200, "trials: {body}");
-    let (status, body) = app
-        .get_json(&format!("/v1/missions/{id}/model?points=[[45,440,80]]"))
-        .await;
-    assert_eq!(status, 200, "model: {body}");
+    app.trials(id, "").await;
+    app.model(id, "?points=[[45,440,80]]").await;
 }
 
 #[tokio::test]
 async fn rewards_outside_the_range_are_refused_and_the_mission_stays_usable() {
     let app = spawn_app().await;
     let id = mission_with_a_trial(&app).await;
-    let (_, trial) = app.ask(id).await;
+    let trial = app.ask(id).await;
     let number = trial["number"].as_i64().unwrap();
     let before = revision(&app, id).await;
     for (rewards, field) in [
@@ -84,30 +76,29 @@ async fn rewards_outside_the_range_are_refused_and_the_mission_stays_usable() {
             "rewards.supply",
         ),
     ] {
-        let (status, body) = app.observe(id, number, &rewards).await;
+        let (status, body) = app.observe_raw(id, number, &rewards).await;
         assert_problem(status, &body, 400, Some(field));
     }
     assert_eq!(revision(&app, id).await, before, "nothing was written");
     // The range's ends are accepted, and the model copes.
-    let (status, body) = app.observe(id, number, &json!([1e15, -1e15, 1e-300])).await;
-    assert_eq!(status, 200, "{body}");
+    app.observe(id, number, &json!([1e15, -1e15, 1e-300])).await;
     still_usable(&app, id).await;
 }
 
 #[tokio::test]
 async fn external_trials_with_absurd_rewards_are_refused() {
     let app = spawn_app().await;
-    let id = app.create_mission(&team_body()).await;
+    let id = app.new_mission(&team_body()).await;
     let before = revision(&app, id).await;
     let (status, body) = app
-        .post(
-            &format!("/v1/missions/{id}/trials"),
+        .add_trial_raw(
+            id,
             &json!({"allocation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "rewards": [1e308, 1e308, 1e308]}),
         )
         .await;
     assert_problem(status, &body, 400, Some("rewards[0]"));
     assert_eq!(revision(&app, id).await, before);
-    let (_, page) = app.get_json(&format!("/v1/missions/{id}/trials")).await;
+    let page = app.trials(id, "").await;
     assert_eq!(page["trials"].as_array().unwrap().len(), 0);
     still_usable(&app, id).await;
 }
@@ -117,23 +108,20 @@ async fn trait_values_outside_the_range_are_refused_at_creation_and_on_team_chan
     let app = spawn_app().await;
     let mut body = team_body();
     body["species"] = species([1e308, 40.0, 30.0]);
-    let (status, problem) = app.post("/v1/missions", &body).await;
+    let (status, problem) = app.create_mission_raw(&body).await;
     assert_problem(status, &problem, 400, Some("species[0].traits[0]"));
     body["species"] = species([1e-300, 40.0, 30.0]);
-    let (status, problem) = app.post("/v1/missions", &body).await;
+    let (status, problem) = app.create_mission_raw(&body).await;
     assert_problem(status, &problem, 400, Some("species[0].traits[0]"));
     let mut body = team_body();
     body["species"][1]["count"] = json!(1_000_001);
-    let (status, problem) = app.post("/v1/missions", &body).await;
+    let (status, problem) = app.create_mission_raw(&body).await;
     assert_problem(status, &problem, 400, Some("species[1].count"));
 
-    let id = app.create_mission(&team_body()).await;
+    let id = app.new_mission(&team_body()).await;
     let before = revision(&app, id).await;
     let (status, problem) = app
-        .put(
-            &format!("/v1/missions/{id}/team"),
-            &json!({"species": species([1e308, 40.0, 30.0])}),
-        )
+        .change_team_raw(id, &json!({"species": species([1e308, 40.0, 30.0])}))
         .await;
     assert_problem(status, &problem, 400, Some("species[0].traits[0]"));
     assert_eq!(revision(&app, id).await, before);
@@ -154,7 +142,6 @@ async fn demonstrations_with_absurd_values_are_refused_without_a_panic() {
     let app = spawn_app().await;
     let id = mission_with_a_trial(&app).await;
     let before = revision(&app, id).await;
-    let path = format!("/v1/missions/{id}/demonstrations");
     for (demo, field) in [
         (
             demonstration(json!([1e308, 1, 1]), json!([1, 2, 3])),
@@ -169,20 +156,12 @@ async fn demonstrations_with_absurd_values_are_refused_without_a_panic() {
             "demonstrations[0].species[0].traits[0]",
         ),
     ] {
-        let (status, body) = app.post(&path, &demo).await;
+        let (status, body) = app.upload_demonstrations_raw(id, &demo).await;
         assert_problem(status, &body, 400, Some(field));
     }
     let csv = "x.search.d,x.debris.d,x.supply.d,q.d.speed,q.d.payload,q.d.battery,reward.search,reward.debris,reward.supply\n1,1,0,1,2,3,1e308,1,1\n";
-    let response = app
-        .client
-        .post(app.url(&path))
-        .header("content-type", "text/csv")
-        .body(csv)
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(response.status(), 400);
-    let body: Value = response.json().await.unwrap();
+    let (status, body) = app.upload_raw(id, "text/csv", csv).await;
+    assert_eq!(status, 400);
     assert_eq!(body["field"], "row 1, column reward.search", "{body}");
     assert_eq!(revision(&app, id).await, before);
     still_usable(&app, id).await;
@@ -191,21 +170,9 @@ async fn demonstrations_with_absurd_values_are_refused_without_a_panic() {
 #[tokio::test]
 async fn csv_uploads_with_an_unknown_trait_or_a_duplicate_column_are_refused() {
     let app = spawn_app().await;
-    let id = app.create_mission(&team_body()).await;
+    let id = app.new_mission(&team_body()).await;
     let before = revision(&app, id).await;
-    let path = format!("/v1/missions/{id}/demonstrations");
-    let post = async |csv: &str| {
-        let response = app
-            .client
-            .post(app.url(&path))
-            .header("content-type", "text/csv")
-            .body(csv.to_string())
-            .send()
-            .await
-            .unwrap();
-        let status = response.status().as_u16();
-        (status, response.json::<Value>().await.unwrap())
-    };
+    let post = async |csv: &str| app.upload_raw(id, "text/csv", csv).await;
     let (status, body) = post("x.search.d,x.debris.d,x.supply.d,q.d.colour,q.d.payload,q.d.battery,reward.search,reward.debris,reward.supply\n1,1,0,1,2,3,1,1,1\n").await;
     assert_problem(status, &body, 400, Some("header, column q.d.colour"));
     let (status, body) = post("x.search.d,x.debris.d,x.supply.d,q.d.speed,q.d.payload,q.d.battery,reward.search,reward.debris,reward.supply,reward.supply\n1,1,0,1,2,3,1,1,1,1\n").await;
@@ -216,14 +183,12 @@ async fn csv_uploads_with_an_unknown_trait_or_a_duplicate_column_are_refused() {
 #[tokio::test]
 async fn uploads_beyond_the_demonstration_limit_are_refused() {
     let app = spawn_app().await;
-    let id = app.create_mission(&team_body()).await;
+    let id = app.new_mission(&team_body()).await;
     let before = revision(&app, id).await;
     let many: Vec<Value> = (0..1001)
         .map(|i| demonstration(json!([f64::from(i), 1, 1]), json!([1, 2, 3])))
         .collect();
-    let (status, body) = app
-        .post(&format!("/v1/missions/{id}/demonstrations"), &json!(many))
-        .await;
+    let (status, body) = app.upload_demonstrations_raw(id, &json!(many)).await;
     assert_problem(status, &body, 413, None);
     assert_eq!(revision(&app, id).await, before);
 }
@@ -233,12 +198,12 @@ async fn an_ask_when_no_robot_is_free_is_a_conflict_not_an_empty_trial() {
     let app = spawn_app().await;
     let mut body = team_body();
     body["max_pending"] = json!(1000);
-    let id = app.create_mission(&body).await;
+    let id = app.new_mission(&body).await;
     let counts = [4u64, 3, 2];
     let mut held = [0u64; 3];
     let mut refused = false;
     for _ in 0..60 {
-        let (status, trial) = app.ask(id).await;
+        let (status, trial) = app.ask_raw(id).await;
         if status == 409 {
             assert_problem(status, &trial, 409, None);
             assert_eq!(
@@ -259,7 +224,7 @@ async fn an_ask_when_no_robot_is_free_is_a_conflict_not_an_empty_trial() {
     assert!(refused, "asks stop once every robot is held: {held:?}");
     let mut too_many = team_body();
     too_many["max_pending"] = json!(1_000_000);
-    let (status, problem) = app.post("/v1/missions", &too_many).await;
+    let (status, problem) = app.create_mission_raw(&too_many).await;
     assert_problem(status, &problem, 400, Some("max_pending"));
 }
 
@@ -269,10 +234,10 @@ async fn the_mission_name_follows_the_rules_of_other_names() {
     for name in [json!("x".repeat(10_000)), json!("a\u{0}b"), json!("  ")] {
         let mut body = team_body();
         body["name"] = name;
-        let (status, problem) = app.post("/v1/missions", &body).await;
+        let (status, problem) = app.create_mission_raw(&body).await;
         assert_problem(status, &problem, 400, Some("name"));
     }
-    let (_, list) = app.get_json("/v1/missions").await;
+    let list = app.missions("").await;
     assert_eq!(list["missions"].as_array().unwrap().len(), 0);
 }
 
@@ -281,13 +246,11 @@ async fn sequences_are_not_objects() {
     let app = spawn_app().await;
     let mut body = team_body();
     body["strategy_options"] = json!([1]);
-    let (status, problem) = app.post("/v1/missions", &body).await;
+    let (status, problem) = app.create_mission_raw(&body).await;
     assert_problem(status, &problem, 400, Some("strategy_options"));
-    let id = app.create_mission(&team_body()).await;
+    let id = app.new_mission(&team_body()).await;
     let before = revision(&app, id).await;
-    let (status, problem) = app
-        .post(&format!("/v1/missions/{id}/trials"), &json!([]))
-        .await;
+    let (status, problem) = app.add_trial_raw(id, &json!([])).await;
     assert_problem(status, &problem, 400, None);
     assert_eq!(revision(&app, id).await, before);
 }
@@ -295,15 +258,11 @@ async fn sequences_are_not_objects() {
 #[tokio::test]
 async fn an_identical_team_is_a_no_op() {
     let app = spawn_app().await;
-    let id = app.create_mission(&team_body()).await;
+    let id = app.new_mission(&team_body()).await;
     let before = revision(&app, id).await;
-    let (status, view) = app
-        .put(
-            &format!("/v1/missions/{id}/team"),
-            &json!({"species": team_body()["species"]}),
-        )
+    let view = app
+        .change_team(id, &json!({"species": team_body()["species"]}))
         .await;
-    assert_eq!(status, 200, "{view}");
     assert_eq!(view["revision"], before);
     assert_eq!(view["teams"].as_array().unwrap().len(), 1);
 }
@@ -313,17 +272,16 @@ async fn missions_are_listed_in_pages() {
     let app = spawn_app().await;
     let mut ids = Vec::new();
     for _ in 0..5 {
-        ids.push(app.create_mission(&team_body()).await);
+        ids.push(app.new_mission(&team_body()).await);
     }
     let mut seen = Vec::new();
     let mut after: Option<i64> = None;
     loop {
-        let path = match after {
-            None => "/v1/missions?limit=2".to_string(),
-            Some(a) => format!("/v1/missions?limit=2&after={a}"),
+        let query = match after {
+            None => "?limit=2".to_string(),
+            Some(a) => format!("?limit=2&after={a}"),
         };
-        let (status, page) = app.get_json(&path).await;
-        assert_eq!(status, 200, "{page}");
+        let page = app.missions(&query).await;
         let missions = page["missions"].as_array().unwrap();
         assert!(missions.len() <= 2);
         seen.extend(missions.iter().map(|m| m["id"].as_i64().unwrap()));
@@ -405,18 +363,17 @@ async fn json_bodies_must_say_so() {
         .await
         .unwrap();
     assert_eq!(response.status(), 415);
-    let (_, list) = app.get_json("/v1/missions").await;
+    let list = app.missions("").await;
     assert_eq!(list["missions"].as_array().unwrap().len(), 0);
     // An empty ask needs no type.
-    let id = app.create_mission(&team_body()).await;
-    let (status, _) = app.ask(id).await;
-    assert_eq!(status, 201);
+    let id = app.new_mission(&team_body()).await;
+    app.ask(id).await;
 }
 
 #[tokio::test]
 async fn other_hosts_and_other_origins_are_refused() {
     let app = spawn_app().await;
-    let id = app.create_mission(&team_body()).await;
+    let id = app.new_mission(&team_body()).await;
     let before = revision(&app, id).await;
     let response = app
         .client

@@ -6,11 +6,8 @@ use crate::helpers::{mission_body, paper_problem, spawn_app};
 async fn a_mission_is_created_listed_read_and_deleted() {
     let app = spawn_app().await;
     let problem = paper_problem();
-    let id = app
-        .create_mission(&mission_body(&problem, "cmtab", 1))
-        .await;
-    let (status, mission) = app.get_json(&format!("/v1/missions/{id}")).await;
-    assert_eq!(status, 200);
+    let id = app.new_mission(&mission_body(&problem, "cmtab", 1)).await;
+    let mission = app.mission(id).await;
     assert_eq!(mission["strategy"], "cmtab");
     assert_eq!(mission["horizon"], 100);
     assert_eq!(mission["max_pending"], 1);
@@ -18,11 +15,11 @@ async fn a_mission_is_created_listed_read_and_deleted() {
     assert_eq!(mission["team"]["version"], 0);
     assert_eq!(mission["team"]["species"].as_array().unwrap().len(), 4);
     assert_eq!(mission["tasks"], json!(["task-1", "task-2", "task-3"]));
-    let (_, list) = app.get_json("/v1/missions").await;
+    let list = app.missions("").await;
     assert_eq!(list["missions"][0]["id"], id);
     assert_eq!(list["missions"][0]["robots"], 19);
-    assert_eq!(app.delete(&format!("/v1/missions/{id}")).await, 204);
-    assert_eq!(app.get_json(&format!("/v1/missions/{id}")).await.0, 404);
+    app.delete_mission(id).await;
+    assert_eq!(app.mission_raw(id).await.0, 404);
     assert_eq!(app.delete(&format!("/v1/missions/{id}")).await, 404);
     app.stop().await;
 }
@@ -31,8 +28,8 @@ async fn a_mission_is_created_listed_read_and_deleted() {
 async fn defaults_are_allocation_ucb_400_trials_one_pending_and_a_stored_seed() {
     let app = spawn_app().await;
     let body = json!({"name": "m", "tasks": ["a"], "traits": ["x"], "species": [{"name": "s", "count": 2, "traits": [1.0]}]});
-    let id = app.create_mission(&body).await;
-    let (_, mission) = app.get_json(&format!("/v1/missions/{id}")).await;
+    let id = app.new_mission(&body).await;
+    let mission = app.mission(id).await;
     assert_eq!(mission["strategy"], "allocation-ucb");
     assert_eq!(mission["horizon"], 400);
     assert_eq!(mission["max_pending"], 1);
@@ -104,7 +101,7 @@ async fn every_bad_mission_is_a_4xx_naming_the_field_and_creates_nothing() {
         (with(json!({"surprise": true})), "surprise"),
     ];
     for (body, field) in cases {
-        let (status, problem) = app.post("/v1/missions", &body).await;
+        let (status, problem) = app.create_mission_raw(&body).await;
         assert!((400..500).contains(&status), "{body}: {status} {problem}");
         assert!(
             problem["detail"].as_str().unwrap().contains(field),
@@ -115,7 +112,7 @@ async fn every_bad_mission_is_a_4xx_naming_the_field_and_creates_nothing() {
             "{problem}"
         );
     }
-    let (_, list) = app.get_json("/v1/missions").await;
+    let list = app.missions("").await;
     assert_eq!(
         list["missions"],
         json!([]),
@@ -159,7 +156,7 @@ async fn malformed_bodies_wrong_media_types_and_oversized_bodies_are_rejected() 
         .await
         .unwrap();
     assert_eq!(response.status().as_u16(), 413);
-    let (status, problem) = app.get_json("/v1/missions/999").await;
+    let (status, problem) = app.mission_raw(999).await;
     assert_eq!(status, 404);
     assert_eq!(problem["type"], "/problems/not-found");
     app.stop().await;

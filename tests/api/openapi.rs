@@ -29,18 +29,9 @@ async fn every_documented_route_is_served_and_the_examples_are_valid() {
     let doc: Value = serde_json::from_str(&cocoa::http::openapi().to_json().unwrap()).unwrap();
     let app = spawn_app().await;
     // The examples, in the order a user would send them.
-    let (status, mission) = app
-        .post("/v1/missions", &example(&doc, "CreateMissionBody"))
-        .await;
-    assert_eq!(status, 201, "{mission}");
-    let id = mission["id"].as_i64().unwrap();
-    let (status, trial) = app
-        .post(
-            &format!("/v1/missions/{id}/trials"),
-            &example(&doc, "TrialRequest"),
-        )
-        .await;
-    assert_eq!(status, 201, "{trial}");
+    let id = app.new_mission(&example(&doc, "CreateMissionBody")).await;
+    app.add_trial(id, &example(&doc, "TrialRequest")).await;
+    // The example is the whole body, `{"rewards": ...}`.
     let (status, done) = app
         .post(
             &format!("/v1/missions/{id}/trials/1/observations"),
@@ -48,25 +39,12 @@ async fn every_documented_route_is_served_and_the_examples_are_valid() {
         )
         .await;
     assert_eq!(status, 200, "{done}");
-    let (status, team) = app
-        .put(
-            &format!("/v1/missions/{id}/team"),
-            &example(&doc, "TeamBody"),
-        )
+    app.change_team(id, &example(&doc, "TeamBody")).await;
+    app.upload_demonstrations(id, &example(&doc, "DemonstrationBody"))
         .await;
-    assert_eq!(status, 200, "{team}");
-    let (status, upload) = app
-        .post(
-            &format!("/v1/missions/{id}/demonstrations"),
-            &example(&doc, "DemonstrationBody"),
-        )
-        .await;
-    assert_eq!(status, 201, "{upload}");
-    let (_, list) = app
-        .get_json(&format!("/v1/missions/{id}/demonstrations"))
-        .await;
+    let list = app.demonstrations(id).await;
     let demo = list["demonstrations"][0]["id"].as_i64().unwrap();
-    app.ask(id).await;
+    app.ask_raw(id).await;
     // Every documented (path, method) reaches a handler: nothing answers "no such route" or 405.
     let paths = doc["paths"].as_object().unwrap();
     assert!(paths.len() >= 10);

@@ -11,13 +11,12 @@ async fn cycles(
 ) -> Vec<serde_json::Value> {
     let mut out = Vec::new();
     for _ in 0..n {
-        let (status, trial) = app.ask(id).await;
+        let (status, trial) = app.ask_raw(id).await;
         assert!(status == 201 || status == 200, "{trial}");
         let number = trial["number"].as_i64().unwrap();
-        let (status, observed) = app
+        let observed = app
             .observe(id, number, &json!(rewards_of(problem, &trial)))
             .await;
-        assert_eq!(status, 200, "{observed}");
         assert_eq!(observed["status"], "completed", "{observed}");
         out.push(trial["allocation"].clone());
     }
@@ -36,7 +35,7 @@ async fn restart_mid_mission(strategy: &str) {
     // Uninterrupted reference run.
     let reference = spawn_app().await;
     let id = reference
-        .create_mission(&mission_body(&problem, strategy, 21))
+        .new_mission(&mission_body(&problem, strategy, 21))
         .await;
     let expected = cycles(&reference, id, &problem, 24).await;
     reference.stop().await;
@@ -46,25 +45,21 @@ async fn restart_mid_mission(strategy: &str) {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("cocoa.db");
     let app = spawn_on(&db).await;
-    let id = app
-        .create_mission(&mission_body(&problem, strategy, 21))
-        .await;
+    let id = app.new_mission(&mission_body(&problem, strategy, 21)).await;
     let mut got = cycles(&app, id, &problem, 8).await;
     app.stop().await;
     let app = spawn_on(&db).await;
     got.extend(cycles(&app, id, &problem, 8).await);
     // A pending trial survives the kill.
-    let (_, pending) = app.ask(id).await;
+    let pending = app.ask(id).await;
     app.kill();
     let app = spawn_on(&db).await;
-    let (status, again) = app.ask(id).await;
-    assert_eq!(status, 200);
+    let again = app.ask_again(id).await;
     assert_eq!(again["number"], pending["number"]);
     let number = again["number"].as_i64().unwrap();
-    let (status, observed) = app
+    let observed = app
         .observe(id, number, &json!(rewards_of(&problem, &again)))
         .await;
-    assert_eq!(status, 200, "{observed}");
     assert_eq!(observed["status"], "completed", "{observed}");
     got.push(again["allocation"].clone());
     got.extend(cycles(&app, id, &problem, 7).await);
@@ -80,16 +75,12 @@ async fn restart_mid_mission(strategy: &str) {
 async fn two_missions_proceed_in_parallel() {
     let app = spawn_app().await;
     let problem = paper_problem();
-    let a = app
-        .create_mission(&mission_body(&problem, "cmtab", 1))
-        .await;
-    let b = app
-        .create_mission(&mission_body(&problem, "random", 2))
-        .await;
+    let a = app.new_mission(&mission_body(&problem, "cmtab", 1)).await;
+    let b = app.new_mission(&mission_body(&problem, "random", 2)).await;
     let (ra, rb) = tokio::join!(cycles(&app, a, &problem, 10), cycles(&app, b, &problem, 10));
     assert_eq!((ra.len(), rb.len()), (10, 10));
     for id in [a, b] {
-        let (_, m) = app.get_json(&format!("/v1/missions/{id}")).await;
+        let m = app.mission(id).await;
         assert_eq!(m["trials_completed"], 10);
     }
     app.stop().await;

@@ -128,8 +128,8 @@ async fn every_route_answers_each_caller_as_its_token_allows_and_refusals_change
         .await
         .unwrap();
     // While the database holds no token, the loopback daemon serves without one.
-    let a = app.create_mission(&small_mission("granted")).await;
-    let b = app.create_mission(&small_mission("other")).await;
+    let a = app.new_mission(&small_mission("granted")).await;
+    let b = app.new_mission(&small_mission("other")).await;
     let admin = create_token(&app, None, json!({"name": "admin", "scope": "admin"})).await;
     let secrets = Secrets {
         read: create_token(
@@ -314,8 +314,8 @@ async fn every_route_answers_each_caller_as_its_token_allows_and_refusals_change
 #[tokio::test]
 async fn a_token_limited_to_missions_sees_only_those_and_cannot_create_any() {
     let app = spawn_app().await;
-    let a = app.create_mission(&small_mission("mine")).await;
-    let b = app.create_mission(&small_mission("not mine")).await;
+    let a = app.new_mission(&small_mission("mine")).await;
+    let b = app.new_mission(&small_mission("not mine")).await;
     let admin = create_token(&app, None, json!({"name": "admin", "scope": "admin"})).await;
     let limited = create_token(
         &app,
