@@ -1,6 +1,7 @@
 //! The `cocoa` binary's command-line tools, run as a user would.
 
 use std::io::Write;
+use std::path::Path;
 use std::process::{Command, Stdio};
 
 fn allocate(input: &str) -> (i32, String, String) {
@@ -17,7 +18,11 @@ fn allocate(input: &str) -> (i32, String, String) {
         .unwrap()
         .write_all(input.as_bytes())
         .unwrap();
-    let out = child.wait_with_output().unwrap();
+    outcome(child.wait_with_output().unwrap())
+}
+
+/// Exit code, stdout and stderr of a finished `cocoa`.
+fn outcome(out: std::process::Output) -> (i32, String, String) {
     (
         out.status.code().unwrap_or(-1),
         String::from_utf8_lossy(&out.stdout).to_string(),
@@ -91,15 +96,7 @@ fn bad_requests_exit_2_with_one_line_naming_the_problem() {
 }
 
 fn cocoa(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_cocoa"))
-        .args(args)
-        .output()
-        .expect("cocoa runs");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).to_string(),
-        String::from_utf8_lossy(&out.stderr).to_string(),
-    )
+    cocoa_in(Path::new("."), args)
 }
 
 #[test]
@@ -186,7 +183,7 @@ fn simulate_runs_on_generated_problems_and_keeps_them() {
 
 #[test]
 fn simulate_transfers_from_another_team_and_refuses_teams_of_other_tasks() {
-    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data");
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("data");
     let paper = data.join("paper-problems.json");
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out");
@@ -272,17 +269,13 @@ fn simulate_transfers_from_another_team_and_refuses_teams_of_other_tasks() {
 }
 
 /// Runs `cocoa` in `dir` (not the crate root: the built-in problems must be enough).
-fn cocoa_in(dir: &std::path::Path, args: &[&str]) -> (i32, String, String) {
+fn cocoa_in(dir: &Path, args: &[&str]) -> (i32, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_cocoa"))
         .args(args)
         .current_dir(dir)
         .output()
         .expect("cocoa runs");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).to_string(),
-        String::from_utf8_lossy(&out.stderr).to_string(),
-    )
+    outcome(out)
 }
 
 #[test]
@@ -319,7 +312,7 @@ fn demos_takes_its_band_as_lo_comma_hi_and_runs_from_any_directory() {
         assert!(stderr.contains("--band"), "--band {bad}: {stderr}");
     }
     // Another file is still read with --problems.
-    let paper = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/paper-problems.json");
+    let paper = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/paper-problems.json");
     let (code, from_file, stderr) = cocoa_in(
         dir,
         &[

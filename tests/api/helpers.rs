@@ -92,57 +92,25 @@ impl TestApp {
     }
 
     /// POST a JSON body; returns status and the parsed body (Null if empty).
-    pub async fn post(&self, path: &str, body: &serde_json::Value) -> (u16, serde_json::Value) {
-        let response = self
-            .client
-            .post(self.url(path))
-            .json(body)
-            .send()
-            .await
-            .expect("request");
-        read(response).await
+    pub async fn post(&self, path: &str, body: &Value) -> (u16, Value) {
+        send(self.client.post(self.url(path)).json(body)).await
     }
 
     /// POST with no body.
-    pub async fn post_empty(&self, path: &str) -> (u16, serde_json::Value) {
-        let response = self
-            .client
-            .post(self.url(path))
-            .send()
-            .await
-            .expect("request");
-        read(response).await
+    pub async fn post_empty(&self, path: &str) -> (u16, Value) {
+        send(self.client.post(self.url(path))).await
     }
 
-    pub async fn put(&self, path: &str, body: &serde_json::Value) -> (u16, serde_json::Value) {
-        let response = self
-            .client
-            .put(self.url(path))
-            .json(body)
-            .send()
-            .await
-            .expect("request");
-        read(response).await
+    pub async fn put(&self, path: &str, body: &Value) -> (u16, Value) {
+        send(self.client.put(self.url(path)).json(body)).await
     }
 
     pub async fn delete(&self, path: &str) -> u16 {
-        self.client
-            .delete(self.url(path))
-            .send()
-            .await
-            .expect("request")
-            .status()
-            .as_u16()
+        send(self.client.delete(self.url(path))).await.0
     }
 
-    pub async fn get_json(&self, path: &str) -> (u16, serde_json::Value) {
-        let response = self
-            .client
-            .get(self.url(path))
-            .send()
-            .await
-            .expect("request");
-        read(response).await
+    pub async fn get_json(&self, path: &str) -> (u16, Value) {
+        send(self.client.get(self.url(path))).await
     }
 
     /// GET `path`; returns status and body text.
@@ -308,15 +276,9 @@ impl TestApp {
 
     /// An upload of `body` as `content_type`.
     pub async fn upload_raw(&self, id: i64, content_type: &str, body: &str) -> (u16, Value) {
-        let response = self
-            .client
-            .post(self.url(&format!("/v1/missions/{id}/demonstrations")))
-            .header("content-type", content_type)
-            .body(body.to_string())
-            .send()
-            .await
-            .expect("request");
-        read(response).await
+        let url = self.url(&format!("/v1/missions/{id}/demonstrations"));
+        let request = self.client.post(url).header("content-type", content_type);
+        send(request.body(body.to_string())).await
     }
 
     /// `GET /v1/missions/{id}/demonstrations`: 200 and the list.
@@ -358,7 +320,9 @@ fn expect_get(path: &str, answer: (u16, Value)) -> Value {
     expect(&format!("GET {path}"), 200, answer)
 }
 
-async fn read(response: reqwest::Response) -> (u16, serde_json::Value) {
+/// Sends a request; returns status and the parsed body (Null if empty, a string if not JSON).
+async fn send(request: reqwest::RequestBuilder) -> (u16, Value) {
+    let response = request.send().await.expect("request");
     let status = response.status().as_u16();
     let text = response.text().await.expect("body");
     let value = if text.is_empty() {

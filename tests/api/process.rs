@@ -2,6 +2,7 @@
 //! within its shutdown grace, the database is intact and holds every acknowledged observation.
 //! On every interface it serves only with a token (or an explicit `--no-auth`).
 
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -21,6 +22,22 @@ impl Drop for Daemon {
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
+}
+
+/// `cocoa serve` on `addr` with the database `db` and `extra` flags, logging (at `info`) to
+/// `log_path`.
+fn serve(addr: &str, db: &Path, extra: &[&str], log_path: &Path) -> Daemon {
+    let log = std::fs::File::create(log_path).unwrap();
+    let child = Command::new(env!("CARGO_BIN_EXE_cocoa"))
+        .args(["serve", "--addr", addr, "--db"])
+        .arg(db)
+        .args(extra)
+        .env("COCOA_LOG", "info")
+        .stdout(Stdio::null())
+        .stderr(Stdio::from(log))
+        .spawn()
+        .expect("cocoa serve starts");
+    Daemon(child)
 }
 
 /// A port free a moment ago (bound, read, released).
@@ -112,23 +129,18 @@ async fn sigterm_during_heavy_work_exits_within_the_grace_and_keeps_every_acknow
     let log_path = dir.path().join("daemon.log");
     let port = free_port();
     let base = format!("http://127.0.0.1:{port}");
-    let log = std::fs::File::create(&log_path).unwrap();
-    let child = Command::new(env!("CARGO_BIN_EXE_cocoa"))
-        .args(["serve", "--addr", &format!("127.0.0.1:{port}"), "--db"])
-        .arg(&db)
-        .args([
+    let mut daemon = serve(
+        &format!("127.0.0.1:{port}"),
+        &db,
+        &[
             "--shutdown-grace",
             &GRACE_S.to_string(),
             // Long enough that the slow-header connection below is still open at the end.
             "--header-timeout",
             "60",
-        ])
-        .env("COCOA_LOG", "info")
-        .stdout(Stdio::null())
-        .stderr(Stdio::from(log))
-        .spawn()
-        .expect("cocoa serve starts");
-    let mut daemon = Daemon(child);
+        ],
+        &log_path,
+    );
     let log_text = || std::fs::read_to_string(&log_path).unwrap_or_default();
 
     let client = reqwest::Client::builder()
@@ -325,19 +337,9 @@ async fn sigterm_during_heavy_work_exits_within_the_grace_and_keeps_every_acknow
 /// Starts `cocoa serve` on `0.0.0.0:0` (any interface, a port of the system's choosing) with
 /// `extra` flags; returns whether it was still serving after it logged that it listens, and
 /// its log. A daemon that refuses exits at once.
-fn serve_everywhere(db: &std::path::Path, extra: &[&str]) -> (bool, String) {
+fn serve_everywhere(db: &Path, extra: &[&str]) -> (bool, String) {
     let log_path = db.with_extension("log");
-    let log = std::fs::File::create(&log_path).unwrap();
-    let child = Command::new(env!("CARGO_BIN_EXE_cocoa"))
-        .args(["serve", "--addr", "0.0.0.0:0", "--db"])
-        .arg(db)
-        .args(extra)
-        .env("COCOA_LOG", "info")
-        .stdout(Stdio::null())
-        .stderr(Stdio::from(log))
-        .spawn()
-        .expect("cocoa serve starts");
-    let mut daemon = Daemon(child);
+    let mut daemon = serve("0.0.0.0:0", db, extra, &log_path);
     let started = Instant::now();
     loop {
         let text = std::fs::read_to_string(&log_path).unwrap_or_default();

@@ -76,6 +76,21 @@ fn config(case: &Case) -> GpConfig {
 }
 
 /// Largest `|a - b| / max(|b|, floor)` over the pairs.
+/// The case's training data fitted under `cfg` with a zero prior mean, restarts seeded by
+/// `seed`.
+fn fit(cfg: &GpConfig, case: &Case, seed: u64) -> GaussianProcess {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    GaussianProcess::fit(
+        cfg,
+        &matrix(&case.x),
+        &case.y,
+        PriorMean::Zero,
+        None,
+        &mut rng,
+    )
+    .unwrap()
+}
+
 fn max_rel(ours: &[f64], theirs: &[f64], floor: f64) -> f64 {
     assert_eq!(ours.len(), theirs.len());
     ours.iter()
@@ -161,9 +176,7 @@ fn fixed_hyperparameter_predictions_match_sklearn() {
 fn fitted_hyperparameters_match_sklearn() {
     for case in fixture().cases {
         let cfg = config(&case);
-        let x = matrix(&case.x);
-        let mut rng = ChaCha8Rng::seed_from_u64(0);
-        let gp = GaussianProcess::fit(&cfg, &x, &case.y, PriorMean::Zero, None, &mut rng).unwrap();
+        let gp = fit(&cfg, &case, 0);
         let name = &case.name;
         let ours = gp.log_marginal_likelihood();
         let theirs = case.fitted.log_marginal_likelihood;
@@ -185,7 +198,7 @@ fn fitted_hyperparameters_match_sklearn() {
         let s = &case.fitted.hyperparameters;
         let mut ours_theta = h.to_theta();
         let mut theirs_theta = s.to_theta();
-        let (lo, hi) = cfg.theta_bounds(x.ncols());
+        let (lo, hi) = cfg.theta_bounds(matrix(&case.x).ncols());
         for t in ours_theta.iter_mut().chain(theirs_theta.iter_mut()) {
             // Snap to the bound within rounding of exp(ln(bound)).
             for b in lo.iter().chain(&hi) {
@@ -230,16 +243,7 @@ fn restarts_never_lose_to_sklearn() {
             restarts: 3,
             ..config(&case)
         };
-        let mut rng = ChaCha8Rng::seed_from_u64(42);
-        let gp = GaussianProcess::fit(
-            &cfg,
-            &matrix(&case.x),
-            &case.y,
-            PriorMean::Zero,
-            None,
-            &mut rng,
-        )
-        .unwrap();
+        let gp = fit(&cfg, &case, 42);
         let theirs = case.fitted.log_marginal_likelihood;
         assert!(
             gp.log_marginal_likelihood() >= theirs - 1e-4,
@@ -254,16 +258,7 @@ fn restored_reference_model_predicts_identically() {
     // The fitted model of every case survives a JSON round trip bit for bit.
     for case in fixture().cases {
         let cfg = config(&case);
-        let mut rng = ChaCha8Rng::seed_from_u64(0);
-        let gp = GaussianProcess::fit(
-            &cfg,
-            &matrix(&case.x),
-            &case.y,
-            PriorMean::Zero,
-            None,
-            &mut rng,
-        )
-        .unwrap();
+        let gp = fit(&cfg, &case, 0);
         let back: GaussianProcess =
             serde_json::from_str(&serde_json::to_string(&gp).unwrap()).unwrap();
         let pts = matrix(&case.x_test);
