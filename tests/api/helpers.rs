@@ -1,4 +1,6 @@
-//! `spawn_app()`: a fresh SQLite file, the real application on port 0, and a client.
+//! `spawn_app()`: a fresh SQLite file in a temporary directory, the real application on port
+//! 0, and a client; `TestApp` has one method per endpoint (asserting its success status) and a
+//! raw variant for refusals; and the mission bodies the tests share.
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
