@@ -1,6 +1,7 @@
 //! The `cocoa` binary's command-line tools, run as a user would.
 
 use std::io::Write;
+use std::path::Path;
 use std::process::{Command, Stdio};
 
 fn allocate(input: &str) -> (i32, String, String) {
@@ -17,7 +18,11 @@ fn allocate(input: &str) -> (i32, String, String) {
         .unwrap()
         .write_all(input.as_bytes())
         .unwrap();
-    let out = child.wait_with_output().unwrap();
+    outcome(child.wait_with_output().unwrap())
+}
+
+/// Exit code, stdout and stderr of a finished `cocoa`.
+fn outcome(out: std::process::Output) -> (i32, String, String) {
     (
         out.status.code().unwrap_or(-1),
         String::from_utf8_lossy(&out.stdout).to_string(),
@@ -91,15 +96,7 @@ fn bad_requests_exit_2_with_one_line_naming_the_problem() {
 }
 
 fn cocoa(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_cocoa"))
-        .args(args)
-        .output()
-        .expect("cocoa runs");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).to_string(),
-        String::from_utf8_lossy(&out.stderr).to_string(),
-    )
+    cocoa_in(Path::new("."), args)
 }
 
 #[test]
@@ -147,8 +144,8 @@ fn problems_generate_is_reproducible_and_names_bad_arguments() {
 
 #[test]
 fn simulate_runs_on_generated_problems_and_keeps_them() {
-    let out = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("simulate-generate");
-    let _ = std::fs::remove_dir_all(&out);
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
     let (code, stdout, stderr) = cocoa(&[
         "simulate",
         "--generate",
@@ -186,10 +183,10 @@ fn simulate_runs_on_generated_problems_and_keeps_them() {
 
 #[test]
 fn simulate_transfers_from_another_team_and_refuses_teams_of_other_tasks() {
-    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data");
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("data");
     let paper = data.join("paper-problems.json");
-    let out = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("simulate-transfer");
-    let _ = std::fs::remove_dir_all(&out);
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
     let (code, stdout, stderr) = cocoa(&[
         "simulate",
         "--problems",
@@ -272,32 +269,21 @@ fn simulate_transfers_from_another_team_and_refuses_teams_of_other_tasks() {
 }
 
 /// Runs `cocoa` in `dir` (not the crate root: the built-in problems must be enough).
-fn cocoa_in(dir: &std::path::Path, args: &[&str]) -> (i32, String, String) {
+fn cocoa_in(dir: &Path, args: &[&str]) -> (i32, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_cocoa"))
         .args(args)
         .current_dir(dir)
         .output()
         .expect("cocoa runs");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).to_string(),
-        String::from_utf8_lossy(&out.stderr).to_string(),
-    )
-}
-
-/// An empty directory of its own under the target's temporary directory.
-fn empty_dir(tag: &str) -> std::path::PathBuf {
-    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(tag);
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    outcome(out)
 }
 
 #[test]
 fn demos_takes_its_band_as_lo_comma_hi_and_runs_from_any_directory() {
-    let dir = empty_dir("demos-anywhere");
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
     let (code, stdout, stderr) = cocoa_in(
-        &dir,
+        dir,
         &[
             "demos",
             "--team",
@@ -313,22 +299,22 @@ fn demos_takes_its_band_as_lo_comma_hi_and_runs_from_any_directory() {
     assert_eq!(demos.as_array().unwrap().len(), 3);
     // The default band is the same 1,2; the same seed gives the same demonstrations.
     let (code, default_band, stderr) =
-        cocoa_in(&dir, &["demos", "--team", "paper-team-1", "--count", "3"]);
+        cocoa_in(dir, &["demos", "--team", "paper-team-1", "--count", "3"]);
     assert_eq!(code, 0, "{stderr}");
     assert_eq!(default_band, stdout);
     // Fractions and spaces.
-    let (code, _, stderr) = cocoa_in(&dir, &["demos", "--count", "2", "--band", "0.5, 1.5"]);
+    let (code, _, stderr) = cocoa_in(dir, &["demos", "--count", "2", "--band", "0.5, 1.5"]);
     assert_eq!(code, 0, "{stderr}");
     // Bad bands are refused by name.
     for bad in ["2,1", "1", "1,2,3", "a,2", "1 2"] {
-        let (code, _, stderr) = cocoa_in(&dir, &["demos", "--count", "2", "--band", bad]);
+        let (code, _, stderr) = cocoa_in(dir, &["demos", "--count", "2", "--band", bad]);
         assert_eq!(code, 2, "--band {bad}: {stderr}");
         assert!(stderr.contains("--band"), "--band {bad}: {stderr}");
     }
     // Another file is still read with --problems.
-    let paper = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/paper-problems.json");
+    let paper = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/paper-problems.json");
     let (code, from_file, stderr) = cocoa_in(
-        &dir,
+        dir,
         &[
             "demos",
             "--team",
@@ -344,11 +330,11 @@ fn demos_takes_its_band_as_lo_comma_hi_and_runs_from_any_directory() {
         from_file, stdout,
         "the built-in file is data/paper-problems.json"
     );
-    let (code, _, stderr) = cocoa_in(&dir, &["demos", "--problems", "no-such.json"]);
+    let (code, _, stderr) = cocoa_in(dir, &["demos", "--problems", "no-such.json"]);
     assert_eq!(code, 1);
     assert!(stderr.contains("no-such.json"), "{stderr}");
     assert_eq!(
-        std::fs::read_dir(&dir).unwrap().count(),
+        std::fs::read_dir(dir).unwrap().count(),
         0,
         "nothing written"
     );
@@ -356,9 +342,10 @@ fn demos_takes_its_band_as_lo_comma_hi_and_runs_from_any_directory() {
 
 #[test]
 fn simulate_takes_its_demo_band_as_lo_comma_hi_and_runs_from_any_directory() {
-    let dir = empty_dir("simulate-anywhere");
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
     let (code, stdout, stderr) = cocoa_in(
-        &dir,
+        dir,
         &[
             "simulate",
             "--teams",
@@ -383,7 +370,7 @@ fn simulate_takes_its_demo_band_as_lo_comma_hi_and_runs_from_any_directory() {
     assert_eq!(code, 0, "{stderr}");
     assert!(stdout.contains("random"), "{stdout}");
     assert!(dir.join("out/trials.csv").exists());
-    let (code, _, stderr) = cocoa_in(&dir, &["simulate", "--demo-band", "3,1"]);
+    let (code, _, stderr) = cocoa_in(dir, &["simulate", "--demo-band", "3,1"]);
     assert_eq!(code, 2, "{stderr}");
     assert!(stderr.contains("--demo-band"), "{stderr}");
 }

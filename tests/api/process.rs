@@ -2,7 +2,7 @@
 //! within its shutdown grace, the database is intact and holds every acknowledged observation.
 //! On every interface it serves only with a token (or an explicit `--no-auth`).
 
-use std::path::PathBuf;
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -14,24 +14,6 @@ const GRACE_S: u64 = 3;
 /// A trial number and the rewards whose observation the daemon acknowledged (200).
 type Acknowledged = (i64, Vec<f64>);
 
-/// A temporary directory removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(tag: &str) -> Self {
-        let dir = std::env::temp_dir().join(format!("cocoa-process-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        TempDir(dir)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 /// Kills the child if the test fails before it exits.
 struct Daemon(Child);
 
@@ -40,6 +22,22 @@ impl Drop for Daemon {
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
+}
+
+/// `cocoa serve` on `addr` with the database `db` and `extra` flags, logging (at `info`) to
+/// `log_path`.
+fn serve(addr: &str, db: &Path, extra: &[&str], log_path: &Path) -> Daemon {
+    let log = std::fs::File::create(log_path).unwrap();
+    let child = Command::new(env!("CARGO_BIN_EXE_cocoa"))
+        .args(["serve", "--addr", addr, "--db"])
+        .arg(db)
+        .args(extra)
+        .env("COCOA_LOG", "info")
+        .stdout(Stdio::null())
+        .stderr(Stdio::from(log))
+        .spawn()
+        .expect("cocoa serve starts");
+    Daemon(child)
 }
 
 /// A port free a moment ago (bound, read, released).
@@ -126,28 +124,23 @@ async fn engine_jobs_running(client: &reqwest::Client, base: &str) -> f64 {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sigterm_during_heavy_work_exits_within_the_grace_and_keeps_every_acknowledged_observation()
 {
-    let dir = TempDir::new("sigterm");
-    let db = dir.0.join("cocoa.db");
-    let log_path = dir.0.join("daemon.log");
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("cocoa.db");
+    let log_path = dir.path().join("daemon.log");
     let port = free_port();
     let base = format!("http://127.0.0.1:{port}");
-    let log = std::fs::File::create(&log_path).unwrap();
-    let child = Command::new(env!("CARGO_BIN_EXE_cocoa"))
-        .args(["serve", "--addr", &format!("127.0.0.1:{port}"), "--db"])
-        .arg(&db)
-        .args([
+    let mut daemon = serve(
+        &format!("127.0.0.1:{port}"),
+        &db,
+        &[
             "--shutdown-grace",
             &GRACE_S.to_string(),
             // Long enough that the slow-header connection below is still open at the end.
             "--header-timeout",
             "60",
-        ])
-        .env("COCOA_LOG", "info")
-        .stdout(Stdio::null())
-        .stderr(Stdio::from(log))
-        .spawn()
-        .expect("cocoa serve starts");
-    let mut daemon = Daemon(child);
+        ],
+        &log_path,
+    );
     let log_text = || std::fs::read_to_string(&log_path).unwrap_or_default();
 
     let client = reqwest::Client::builder()
@@ -344,19 +337,9 @@ async fn sigterm_during_heavy_work_exits_within_the_grace_and_keeps_every_acknow
 /// Starts `cocoa serve` on `0.0.0.0:0` (any interface, a port of the system's choosing) with
 /// `extra` flags; returns whether it was still serving after it logged that it listens, and
 /// its log. A daemon that refuses exits at once.
-fn serve_everywhere(db: &std::path::Path, extra: &[&str]) -> (bool, String) {
+fn serve_everywhere(db: &Path, extra: &[&str]) -> (bool, String) {
     let log_path = db.with_extension("log");
-    let log = std::fs::File::create(&log_path).unwrap();
-    let child = Command::new(env!("CARGO_BIN_EXE_cocoa"))
-        .args(["serve", "--addr", "0.0.0.0:0", "--db"])
-        .arg(db)
-        .args(extra)
-        .env("COCOA_LOG", "info")
-        .stdout(Stdio::null())
-        .stderr(Stdio::from(log))
-        .spawn()
-        .expect("cocoa serve starts");
-    let mut daemon = Daemon(child);
+    let mut daemon = serve("0.0.0.0:0", db, extra, &log_path);
     let started = Instant::now();
     loop {
         let text = std::fs::read_to_string(&log_path).unwrap_or_default();
@@ -377,8 +360,8 @@ fn serve_everywhere(db: &std::path::Path, extra: &[&str]) -> (bool, String) {
 
 #[test]
 fn on_every_interface_the_daemon_needs_a_token_or_an_explicit_no_auth() {
-    let dir = TempDir::new("exposed");
-    let db = dir.0.join("cocoa.db");
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("cocoa.db");
     let (serving, log) = serve_everywhere(&db, &[]);
     assert!(!serving, "an empty database on 0.0.0.0 is refused: {log}");
     assert!(
