@@ -175,7 +175,13 @@ impl Missions {
         let stored = self.store.engine(id).await?.ok_or_else(|| not_found(id))?;
         let engine = self
             .jobs
-            .run(move || Ok(Mission::restore(stored.record).map_err(ServiceError::Engine)?))
+            .run(move || {
+                // A record that does not rebuild is the database's fault, never the client's.
+                Mission::restore(stored.record).map_err(|e| match e.cancelled() {
+                    Some(c) => ServiceError::Cancelled(c),
+                    None => ServiceError::Engine(e),
+                })
+            })
             .await?;
         Ok(self.cells.keep_loaded(id, engine))
     }

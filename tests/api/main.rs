@@ -9,6 +9,7 @@ mod fuzz;
 mod health;
 mod helpers;
 mod hostile;
+mod legacy;
 mod missions;
 mod openapi;
 mod process;
