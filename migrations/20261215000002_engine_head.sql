@@ -26,6 +26,47 @@ INSERT INTO legacy_states (mission_id, state) SELECT id, state FROM missions;
 
 ALTER TABLE missions DROP COLUMN state;
 
--- The history of an engine is its completed trials in the order it was told them, which is the
--- order of their last revision.
-CREATE INDEX trials_completed_in_order ON trials (mission_id, revision) WHERE status = 'completed';
+-- Pages a write touches: the mission row, the trial row, the revision index and (for zooming
+-- strategies) the arms that changed. Per-task rewards live in the trial row only (the
+-- `observations` table repeated them and was never read); trials are clustered by their key
+-- (no separate key index); a mission's pending trials are listed in its row (at most
+-- `max_pending`), so no status index is written either. An engine's history is its completed
+-- trials in the order of their last revision.
+
+DROP TABLE observations;
+
+ALTER TABLE missions ADD COLUMN pending TEXT NOT NULL DEFAULT '[]';  -- numbers of its pending trials (JSON)
+
+CREATE TABLE trials_clustered (
+    mission_id   INTEGER NOT NULL REFERENCES missions (id) ON DELETE CASCADE,
+    number       INTEGER NOT NULL,
+    status       TEXT NOT NULL CHECK (status IN ('pending', 'completed', 'abandoned')),
+    source       TEXT NOT NULL CHECK (source IN ('suggested', 'external')),
+    team_version INTEGER NOT NULL,
+    allocation   TEXT NOT NULL,                -- tasks x species (JSON)
+    aggregate    TEXT NOT NULL,                -- tasks x traits, raw units (JSON)
+    prediction   TEXT NOT NULL,                -- per task {mean, std} at proposal time (JSON)
+    target       TEXT,                         -- normalised target, if the strategy had one (JSON)
+    reason       TEXT NOT NULL,
+    rewards      TEXT,                         -- per task (JSON), once completed
+    total        REAL,
+    revision     INTEGER NOT NULL,             -- mission revision of the trial's last change
+    created_at   TEXT NOT NULL,
+    completed_at TEXT,
+    PRIMARY KEY (mission_id, number)
+) STRICT, WITHOUT ROWID;
+
+INSERT INTO trials_clustered SELECT mission_id, number, status, source, team_version, allocation,
+    aggregate, prediction, target, reason, rewards, total, revision, created_at, completed_at FROM trials;
+
+DROP TABLE trials;
+
+ALTER TABLE trials_clustered RENAME TO trials;
+
+CREATE INDEX trials_by_revision ON trials (mission_id, revision);
+
+UPDATE missions SET pending = (
+    SELECT json_group_array(number) FROM (
+        SELECT number FROM trials WHERE mission_id = missions.id AND status = 'pending' ORDER BY number
+    )
+);

@@ -81,23 +81,78 @@ fn factor_row(prev: &[f64], i: usize, row: &mut [f64]) -> bool {
     true
 }
 
-/// Rows factorised between two polls of the cancellation token.
-const CANCEL_CHECK_ROWS: usize = 64;
+/// Rows of `L` computed together: the finished rows above a block are streamed once per block
+/// (not once per row), in chunks of [`FACTOR_CHUNK`] rows, and the block's rows are shared
+/// between threads. The token is polled once per block.
+const FACTOR_BLOCK: usize = 64;
+
+/// Finished rows streamed through the cache together (see [`FACTOR_BLOCK`]).
+const FACTOR_CHUNK: usize = 16;
+
+/// Factors below this order run on the calling thread only.
+const PARALLEL_MIN_ROWS: usize = 256;
 
 /// Factorise, in place, a packed row-major lower triangle of an `n x n` symmetric matrix.
 /// On failure returns the row whose pivot was not positive (the contents are then garbage).
 /// A cancelled token ([`crate::cancel`]) also fails it (callers that must tell the two apart
 /// check the token after a failure).
+///
+/// Every entry is computed by exactly the operations of [`factor_row`] (the same dot products
+/// over the same slices, in the same order), so the factor is bit for bit the row-by-row one
+/// and the one [`PackedCholesky::push_row`] extends; only the order in which independent
+/// entries are computed differs. For a block of rows `i0..i1`, the columns `j < i0` need only
+/// the finished rows above (shared, read-only) and the row's own earlier columns: the block's
+/// rows are computed independently there, chunk of finished rows by chunk, on several threads
+/// for large factors; the block's own triangle then goes row by row.
 pub(crate) fn factor_in_place(data: &mut [f64], n: usize) -> Result<(), usize> {
     debug_assert_eq!(data.len(), row_start(n));
-    for i in 0..n {
-        if i % CANCEL_CHECK_ROWS == CANCEL_CHECK_ROWS - 1 && crate::cancel::check().is_err() {
-            return Err(i);
+    let parallel = n >= PARALLEL_MIN_ROWS;
+    let mut i0 = 0;
+    while i0 < n {
+        if i0 > 0 && crate::cancel::check().is_err() {
+            return Err(i0);
         }
-        let (prev, rest) = data.split_at_mut(row_start(i));
-        if !factor_row(prev, i, &mut rest[..i + 1]) {
-            return Err(i);
+        let i1 = (i0 + FACTOR_BLOCK).min(n);
+        let (prev, rest) = data.split_at_mut(row_start(i0));
+        let prev: &[f64] = prev;
+        let mut rows: Vec<&mut [f64]> = Vec::with_capacity(i1 - i0);
+        let mut tail = &mut rest[..row_start(i1) - row_start(i0)];
+        for i in i0..i1 {
+            let (row, after) = tail.split_at_mut(i + 1);
+            rows.push(row);
+            tail = after;
         }
+        let above = |row: &mut [f64]| {
+            for jc in (0..i0).step_by(FACTOR_CHUNK) {
+                for j in jc..(jc + FACTOR_CHUNK).min(i0) {
+                    let lj = &prev[row_start(j)..row_start(j) + j + 1];
+                    let s = row[j] - dot(&row[..j], &lj[..j]);
+                    row[j] = s / lj[j];
+                }
+            }
+        };
+        if parallel && i0 > 0 {
+            use rayon::prelude::*;
+            rows.par_iter_mut().for_each(|row| above(row));
+        } else {
+            rows.iter_mut().for_each(|row| above(row));
+        }
+        for b in 0..rows.len() {
+            let i = i0 + b;
+            let (done, current) = rows.split_at_mut(b);
+            let row = &mut *current[0];
+            for j in i0..i {
+                let lj: &[f64] = done[j - i0];
+                let s = row[j] - dot(&row[..j], &lj[..j]);
+                row[j] = s / lj[j];
+            }
+            let d = row[i] - dot(&row[..i], &row[..i]);
+            if !(d > 0.0 && d.is_finite()) {
+                return Err(i);
+            }
+            row[i] = d.sqrt();
+        }
+        i0 = i1;
     }
     Ok(())
 }
@@ -287,6 +342,35 @@ mod tests {
             }
         }
         out
+    }
+
+    /// The plain row-by-row factorisation the blocked one must equal bit for bit.
+    fn row_by_row(mut data: Vec<f64>, n: usize) -> Result<Vec<f64>, usize> {
+        for i in 0..n {
+            let (prev, rest) = data.split_at_mut(row_start(i));
+            if !factor_row(prev, i, &mut rest[..i + 1]) {
+                return Err(i);
+            }
+        }
+        Ok(data)
+    }
+
+    #[test]
+    fn the_blocked_parallel_factor_is_the_row_by_row_one_bit_for_bit() {
+        for n in [1, 5, 63, 64, 65, 130, 255, 256, 300, 517] {
+            let a = packed(&random_spd(n, 7 + n as u64));
+            let blocked = PackedCholesky::factor(a.clone(), n).expect("factor");
+            let plain = row_by_row(a, n).expect("plain factor");
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&blocked.data), bits(&plain), "order {n}");
+        }
+        // The first failing pivot is reported as before.
+        let n = 300;
+        let mut a = random_spd(n, 3);
+        a[(200, 200)] = -1.0;
+        let a = packed(&a);
+        assert_eq!(PackedCholesky::factor(a.clone(), n).err(), Some(200));
+        assert_eq!(row_by_row(a, n).err(), Some(200));
     }
 
     #[test]

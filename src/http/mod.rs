@@ -38,10 +38,9 @@ use crate::store::Store;
 /// Largest request body accepted, in bytes.
 pub const BODY_LIMIT: usize = 1 << 20;
 
-/// Shared state of every handler.
+/// Shared state of every handler: the services, never the store itself.
 #[derive(Clone)]
 pub struct AppState {
-    pub store: Store,
     pub missions: Arc<Missions>,
     pub metrics: Arc<Metrics>,
     /// The `Host` names served (see [`HostPolicy`]).
@@ -65,8 +64,7 @@ impl AppState {
             limits,
         ));
         AppState {
-            tokens: Arc::new(crate::auth::Tokens::new(store.clone())),
-            store,
+            tokens: Arc::new(crate::auth::Tokens::new(store)),
             missions,
             metrics,
             hosts: Arc::default(),

@@ -104,17 +104,7 @@ impl Missions {
     }
 
     pub(super) async fn pending(&self, id: i64) -> Result<Vec<TrialRecord>, ServiceError> {
-        Ok(self
-            .store
-            .trials(
-                id,
-                &TrialFilter {
-                    status: Some(TrialStatus::Pending),
-                    limit: i64::MAX,
-                    ..TrialFilter::default()
-                },
-            )
-            .await?)
+        Ok(self.store.pending(id).await?)
     }
 
     /// The next coalition: a new pending trial, or the oldest pending one when `max_pending`
@@ -218,7 +208,6 @@ impl Missions {
                     )));
                 }
                 TrialStatus::Pending => {
-                    let names = task_names(&engine);
                     let rows = trial.allocation.rows().to_vec();
                     let r = rewards.clone();
                     let changed = self
@@ -226,7 +215,7 @@ impl Missions {
                         .await?;
                     let trial = self
                         .store
-                        .complete_trial(id, number, &rewards, &names, &changed.write())
+                        .complete_trial(id, number, &rewards, &changed.write())
                         .await?;
                     self.publish(id, changed.engine, Reads::Changed);
                     (trial, true)
@@ -286,7 +275,6 @@ impl Missions {
                     )));
                 }
             }
-            let names = task_names(&engine);
             let r = rewards.clone();
             let rows = checked.rows().to_vec();
             let changed = self
@@ -314,7 +302,7 @@ impl Missions {
                         prediction: predicted,
                         target: None,
                         reason: "external",
-                        rewards: Some((&rewards, &names)),
+                        rewards: Some(&rewards),
                     },
                     &changed.write(),
                 )
@@ -324,15 +312,6 @@ impl Missions {
         };
         self.labelled(id, trial).await
     }
-}
-
-fn task_names(engine: &crate::mission::Mission) -> Vec<String> {
-    engine
-        .config()
-        .tasks
-        .iter()
-        .map(|t| t.to_string())
-        .collect()
 }
 
 /// Robots of each species held by pending trials.

@@ -40,8 +40,8 @@ pub struct NewTrial<'a> {
     pub prediction: &'a [Predicted],
     pub target: Option<&'a [Vec<f64>]>,
     pub reason: &'a str,
-    /// Per-task rewards with the task names, when the trial is inserted completed.
-    pub rewards: Option<(&'a [f64], &'a [String])>,
+    /// Per-task rewards, when the trial is inserted completed.
+    pub rewards: Option<&'a [f64]>,
 }
 
 /// Filters of a trial listing.
@@ -299,7 +299,7 @@ impl Store {
                 .bind(id)
                 .fetch_one(&mut *tx)
                 .await?;
-        let total = trial.rewards.map(|(r, _)| r.iter().sum::<f64>());
+        let total = trial.rewards.map(|r| r.iter().sum::<f64>());
         let completed = if trial.rewards.is_some() { NOW } else { "NULL" };
         sqlx::query(dynamic(format!(
             "INSERT INTO trials (mission_id, number, status, source, team_version, allocation, aggregate, prediction, target, reason, rewards, total, revision, created_at, completed_at)
@@ -315,13 +315,20 @@ impl Store {
         .bind(json(&trial.prediction))
         .bind(trial.target.map(|t| json(&t)))
         .bind(trial.reason)
-        .bind(trial.rewards.map(|(r, _)| json(&r)))
+        .bind(trial.rewards.map(|r| json(&r)))
         .bind(total)
         .bind(revision)
         .execute(&mut *tx)
         .await?;
-        if let Some((rewards, names)) = trial.rewards {
-            record_observations(&mut tx, id, number.0, rewards, names).await?;
+        match trial.rewards {
+            Some(rewards) => record_completion(&mut tx, id, rewards).await?,
+            None => {
+                sqlx::query("UPDATE missions SET pending = json_insert(pending, '$[#]', $2) WHERE id = $1")
+                    .bind(id)
+                    .bind(number.0)
+                    .execute(&mut *tx)
+                    .await?;
+            }
         }
         let trial = trial_in(&mut tx, id, number.0).await?;
         tx.commit().await?;
@@ -334,7 +341,6 @@ impl Store {
         id: i64,
         number: i64,
         rewards: &[f64],
-        names: &[String],
         engine: &EngineWrite<'_>,
     ) -> Result<TrialRecord, StoreError> {
         let mut tx = self.pool.begin().await?;
@@ -351,7 +357,8 @@ impl Store {
         .bind(revision)
         .execute(&mut *tx)
         .await?;
-        record_observations(&mut tx, id, number, rewards, names).await?;
+        record_completion(&mut tx, id, rewards).await?;
+        release(&mut tx, id, number).await?;
         let trial = trial_in(&mut tx, id, number).await?;
         tx.commit().await?;
         Ok(trial)
@@ -370,9 +377,23 @@ impl Store {
         .bind(revision)
         .execute(&mut *tx)
         .await?;
+        release(&mut tx, id, number).await?;
         let trial = trial_in(&mut tx, id, number).await?;
         tx.commit().await?;
         Ok(trial)
+    }
+
+    /// The pending trials of a mission, in number order (its row lists them).
+    pub async fn pending(&self, id: i64) -> Result<Vec<TrialRecord>, StoreError> {
+        let rows: Vec<TrialRow> = sqlx::query_as(dynamic(format!(
+            "SELECT {TRIAL_COLUMNS} FROM trials WHERE mission_id = $1 AND number IN
+               (SELECT value FROM json_each((SELECT pending FROM missions WHERE id = $1)))
+             ORDER BY number"
+        )))
+        .bind(id)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.into_iter().map(TrialRecord::try_from).collect()
     }
 
     /// Records a new team version and the engine rebuilt for it.
@@ -554,23 +575,12 @@ async fn demonstration_rows(
     .await?)
 }
 
-async fn record_observations(
+/// Counts a completed trial in its mission's row.
+async fn record_completion(
     tx: &mut Transaction<'_, Sqlite>,
     id: i64,
-    number: i64,
     rewards: &[f64],
-    names: &[String],
 ) -> Result<(), StoreError> {
-    for (task, (name, reward)) in names.iter().zip(rewards).enumerate() {
-        sqlx::query("INSERT INTO observations (mission_id, trial_number, task, task_name, reward) VALUES ($1, $2, $3, $4, $5)")
-            .bind(id)
-            .bind(number)
-            .bind(task as i64)
-            .bind(name)
-            .bind(reward)
-            .execute(&mut **tx)
-            .await?;
-    }
     let total: f64 = rewards.iter().sum();
     sqlx::query(
         "UPDATE missions SET trials_completed = trials_completed + 1,
@@ -579,6 +589,19 @@ async fn record_observations(
     )
     .bind(id)
     .bind(total)
+    .execute(&mut **tx)
+    .await?;
+    Ok(())
+}
+
+/// Takes a trial off its mission's pending list.
+async fn release(tx: &mut Transaction<'_, Sqlite>, id: i64, number: i64) -> Result<(), StoreError> {
+    sqlx::query(
+        "UPDATE missions SET pending = (SELECT json_group_array(value) FROM json_each(missions.pending) WHERE value != $2)
+         WHERE id = $1",
+    )
+    .bind(id)
+    .bind(number)
     .execute(&mut **tx)
     .await?;
     Ok(())

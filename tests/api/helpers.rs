@@ -366,11 +366,10 @@ pub fn rewards_of(problem: &cocoa::sim::Problem, trial: &serde_json::Value) -> V
 /// Every row the mission owns, as text.
 pub async fn snapshot(pool: &sqlx::SqlitePool, id: i64) -> Vec<String> {
     let queries = [
-        "SELECT json_array(name, strategy, horizon, max_pending, seed, spec, head, revision, team_version, trials_completed, best_total, updated_at) FROM missions WHERE id = $1",
+        "SELECT json_array(name, strategy, horizon, max_pending, seed, spec, head, pending, revision, team_version, trials_completed, best_total, updated_at) FROM missions WHERE id = $1",
         "SELECT json_array(key, arm) FROM arms WHERE mission_id = $1 ORDER BY key",
         "SELECT json_array(version, team, first_trial, created_at) FROM teams WHERE mission_id = $1 ORDER BY version",
         "SELECT json_array(number, status, source, team_version, allocation, aggregate, prediction, target, reason, rewards, total, revision, created_at, completed_at) FROM trials WHERE mission_id = $1 ORDER BY number",
-        "SELECT json_array(trial_number, task, task_name, reward) FROM observations WHERE mission_id = $1 ORDER BY trial_number, task",
         "SELECT json_array(id, body, created_at) FROM demonstrations WHERE mission_id = $1 ORDER BY id",
     ];
     let mut out = Vec::new();
