@@ -14,12 +14,11 @@
 //! - [`sim`]: benchmark problems, the experiment runner, reports.
 //! - [`store`]: SQLite persistence.
 //! - [`http`], [`startup`]: the daemon.
-//! - [`cli`], [`bench`]: command-line tools and benchmarks.
+//! - [`cli`]: the command-line tools (the benchmarks are the workspace's `cocoa-bench` crate).
 //! - [`auth`]: API tokens, their scopes and mission grants.
 //! - [`cancel`]: cooperative cancellation of engine work (deadlines, clients gone, shutdown).
 
 pub mod auth;
-pub mod bench;
 pub mod cancel;
 pub mod cli;
 pub mod domain;

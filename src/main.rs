@@ -129,26 +129,6 @@ enum Command {
         #[command(subcommand)]
         command: ProblemsCommand,
     },
-    /// Run a benchmark and print its figures.
-    Bench {
-        #[arg(value_enum)]
-        target: BenchTarget,
-        /// Seed of the generated instances.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Number of instances or repeats.
-        #[arg(long, default_value_t = 200)]
-        instances: usize,
-        /// Also write the figures as JSON to this file.
-        #[arg(long)]
-        json: Option<PathBuf>,
-        /// `bench http`: dashboards polling in part C (0 skips it).
-        #[arg(long, default_value_t = 5)]
-        dashboards: usize,
-        /// `bench http`: run only this part.
-        #[arg(long, value_enum)]
-        only: Option<HttpPart>,
-    },
 }
 
 /// The flags of `cocoa serve` (everything but the log format): the daemon's settings.
@@ -269,35 +249,9 @@ enum ProblemsCommand {
 }
 
 #[derive(Clone, Copy, ValueEnum)]
-enum HttpPart {
-    /// A: suggest latency at 400 observations.
-    Latency,
-    /// B: throughput over concurrent missions.
-    Throughput,
-    /// C: ask/observe latency with and without polling dashboards.
-    Dashboards,
-    /// D: a live mission's latency and the engine's load while clients give up on heavy asks.
-    Cancel,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
 enum LogFormat {
     Text,
     Json,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum BenchTarget {
-    /// The coalition solver (paper-size and 10x10x100).
-    Solver,
-    /// Gaussian-process fit, update and prediction.
-    Gp,
-    /// One strategy step (CMTAB and the baselines) at 400 observations.
-    Strategy,
-    /// The daemon over HTTP: suggest latency, ask/observe throughput, polling dashboards.
-    Http,
-    /// allocation-ucb on 8 tasks x 8 species x 4 traits with 120 robots, and CMTAB at that size.
-    Scaling,
 }
 
 /// A duration given as seconds, fractions allowed (`0.5`), zero allowed.
@@ -511,47 +465,6 @@ fn main() -> ExitCode {
                 out,
             };
             match cocoa::cli::problems::run(&options) {
-                Ok(()) => ExitCode::SUCCESS,
-                Err(err) => {
-                    eprintln!("error: {err:#}");
-                    ExitCode::FAILURE
-                }
-            }
-        }
-        Command::Bench {
-            target,
-            seed,
-            instances,
-            json,
-            dashboards,
-            only,
-        } => {
-            let result = match target {
-                BenchTarget::Solver => cocoa::bench::solver::run(seed, instances),
-                BenchTarget::Gp => cocoa::bench::gp::run(seed, instances),
-                BenchTarget::Strategy => cocoa::bench::strategy::run(seed, instances),
-                BenchTarget::Http => {
-                    use cocoa::bench::http::{Options, Part};
-                    let options = Options {
-                        instances,
-                        dashboards,
-                        only: only.map(|p| match p {
-                            HttpPart::Latency => Part::Latency,
-                            HttpPart::Throughput => Part::Throughput,
-                            HttpPart::Dashboards => Part::Dashboards,
-                            HttpPart::Cancel => Part::Cancel,
-                        }),
-                    };
-                    cocoa::bench::http::run(seed, &options)
-                }
-                BenchTarget::Scaling => cocoa::bench::scaling::run(seed, instances),
-            };
-            match result.and_then(|figures| {
-                if let Some(path) = json {
-                    std::fs::write(&path, serde_json::to_string_pretty(&figures)?)?;
-                }
-                Ok(())
-            }) {
                 Ok(()) => ExitCode::SUCCESS,
                 Err(err) => {
                     eprintln!("error: {err:#}");

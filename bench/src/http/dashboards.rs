@@ -1,4 +1,4 @@
-//! Part C of `cocoa bench http`: does polling from open dashboards slow ask/observe?
+//! Part C of `cocoa-bench http`: does polling from open dashboards slow ask/observe?
 //!
 //! A paper-size `cmtab` mission is driven to [`WARMUP`] observations, then `N` simulated
 //! dashboards are opened on it (each reads every trial and its first heat maps, not measured).

@@ -1,4 +1,4 @@
-//! `cocoa bench scaling`: one `allocation-ucb` proposal on a large team (8 tasks, 8 species of
+//! `cocoa-bench scaling`: one `allocation-ucb` proposal on a large team (8 tasks, 8 species of
 //! 15 robots = 120 robots, 4 traits; a per-task species box of 16^8 = 4.3e9 rows, far beyond any
 //! exact search) once 400 observations are in, against the uniform random proposal on the same
 //! team in the same run; and what CMTAB's construction does at that size.
@@ -17,11 +17,11 @@ use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::DMatrix;
 use serde_json::json;
 
-use crate::domain::Team;
-use crate::mission::Mission;
-use crate::sim::generate::{Shape, generate_sized};
-use crate::solver::{CoalitionProblem, CoverPolicy, SolveOptions, SolverError, solve};
-use crate::strategy::{PROJECTION_NODE_LIMIT, StrategySpec, cmtab};
+use cocoa::domain::Team;
+use cocoa::mission::Mission;
+use cocoa::sim::generate::{Shape, generate_sized};
+use cocoa::solver::{CoalitionProblem, CoverPolicy, SolveOptions, SolverError, solve};
+use cocoa::strategy::{PROJECTION_NODE_LIMIT, StrategySpec, cmtab};
 
 const TASKS: usize = 8;
 const COUNTS: [u32; 8] = [15; 8];
@@ -124,7 +124,7 @@ fn spec_tasks() -> Vec<String> {
 
 /// The sum of the per-task peaks: no allocation earns more, so `best / bound` is a lower
 /// bound on the fraction of the (unknown) optimum reached.
-fn peak_bound(truth: &crate::sim::GroundTruth) -> f64 {
+fn peak_bound(truth: &cocoa::sim::GroundTruth) -> f64 {
     (0..TASKS).map(|m| truth.reward_scale(m)).sum()
 }
 

@@ -1,4 +1,4 @@
-//! Part D of `cocoa bench http`: do requests whose clients gave up keep the engine busy?
+//! Part D of `cocoa-bench http`: do requests whose clients gave up keep the engine busy?
 //!
 //! The attack: a heavy mission (16 tasks, 16 species of 15 robots, 4 traits, `allocation-ucb`
 //! with a large allocation search: [`HEAVY_STARTS`] random starts over up to [`HEAVY_ROWS`]
@@ -24,7 +24,7 @@ const GIVE_UP: Duration = Duration::from_secs(2);
 /// Light cycles measured before the attack.
 const BASELINE: usize = 40;
 /// Light cycles before anything is measured.
-const LIGHT_WARMUP: usize = 20;
+pub(super) const LIGHT_WARMUP: usize = 20;
 /// One light cycle starts every `PACE` (a cycle takes well under that).
 const PACE: Duration = Duration::from_millis(100);
 /// Observations of the heavy mission before the attack (its first `initial_random` asks are
@@ -275,7 +275,7 @@ pub(super) fn part_d_json(d: &PartD) -> Value {
         "attack_statuses": d.attacks.iter().map(|a| a.answered).collect::<Vec<_>>(),
         "attack_client_seconds": d.attacks.iter().map(|a| a.seconds).collect::<Vec<_>>(),
         "heavy": {
-            "tasks": 8, "species": 8, "robots_per_species": 15, "traits": 4,
+            "tasks": HEAVY_TASKS, "species": HEAVY_SPECIES, "robots_per_species": 15, "traits": 4,
             "strategy": "allocation-ucb", "random_starts": HEAVY_STARTS, "max_rows": HEAVY_ROWS,
             "observations": HEAVY_OBSERVED, "warmup_seconds": d.heavy_warmup_seconds,
         },

@@ -1,4 +1,4 @@
-//! `cocoa bench gp`: cost of the GP trait-reward map at service sizes.
+//! `cocoa-bench gp`: cost of the GP trait-reward map at service sizes.
 //!
 //! On synthetic 3-D noisy data (`y = sin(3 x0) + x1 x2 + 0.1 N(0, 1)`, inputs uniform in the
 //! unit cube, fixed seed) at n = 100 and 400 it measures, as medians: the full hyper-parameter
@@ -18,7 +18,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
 
-use crate::gp::{GaussianProcess, GpConfig, PriorMean};
+use cocoa::gp::{GaussianProcess, GpConfig, PriorMean};
 
 const DIM: usize = 3;
 const SIZES: [usize; 2] = [100, 400];

@@ -1,8 +1,11 @@
-//! `cocoa bench http`: the daemon as its clients see it, over real HTTP on the loopback.
+//! `cocoa-bench http`: the daemon as its clients see it, over real HTTP on the loopback.
 //!
-//! It starts the real daemon ([`Application`]) in-process on `127.0.0.1`, port 0, with a fresh
-//! SQLite file in a temporary directory removed at the end, on a two-worker tokio runtime built
-//! here; the clients share that runtime, the engine work runs on the daemon's blocking threads.
+//! Each part starts the real daemon as a child process (`cocoa serve`, the binary given by
+//! `--daemon`, by default the `cocoa` built beside this one) on `127.0.0.1`, port 0, with a
+//! fresh SQLite file of its own in a temporary directory removed at the end (see
+//! [`daemon`]); the daemon is stopped with SIGTERM after the part, and killed on an error or
+//! Ctrl-C. The clients are `reqwest` clients (see [`client`]) on a two-worker tokio runtime
+//! built here.
 //!
 //! (A) Suggest latency at 400 observations. A paper-size mission (`paper-team-1`, `cmtab`,
 //! horizon 400) is driven through 400 ask/observe cycles with the ground truth's expected
@@ -24,54 +27,60 @@
 //! driven alone just before (its cycles 2 to 40); percentiles of the client latency of the
 //! first ask and of later cycles; the server's summed handler and engine times; and every
 //! non-2xx answer (counted, the first ones kept; the server's own counts by status beside them).
+//! With `--baseline-daemon`, the same part then runs on that binary (another build, e.g. the
+//! previous commit's), back to back in the same run, and the cycles per second of both and
+//! their ratio are reported.
 //!
 //! (C) Dashboards. Ask/observe latency at 400+ observations in alternating blocks without and
-//! with `N` simulated dashboards polling the mission as the page does (see [`dashboards`]), on
-//! a daemon and database of its own.
+//! with `N` simulated dashboards polling the mission as the page does (see [`dashboards`]).
 //!
 //! (D) Cancelled requests. Asks on a heavy mission whose clients give up after 2 s, beside a
 //! light mission's paced ask/observe cycles: the light ask latency with and without the attack,
-//! and the engine jobs still running a second after the last client gave up (see [`cancel`]),
-//! on a daemon and database of its own.
+//! and the engine jobs still running a second after the last client gave up (see [`cancel`]).
 //!
-//! The client is a minimal HTTP/1.1 keep-alive client over `tokio::net::TcpStream` (neither
-//! `hyper` nor `reqwest` is a dependency of the library, and the point is to go through the
-//! daemon's real listener): one write per request with `Content-Length`, answers read by
-//! `Content-Length` (what the daemon sends) or chunked encoding; a keep-alive connection the
-//! server closed is reopened and the request sent again once (asking again and observing the
-//! same rewards again are idempotent in this API). The benchmark only ever talks to the daemon
-//! it started, on 127.0.0.1; it writes only inside its own temporary directory; it must never
-//! report a figure it did not measure in this run.
+//! (E) Storage. The bytes the daemon process writes per ask and per observation as a mission
+//! grows, its first ask after a restart, and the ask handler's time outside the engine, for
+//! `allocation-ucb` and `cmtab` (see [`storage`]).
+//!
+//! The benchmark only ever talks to the daemons it started, on 127.0.0.1; it writes only
+//! inside its own temporary directory; it never reports a figure it did not measure in this
+//! run.
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail, ensure};
 use serde_json::{Value, json};
-use tokio::io::{AsyncBufReadExt, AsyncReadExt, AsyncWriteExt, BufReader};
-use tokio::net::TcpStream;
 
-use crate::domain::Allocation;
-use crate::sim::{Problem, paper_problems};
-use crate::startup::{Application, Settings};
+use cocoa::domain::Allocation;
+use cocoa::sim::{Problem, paper_problems};
+
+use client::{Answer, Client};
+use daemon::Daemon;
 
 mod cancel;
+mod client;
+pub(crate) mod daemon;
 mod dashboards;
+mod storage;
 
 /// The parts of the benchmark.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Part {
-    /// (A) suggest latency at 400 observations.
+    /// A: suggest latency at 400 observations.
     Latency,
-    /// (B) throughput over concurrent missions.
+    /// B: throughput over concurrent missions (against --baseline-daemon too, if given).
     Throughput,
-    /// (C) ask/observe latency with and without polling dashboards.
+    /// C: ask/observe latency with and without polling dashboards.
     Dashboards,
-    /// (D) a live mission's latency and the engine's load while clients give up on heavy asks.
+    /// D: a live mission's latency and the engine's load while clients give up on heavy asks.
     Cancel,
+    /// E: bytes written per ask and observation, first ask after a restart, ask time outside
+    /// the engine.
+    Storage,
 }
 
 /// What to run.
@@ -81,10 +90,21 @@ pub struct Options {
     pub instances: usize,
     /// Simulated dashboards of part C (0 skips it).
     pub dashboards: usize,
+    /// Trials of part E's missions.
+    pub trials: usize,
     /// Only this part (default: every part).
     pub only: Option<Part>,
+    /// The daemon binary under test.
+    pub daemon: PathBuf,
+    /// A second daemon binary part B is also run on, for the ratio of their throughputs.
+    pub baseline_daemon: Option<PathBuf>,
 }
 
+/// Cycles part E measures at each mark (its least number of trials).
+pub(crate) const STORAGE_WINDOW: usize = storage::WINDOW;
+
+/// Worker threads of the clients' runtime.
+const CLIENT_WORKERS: usize = 2;
 /// Observations before the measured cycles of part A.
 const WARMUP: usize = 400;
 /// Measured cycles of part A.
@@ -101,228 +121,6 @@ const KEPT_ERRORS: usize = 10;
 
 const TRIALS_ROUTE: &str = "/v1/missions/{id}/trials";
 const OBSERVE_ROUTE: &str = "/v1/missions/{id}/trials/{number}/observations";
-
-// ---------------------------------------------------------------------------------------------
-// A minimal HTTP/1.1 client.
-
-struct Answer {
-    status: u16,
-    body: Vec<u8>,
-}
-
-impl Answer {
-    fn json(&self) -> anyhow::Result<Value> {
-        serde_json::from_slice(&self.body).with_context(|| {
-            format!(
-                "status {}: body is not JSON: {}",
-                self.status,
-                String::from_utf8_lossy(&self.body)
-            )
-        })
-    }
-
-    fn ok(&self) -> bool {
-        (200..300).contains(&self.status)
-    }
-
-    fn text(&self) -> String {
-        let text = String::from_utf8_lossy(&self.body);
-        text.chars().take(300).collect()
-    }
-}
-
-/// Why a request failed: `stale` when nothing of an answer arrived (a keep-alive connection
-/// the server had closed), so that sending it again on a new connection is safe.
-struct Failure {
-    stale: bool,
-    error: anyhow::Error,
-}
-
-fn fail(stale: bool) -> impl FnOnce(std::io::Error) -> Failure {
-    move |e| Failure {
-        stale,
-        error: e.into(),
-    }
-}
-
-fn broken(error: anyhow::Error) -> Failure {
-    Failure {
-        stale: false,
-        error,
-    }
-}
-
-/// One keep-alive connection to the daemon, reopened when the server closes it.
-struct Client {
-    addr: SocketAddr,
-    conn: Option<BufReader<TcpStream>>,
-    /// Requests sent again on a new connection after the server had closed the old one.
-    reconnects: usize,
-    opened: usize,
-}
-
-impl Client {
-    fn new(addr: SocketAddr) -> Self {
-        Client {
-            addr,
-            conn: None,
-            reconnects: 0,
-            opened: 0,
-        }
-    }
-
-    async fn post(&mut self, path: &str, body: &Value) -> anyhow::Result<Answer> {
-        let body = serde_json::to_vec(body)?;
-        self.request("POST", path, Some(&body)).await
-    }
-
-    async fn get(&mut self, path: &str) -> anyhow::Result<Answer> {
-        self.request("GET", path, None).await
-    }
-
-    async fn request(
-        &mut self,
-        method: &str,
-        path: &str,
-        body: Option<&[u8]>,
-    ) -> anyhow::Result<Answer> {
-        let mut head = format!("{method} {path} HTTP/1.1\r\nHost: {}\r\n", self.addr);
-        if let Some(body) = body {
-            head.push_str("Content-Type: application/json\r\n");
-            head.push_str(&format!("Content-Length: {}\r\n", body.len()));
-        }
-        head.push_str("\r\n");
-        let mut wire = head.into_bytes();
-        if let Some(body) = body {
-            wire.extend_from_slice(body);
-        }
-        let reused = self.conn.is_some();
-        match self.exchange(&wire).await {
-            Ok(answer) => Ok(answer),
-            Err(failure) => {
-                self.conn = None;
-                if reused && failure.stale {
-                    self.reconnects += 1;
-                    self.exchange(&wire).await.map_err(|f| f.error)
-                } else {
-                    Err(failure.error)
-                }
-            }
-        }
-        .with_context(|| format!("{method} {path}"))
-    }
-
-    async fn exchange(&mut self, wire: &[u8]) -> Result<Answer, Failure> {
-        if self.conn.is_none() {
-            let stream = TcpStream::connect(self.addr).await.map_err(fail(false))?;
-            stream.set_nodelay(true).map_err(fail(false))?;
-            self.opened += 1;
-            self.conn = Some(BufReader::new(stream));
-        }
-        let conn = self.conn.as_mut().expect("connected");
-        conn.get_mut().write_all(wire).await.map_err(fail(true))?;
-        let (answer, keep) = read_answer(conn).await?;
-        if !keep {
-            self.conn = None;
-        }
-        Ok(answer)
-    }
-}
-
-/// Reads one answer; returns it and whether the connection stays open.
-async fn read_answer(conn: &mut BufReader<TcpStream>) -> Result<(Answer, bool), Failure> {
-    let mut line = String::new();
-    let n = conn.read_line(&mut line).await.map_err(fail(true))?;
-    if n == 0 {
-        return Err(Failure {
-            stale: true,
-            error: anyhow::anyhow!("connection closed before the answer"),
-        });
-    }
-    let mut parts = line.split_whitespace();
-    let version = parts.next().unwrap_or("");
-    let status: u16 = parts
-        .next()
-        .and_then(|s| s.parse().ok())
-        .ok_or_else(|| broken(anyhow::anyhow!("bad status line {line:?}")))?;
-    if !version.starts_with("HTTP/1.") {
-        return Err(broken(anyhow::anyhow!("bad status line {line:?}")));
-    }
-    let mut length: Option<usize> = None;
-    let mut chunked = false;
-    let mut keep = version == "HTTP/1.1";
-    loop {
-        line.clear();
-        let n = conn.read_line(&mut line).await.map_err(fail(false))?;
-        if n == 0 {
-            return Err(broken(anyhow::anyhow!("connection closed in the headers")));
-        }
-        let header = line.trim_end();
-        if header.is_empty() {
-            break;
-        }
-        let Some((name, value)) = header.split_once(':') else {
-            return Err(broken(anyhow::anyhow!("bad header {header:?}")));
-        };
-        let value = value.trim();
-        match name.trim().to_ascii_lowercase().as_str() {
-            "content-length" => {
-                length = Some(
-                    value
-                        .parse()
-                        .map_err(|_| broken(anyhow::anyhow!("bad content-length {value:?}")))?,
-                );
-            }
-            "transfer-encoding" => chunked = value.to_ascii_lowercase().contains("chunked"),
-            "connection" => {
-                let value = value.to_ascii_lowercase();
-                if value.contains("close") {
-                    keep = false;
-                } else if value.contains("keep-alive") {
-                    keep = true;
-                }
-            }
-            _ => {}
-        }
-    }
-    let mut body = Vec::new();
-    if status == 204 || status == 304 || (100..200).contains(&status) {
-        // No body.
-    } else if chunked {
-        loop {
-            line.clear();
-            conn.read_line(&mut line).await.map_err(fail(false))?;
-            let size = line.trim_end().split(';').next().unwrap_or("").trim();
-            let size = usize::from_str_radix(size, 16)
-                .map_err(|_| broken(anyhow::anyhow!("bad chunk size {line:?}")))?;
-            if size == 0 {
-                // Trailers, up to the empty line.
-                loop {
-                    line.clear();
-                    let n = conn.read_line(&mut line).await.map_err(fail(false))?;
-                    if n == 0 || line.trim_end().is_empty() {
-                        break;
-                    }
-                }
-                break;
-            }
-            let start = body.len();
-            body.resize(start + size, 0);
-            conn.read_exact(&mut body[start..])
-                .await
-                .map_err(fail(false))?;
-            let mut crlf = [0u8; 2];
-            conn.read_exact(&mut crlf).await.map_err(fail(false))?;
-        }
-    } else if let Some(length) = length {
-        body.resize(length, 0);
-        conn.read_exact(&mut body).await.map_err(fail(false))?;
-    } else {
-        conn.read_to_end(&mut body).await.map_err(fail(false))?;
-        keep = false;
-    }
-    Ok((Answer { status, body }, keep))
-}
 
 // ---------------------------------------------------------------------------------------------
 // Metrics and statistics.
@@ -459,12 +257,6 @@ async fn observe(
     Ok((answer, start.elapsed().as_secs_f64()))
 }
 
-impl Client {
-    async fn post_empty(&mut self, path: &str) -> anyhow::Result<Answer> {
-        self.request("POST", path, Some(b"")).await
-    }
-}
-
 // ---------------------------------------------------------------------------------------------
 // Part A.
 
@@ -513,14 +305,8 @@ impl Series {
     }
 }
 
-/// One strict cycle (ask must create the expected trial, observe must succeed); returns the
-/// client latencies of both.
-async fn strict_cycle(
-    client: &mut Client,
-    problem: &Problem,
-    id: i64,
-    expect: i64,
-) -> anyhow::Result<(f64, f64)> {
+/// One strict ask: it must create trial `expect`; returns the trial and the client latency.
+async fn ask_trial(client: &mut Client, id: i64, expect: i64) -> anyhow::Result<(Value, f64)> {
     let (answer, t_ask) = ask(client, id).await?;
     ensure!(
         answer.status == 201,
@@ -536,7 +322,21 @@ async fn strict_cycle(
         number == expect,
         "mission {id}: trial {number}, expected {expect}"
     );
-    let rewards = rewards_of(problem, &trial)?;
+    Ok((trial, t_ask))
+}
+
+/// One strict observation of a trial with the ground truth's expected rewards; returns the
+/// client latency.
+async fn observe_trial(
+    client: &mut Client,
+    problem: &Problem,
+    id: i64,
+    trial: &Value,
+) -> anyhow::Result<f64> {
+    let number = trial["number"]
+        .as_i64()
+        .context("the trial has no number")?;
+    let rewards = rewards_of(problem, trial)?;
     let (answer, t_obs) = observe(client, id, number, &rewards).await?;
     ensure!(
         answer.status == 200,
@@ -544,6 +344,19 @@ async fn strict_cycle(
         answer.status,
         answer.text()
     );
+    Ok(t_obs)
+}
+
+/// One strict cycle (ask must create the expected trial, observe must succeed); returns the
+/// client latencies of both.
+async fn strict_cycle(
+    client: &mut Client,
+    problem: &Problem,
+    id: i64,
+    expect: i64,
+) -> anyhow::Result<(f64, f64)> {
+    let (trial, t_ask) = ask_trial(client, id, expect).await?;
+    let t_obs = observe_trial(client, problem, id, &trial).await?;
     Ok((t_ask, t_obs))
 }
 
@@ -671,6 +484,7 @@ struct Load {
     kept: Vec<String>,
     /// Asks answered 200 (a pending trial handed out again).
     repeats: usize,
+    /// Connections opened after each client's first (the server had closed the previous one).
     reconnects: usize,
     connections: usize,
 }
@@ -783,8 +597,8 @@ async fn drive(
         done += 1;
     }
     load.completions.push(completions);
-    load.reconnects = client.reconnects;
-    load.connections = client.opened;
+    load.connections = client.opened();
+    load.reconnects = load.connections.saturating_sub(1);
     load
 }
 
@@ -965,35 +779,20 @@ fn part_b_json(b: &PartB) -> Value {
 // ---------------------------------------------------------------------------------------------
 // The run.
 
-/// A temporary directory removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new() -> anyhow::Result<Self> {
-        let nanos = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.subsec_nanos());
-        let dir =
-            std::env::temp_dir().join(format!("cocoa-bench-http-{}-{nanos}", std::process::id()));
-        std::fs::create_dir_all(&dir)
-            .with_context(|| format!("cannot create {}", dir.display()))?;
-        Ok(TempDir(dir))
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-fn file_sizes(dir: &std::path::Path) -> u64 {
+/// The bytes of the files under `dir`, its subdirectories included.
+fn file_sizes(dir: &Path) -> u64 {
     std::fs::read_dir(dir)
         .map(|entries| {
             entries
                 .filter_map(Result::ok)
-                .filter_map(|e| e.metadata().ok())
-                .map(|m| m.len())
+                .filter_map(|e| {
+                    let meta = e.metadata().ok()?;
+                    Some(if meta.is_dir() {
+                        file_sizes(&e.path())
+                    } else {
+                        meta.len()
+                    })
+                })
                 .sum()
         })
         .unwrap_or(0)
@@ -1150,43 +949,11 @@ fn print_part_b(b: &PartB, b_json: &Value, connections: usize) {
         println!("  non-2xx (server metrics): {:?}", b.server_errors);
     }
     println!(
-        "  connections: {} opened, {} reopened after the server closed them; pending trials handed out again: {}",
+        "  connections: {} opened, {} of them after the server had closed a client's previous one; pending trials handed out again: {}",
         b.load.connections + b.alone.connections + connections,
         b.load.reconnects + b.alone.reconnects,
         b.load.repeats
     );
-}
-
-/// The daemon under test, in-process on the loopback.
-struct Daemon {
-    addr: SocketAddr,
-    stop: tokio::sync::oneshot::Sender<()>,
-    server: tokio::task::JoinHandle<anyhow::Result<()>>,
-}
-
-impl Daemon {
-    async fn start(db: PathBuf) -> anyhow::Result<Self> {
-        let settings = Settings::new("127.0.0.1:0".parse().expect("a socket address"), db);
-        let app = Application::build(&settings).await?;
-        let addr = app.local_addr()?;
-        ensure!(
-            addr.ip().is_loopback(),
-            "the daemon must listen on the loopback"
-        );
-        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-        let server = tokio::spawn(app.run_until(async move {
-            let _ = stopped.await;
-        }));
-        let mut client = Client::new(addr);
-        let health = client.get("/healthz").await?;
-        ensure!(health.ok(), "GET /healthz: status {}", health.status);
-        Ok(Daemon { addr, stop, server })
-    }
-
-    async fn stop(self) -> anyhow::Result<()> {
-        let _ = self.stop.send(());
-        self.server.await.context("the daemon task failed")?
-    }
 }
 
 /// The 1-minute load average of the machine (other work on it), where the system tells it.
@@ -1198,85 +965,96 @@ fn load_average() -> Option<f64> {
         .parse()
         .ok()
 }
+/// Starts `binary` on a fresh database `db`, runs `part` against it (its address and process
+/// id), then stops it; the part's error first, else the daemon's.
+async fn on_daemon<T, F>(binary: &Path, db: &Path, part: F) -> anyhow::Result<T>
+where
+    F: AsyncFnOnce(SocketAddr, u32) -> anyhow::Result<T>,
+{
+    let daemon = Daemon::start(binary, db).await?;
+    let result = part(daemon.addr, daemon.pid()).await;
+    let stopped = daemon.stop().await;
+    let value = result?;
+    stopped?;
+    Ok(value)
+}
 
-/// Runs the benchmark: parts A and B on one daemon, part C on a daemon of its own.
-pub fn run(seed: u64, options: &Options) -> anyhow::Result<Value> {
-    let k = options.instances.clamp(1, MAX_MISSIONS);
+/// What the parts measured.
+#[derive(Default)]
+struct Parts {
+    a: Option<(PartA, PartA)>,
+    /// Part B on the daemon under test, then on the baseline daemon if given, with the
+    /// connections of the benchmark's own clients.
+    b: Vec<(PartB, usize)>,
+    c: Option<dashboards::PartC>,
+    d: Option<cancel::PartD>,
+    e: Option<storage::PartE>,
+}
+
+async fn parts(
+    seed: u64,
+    options: &Options,
+    problems: &[Arc<Problem>],
+    dir: &Path,
+) -> anyhow::Result<Parts> {
     let wants = |part: Part| options.only.is_none_or(|only| only == part);
-    let (run_a, run_b) = (wants(Part::Latency), wants(Part::Throughput));
-    let run_c = wants(Part::Dashboards) && options.dashboards > 0;
-    let run_d = wants(Part::Cancel);
-    ensure!(
-        run_a || run_b || run_c || run_d,
-        "nothing to run: part C needs at least one dashboard"
-    );
-    let names: Vec<String> = (1..=6).map(|i| format!("paper-team-{i}")).collect();
-    let problems: Vec<Arc<Problem>> = paper_problems(Some(&names))?
-        .into_iter()
-        .map(Arc::new)
-        .collect();
-    let dir = TempDir::new()?;
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
-    let cores = std::thread::available_parallelism().map_or(0, std::num::NonZeroUsize::get);
-    let load_start = load_average();
-    let total = Instant::now();
-    println!(
-        "HTTP benchmark: daemon on the loopback, {cores} cores, runtime with 2 workers; load average {} at the start",
-        load_start.map_or("unknown".to_string(), |l| format!("{l:.2}"))
-    );
-    let figures = runtime.block_on(async {
-        let team1 = &problems[0];
-        let mut a = None;
-        let mut b = None;
-        let mut connections = 0;
-        if run_a || run_b {
-            let daemon = Daemon::start(dir.0.join("bench.db")).await?;
-            let addr = daemon.addr;
-            let result = async {
+    let k = options.instances.clamp(1, MAX_MISSIONS);
+    let team1 = &problems[0];
+    let daemon = options.daemon.as_path();
+    let mut out = Parts::default();
+    if wants(Part::Latency) {
+        println!(
+            "A. {WARMUP} ask/observe cycles, then {MEASURED} measured, on {}: cmtab and, interleaved with it, random as the baseline",
+            team1.name
+        );
+        let db = dir.join("latency.db");
+        out.a = Some(
+            on_daemon(daemon, &db, async |addr, _| {
                 let mut client = Client::new(addr);
                 let mut metrics = Client::new(addr);
-                if run_a {
-                    println!(
-                        "A. {WARMUP} ask/observe cycles, then {MEASURED} measured, on {}: cmtab and, interleaved with it, random as the baseline",
-                        team1.name
-                    );
-                    let mut both = part_a(
-                        &mut client,
-                        &mut metrics,
-                        team1,
-                        &[("cmtab", seed), ("random", seed.wrapping_add(1))],
-                    )
-                    .await?;
-                    let random = both.pop().context("the random mission")?;
-                    let cmtab = both.pop().context("the cmtab mission")?;
-                    a = Some((cmtab, random));
-                }
-                if run_b {
-                    println!(
-                        "B. {k} concurrent cmtab missions, {CYCLES_PER_MISSION} cycles each (deadline {} s)",
-                        DEADLINE.as_secs()
-                    );
-                    b = Some(part_b(addr, &mut client, &problems, k, seed).await?);
-                }
-                Ok::<_, anyhow::Error>(client.opened + metrics.opened)
-            }
-            .await;
-            let stopped = daemon.stop().await;
-            connections = result?;
-            stopped?;
+                let mut both = part_a(
+                    &mut client,
+                    &mut metrics,
+                    team1,
+                    &[("cmtab", seed), ("random", seed.wrapping_add(1))],
+                )
+                .await?;
+                let random = both.pop().context("the random mission")?;
+                let cmtab = both.pop().context("the cmtab mission")?;
+                Ok((cmtab, random))
+            })
+            .await?,
+        );
+    }
+    if wants(Part::Throughput) {
+        let mut binaries = vec![("", daemon)];
+        if let Some(baseline) = &options.baseline_daemon {
+            binaries.push(("baseline-", baseline.as_path()));
         }
-        let mut c = None;
-        if run_c {
-            let daemon = Daemon::start(dir.0.join("dashboards.db")).await?;
-            let addr = daemon.addr;
+        for (label, binary) in binaries {
             println!(
-                "C. {WARMUP} ask/observe cycles on {}, then blocks without and with {} dashboards polling",
-                team1.name, options.dashboards
+                "B. {k} concurrent cmtab missions, {CYCLES_PER_MISSION} cycles each (deadline {} s), on {}",
+                DEADLINE.as_secs(),
+                binary.display()
             );
-            let result = async {
+            let db = dir.join(format!("{label}throughput.db"));
+            let b = on_daemon(binary, &db, async |addr, _| {
+                let mut client = Client::new(addr);
+                let b = part_b(addr, &mut client, problems, k, seed).await?;
+                Ok((b, client.opened()))
+            })
+            .await?;
+            out.b.push(b);
+        }
+    }
+    if wants(Part::Dashboards) && options.dashboards > 0 {
+        println!(
+            "C. {WARMUP} ask/observe cycles on {}, then blocks without and with {} dashboards polling",
+            team1.name, options.dashboards
+        );
+        let db = dir.join("dashboards.db");
+        out.c = Some(
+            on_daemon(daemon, &db, async |addr, _| {
                 let mut client = Client::new(addr);
                 let mut metrics = Client::new(addr);
                 dashboards::part_c(
@@ -1288,47 +1066,101 @@ pub fn run(seed: u64, options: &Options) -> anyhow::Result<Value> {
                     options.dashboards,
                 )
                 .await
-            }
-            .await;
-            let stopped = daemon.stop().await;
-            c = Some(result?);
-            stopped?;
-        }
-        let mut d = None;
-        if run_d {
-            let daemon = Daemon::start(dir.0.join("cancel.db")).await?;
-            let addr = daemon.addr;
-            println!(
-                "D. {} cycles on {} with cmtab, then a heavy mission's asks given up after 2 s beside its paced cycles",
-                20, team1.name
-            );
-            let result = async {
+            })
+            .await?,
+        );
+    }
+    if wants(Part::Cancel) {
+        println!(
+            "D. {} cycles on {} with cmtab, then a heavy mission's asks given up after 2 s beside its paced cycles",
+            cancel::LIGHT_WARMUP,
+            team1.name
+        );
+        let db = dir.join("cancel.db");
+        out.d = Some(
+            on_daemon(daemon, &db, async |addr, _| {
                 let mut client = Client::new(addr);
                 let mut metrics = Client::new(addr);
                 cancel::part_d(addr, &mut client, &mut metrics, team1, seed.wrapping_add(3)).await
+            })
+            .await?,
+        );
+    }
+    if wants(Part::Storage) {
+        out.e =
+            Some(storage::part_e(daemon, dir, team1, seed.wrapping_add(4), options.trials).await?);
+    }
+    Ok(out)
+}
+
+/// Runs the benchmark: each part on a daemon process and a database of its own.
+pub fn run(seed: u64, options: &Options) -> anyhow::Result<Value> {
+    let wants = |part: Part| options.only.is_none_or(|only| only == part);
+    ensure!(
+        options.only != Some(Part::Dashboards) || options.dashboards > 0,
+        "nothing to run: part C needs at least one dashboard"
+    );
+    ensure!(
+        options.baseline_daemon.is_none() || wants(Part::Throughput),
+        "--baseline-daemon is compared in part B (throughput), which this run leaves out"
+    );
+    let names: Vec<String> = (1..=6).map(|i| format!("paper-team-{i}")).collect();
+    let problems: Vec<Arc<Problem>> = paper_problems(Some(&names))?
+        .into_iter()
+        .map(Arc::new)
+        .collect();
+    let dir = tempfile::Builder::new()
+        .prefix("cocoa-bench-http-")
+        .tempdir()
+        .context("cannot create a temporary directory")?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(CLIENT_WORKERS)
+        .enable_all()
+        .build()?;
+    let cores = std::thread::available_parallelism().map_or(0, std::num::NonZeroUsize::get);
+    let load_start = load_average();
+    let total = Instant::now();
+    println!(
+        "HTTP benchmark: daemon {} on the loopback{}; {cores} cores, the clients on a runtime with {CLIENT_WORKERS} workers; load average {} at the start",
+        options.daemon.display(),
+        options
+            .baseline_daemon
+            .as_ref()
+            .map_or(String::new(), |b| format!(
+                ", baseline daemon {}",
+                b.display()
+            )),
+        load_start.map_or("unknown".to_string(), |l| format!("{l:.2}"))
+    );
+    let measured = runtime.block_on(async {
+        tokio::select! {
+            parts = parts(seed, options, &problems, dir.path()) => parts,
+            signal = tokio::signal::ctrl_c() => {
+                signal.context("cannot listen for Ctrl-C")?;
+                bail!("interrupted: the daemons were stopped")
             }
-            .await;
-            let stopped = daemon.stop().await;
-            d = Some(result?);
-            stopped?;
         }
-        Ok::<_, anyhow::Error>((a, b, c, d, connections))
     });
-    let (a, b, c, d, connections) = figures?;
-    let db_bytes = file_sizes(&dir.0);
-    drop(dir);
+    // The daemons are stopped (or killed, on an error) by now; their files go with the directory.
+    drop(runtime);
+    let db_bytes = file_sizes(dir.path());
+    dir.close()
+        .context("cannot remove the temporary directory")?;
+    let parts = measured?;
     let load_end = load_average();
     let mut out = json!({
         "machine": {
             "available_parallelism": cores,
-            "runtime_workers": 2,
+            "client_runtime_workers": CLIENT_WORKERS,
             "load_average_1m_start": load_start,
             "load_average_1m_end": load_end,
         },
         "seed": seed,
-        "http_client": "minimal HTTP/1.1 keep-alive over tokio TcpStream, 127.0.0.1",
+        "daemon": options.daemon.display().to_string(),
+        "baseline_daemon": options.baseline_daemon.as_ref().map(|b| b.display().to_string()),
+        "http_client": "reqwest, HTTP/1.1 keep-alive, 127.0.0.1",
     });
-    if let Some((cmtab, random)) = &a {
+    if let Some((cmtab, random)) = &parts.a {
         let (a_cmtab, a_random, ratios) = part_a_report(cmtab, random);
         print_part_a(&a_cmtab, &a_random, &ratios);
         out["part_a"] = json!({
@@ -1338,35 +1170,73 @@ pub fn run(seed: u64, options: &Options) -> anyhow::Result<Value> {
             "ratio_cmtab_over_random": ratios,
         });
     }
-    if let Some(b) = &b {
-        let b_json = part_b_json(b);
-        print_part_b(b, &b_json, connections);
-        out["part_b"] = b_json;
+    let b_json: Vec<Value> = parts.b.iter().map(|(b, _)| part_b_json(b)).collect();
+    for (((b, connections), json), name) in parts
+        .b
+        .iter()
+        .zip(&b_json)
+        .zip(["daemon", "baseline daemon"])
+    {
+        if options.baseline_daemon.is_some() {
+            println!();
+            println!("B on the {name}:");
+        }
+        print_part_b(b, json, *connections);
     }
-    if let Some(c) = &c {
+    if let [new, baseline] = &b_json[..] {
+        let ratio = |v: &Value| v.as_f64().unwrap_or(f64::NAN);
+        let whole = ratio(&new["cycles_per_second"]) / ratio(&baseline["cycles_per_second"]);
+        let steady = ratio(&new["steady"]["cycles_per_second"])
+            / ratio(&baseline["steady"]["cycles_per_second"]);
+        println!();
+        println!(
+            "B, daemon / baseline daemon: {:.1} / {:.1} cycles/s = {whole:.2}x over the whole run; steady window {:.1} / {:.1} = {steady:.2}x",
+            ratio(&new["cycles_per_second"]),
+            ratio(&baseline["cycles_per_second"]),
+            ratio(&new["steady"]["cycles_per_second"]),
+            ratio(&baseline["steady"]["cycles_per_second"]),
+        );
+        out["part_b_baseline"] = baseline.clone();
+        out["part_b_ratio_over_baseline"] = json!({
+            "cycles_per_second": whole,
+            "steady_cycles_per_second": steady,
+        });
+    }
+    if let Some(b) = b_json.into_iter().next() {
+        out["part_b"] = b;
+    }
+    if let Some(c) = &parts.c {
         let mut c_json = dashboards::part_c_json(c);
         c_json["problem"] = json!(problems[0].name);
         println!();
         dashboards::print_part_c(&c_json);
         out["part_c"] = c_json;
     }
-    if let Some(d) = &d {
+    if let Some(d) = &parts.d {
         let d_json = cancel::part_d_json(d);
         println!();
         cancel::print_part_d(&d_json);
         out["part_d"] = d_json;
     }
+    if let Some(e) = &parts.e {
+        let mut e_json = storage::part_e_json(e);
+        e_json["problem"] = json!(problems[0].name);
+        println!();
+        storage::print_part_e(&e_json);
+        out["part_e"] = e_json;
+    }
     let seconds = total.elapsed().as_secs_f64();
     println!(
-        "machine: {cores} cores, load average {} at the start and {} at the end; database at the end: {:.1} MB; whole benchmark {seconds:.1} s",
+        "machine: {cores} cores, load average {} at the start and {} at the end; databases at the end: {:.1} MB; whole benchmark {seconds:.1} s",
         load_start.map_or("unknown".to_string(), |l| format!("{l:.2}")),
         load_end.map_or("unknown".to_string(), |l| format!("{l:.2}")),
         db_bytes as f64 / 1e6
     );
-    if let Some(b) = &b
-        && b.load.completed() == 0
-    {
-        bail!("part B completed no cycle");
+    if let Some((b, _)) = parts.b.iter().find(|(b, _)| b.load.completed() == 0) {
+        bail!(
+            "part B completed no cycle on one of the daemons ({} missions)",
+            b.missions
+        );
     }
     out["database_bytes"] = json!(db_bytes);
     out["seconds"] = json!(seconds);

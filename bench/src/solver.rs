@@ -1,4 +1,4 @@
-//! `cocoa bench solver`: the coalition solver on paper-size and 10 x 10 x 100 teams.
+//! `cocoa-bench solver`: the coalition solver on paper-size and 10 x 10 x 100 teams.
 //!
 //! (a) Paper-size (3 tasks, 4 species, counts 1-10, traits in [10-70, 300-500, 25-50]) with
 //! coverage preferred: time to a proven optimum, against `brute_force` on the same instances in
@@ -14,7 +14,7 @@ use anyhow::Context;
 use nalgebra::DMatrix;
 use serde_json::json;
 
-use crate::solver::{
+use cocoa::solver::{
     CoalitionProblem, CoverPolicy, SolveOptions, allocation_count, brute_force, solve,
 };
 

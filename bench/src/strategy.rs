@@ -1,19 +1,17 @@
-//! `cocoa bench strategy`: the time of one strategy step on a paper team once 400 observations
+//! `cocoa-bench strategy`: the time of one strategy step on a paper team once 400 observations
 //! are in — the proposal (`ask`) and the model update (`tell`) separately — for allocation-ucb, CMTAB and each
 //! baseline, with the uniform random allocation as the baseline measured in the same run.
 //!
 //! Each strategy runs 400 trials against the noise-free ground truth of `paper-team-1`, then
 //! `samples` more trials are timed. Wall-clock medians on a shared machine: repeat the run.
 
-use std::path::Path;
 use std::time::Instant;
 
-use anyhow::Context;
 use serde_json::json;
 
-use crate::mission::Mission;
-use crate::sim::load_problems;
-use crate::strategy::StrategySpec;
+use cocoa::mission::Mission;
+use cocoa::sim::paper_problems;
+use cocoa::strategy::StrategySpec;
 
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -22,11 +20,7 @@ fn median(v: &mut [f64]) -> f64 {
 
 pub fn run(seed: u64, samples: usize) -> anyhow::Result<serde_json::Value> {
     let samples = samples.clamp(5, 200);
-    let problems = load_problems(
-        Path::new("data/paper-problems.json"),
-        Some(&["paper-team-1".to_string()]),
-    )
-    .context("run from the crate root (data/paper-problems.json)")?;
+    let problems = paper_problems(Some(&["paper-team-1".to_string()]))?;
     let problem = &problems[0];
     let mut rows = Vec::new();
     println!(

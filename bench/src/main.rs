@@ -1,0 +1,123 @@
+//! `cocoa-bench`: the benchmarks of cocoa. Each measures a number that matters against a
+//! baseline measured in the same run, prints a table and can write its figures as JSON.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand};
+
+mod gp;
+mod http;
+mod scaling;
+mod solver;
+mod strategy;
+
+#[derive(Parser)]
+#[command(name = "cocoa-bench", version, about = "Benchmarks of cocoa")]
+struct Cli {
+    #[command(subcommand)]
+    target: Target,
+}
+
+#[derive(Subcommand)]
+enum Target {
+    /// The coalition solver (paper-size and 10x10x100).
+    Solver(Common),
+    /// Gaussian-process fit, update and prediction.
+    Gp(Common),
+    /// One strategy step (CMTAB and the baselines) at 400 observations.
+    Strategy(Common),
+    /// allocation-ucb on 8 tasks x 8 species x 4 traits with 120 robots, and CMTAB at that size.
+    Scaling(Common),
+    /// The daemon over HTTP: suggest latency, throughput, polling dashboards, cancelled
+    /// requests, storage.
+    Http(HttpArgs),
+}
+
+/// The options of every benchmark.
+#[derive(Args)]
+struct Common {
+    /// Seed of the generated instances.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Number of instances or repeats (`http`: concurrent missions of part B, at most 50).
+    #[arg(long, default_value_t = 200)]
+    instances: usize,
+    /// Also write the figures as JSON to this file.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct HttpArgs {
+    #[command(flatten)]
+    common: Common,
+    /// Run only this part.
+    #[arg(long, value_enum)]
+    only: Option<http::Part>,
+    /// Dashboards polling in part C (0 skips it).
+    #[arg(long, default_value_t = 5)]
+    dashboards: usize,
+    /// Trials of each mission of part E (storage); its marks are a fifteenth, a third and
+    /// all of them.
+    #[arg(long, default_value_t = 1500, value_parser = clap::value_parser!(u64).range(http::STORAGE_WINDOW as u64..))]
+    trials: u64,
+    /// The daemon binary to measure [default: the `cocoa` binary beside this one].
+    #[arg(long, value_name = "PATH")]
+    daemon: Option<PathBuf>,
+    /// Another daemon binary (e.g. the previous commit's release build): part B also runs on
+    /// it, and the ratio of the throughputs is reported.
+    #[arg(long, value_name = "PATH")]
+    baseline_daemon: Option<PathBuf>,
+}
+
+fn run(target: Target) -> anyhow::Result<()> {
+    let (common, figures) = match target {
+        Target::Solver(c) => {
+            let figures = solver::run(c.seed, c.instances)?;
+            (c, figures)
+        }
+        Target::Gp(c) => {
+            let figures = gp::run(c.seed, c.instances)?;
+            (c, figures)
+        }
+        Target::Strategy(c) => {
+            let figures = strategy::run(c.seed, c.instances)?;
+            (c, figures)
+        }
+        Target::Scaling(c) => {
+            let figures = scaling::run(c.seed, c.instances)?;
+            (c, figures)
+        }
+        Target::Http(args) => {
+            let options = http::Options {
+                instances: args.common.instances,
+                dashboards: args.dashboards,
+                trials: usize::try_from(args.trials)?,
+                only: args.only,
+                daemon: match args.daemon {
+                    Some(path) => path,
+                    None => http::daemon::default_binary()?,
+                },
+                baseline_daemon: args.baseline_daemon,
+            };
+            let figures = http::run(args.common.seed, &options)?;
+            (args.common, figures)
+        }
+    };
+    if let Some(path) = common.json {
+        std::fs::write(&path, serde_json::to_string_pretty(&figures)?)
+            .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse().target) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
