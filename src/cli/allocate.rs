@@ -7,6 +7,8 @@
 //! with allocation rows = tasks and columns = species in input order. The objective is the
 //! distance in normalised trait units, `sqrt(sum_mu ((XQ)_mu - Y*_mu)^2 / T_u^2)`.
 
+use std::io::Read;
+use std::process::ExitCode;
 use std::time::Duration;
 
 use nalgebra::DMatrix;
@@ -54,8 +56,38 @@ pub enum AllocateError {
     Solver(#[from] SolverError),
 }
 
+/// `cocoa allocate` has no flags: the request comes on stdin.
+#[derive(clap::Args)]
+pub struct Args {}
+
+/// Runs `cocoa allocate`: the request from stdin, the response on stdout; an error on one
+/// line of stderr, exit code 2.
+pub fn run(_args: Args) -> ExitCode {
+    let mut input = String::new();
+    if let Err(err) = std::io::stdin().read_to_string(&mut input) {
+        eprintln!("error: cannot read stdin: {err}");
+        return ExitCode::from(2);
+    }
+    match allocate(&input) {
+        Ok(response) => match serde_json::to_string(&response) {
+            Ok(text) => {
+                println!("{text}");
+                ExitCode::SUCCESS
+            }
+            Err(err) => {
+                eprintln!("error: cannot write the response: {err}");
+                ExitCode::from(2)
+            }
+        },
+        Err(err) => {
+            eprintln!("error: {}", err.to_string().replace('\n', " "));
+            ExitCode::from(2)
+        }
+    }
+}
+
 /// Parses a request, solves it and returns the response.
-pub fn run(input: &str) -> Result<AllocateResponse, AllocateError> {
+pub fn allocate(input: &str) -> Result<AllocateResponse, AllocateError> {
     let request: AllocateRequest = serde_json::from_str(input)?;
     if request.species.is_empty() {
         return Err(DomainError::Empty {

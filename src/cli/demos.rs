@@ -3,6 +3,7 @@
 //! (`X_sp{s}_task{m}`, `Q_trait{u}_sp{s}`, `score{m}`, `total_score`; 1-based indices).
 
 use std::path::PathBuf;
+use std::process::ExitCode;
 
 use anyhow::{Context, bail};
 use rand::SeedableRng;
@@ -11,19 +12,41 @@ use rand_chacha::ChaCha8Rng;
 use crate::domain::DemonstrationSpec;
 use crate::sim::{demos::generate, load_problems_or_paper};
 
-#[derive(Debug, Clone)]
-pub struct DemosOptions {
-    /// Problem file; `None`: the paper's, built into the binary.
+use super::{band, finish};
+
+/// The flags of `cocoa demos`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Problem file (JSON; format in the README) [default: the paper's problems
+    /// (data/paper-problems.json), built into the binary].
+    #[arg(long)]
     pub problems: Option<PathBuf>,
+    /// The problem whose team runs the demonstrations.
+    #[arg(long, default_value = "paper-team-0")]
     pub team: String,
+    #[arg(long, default_value_t = 100)]
     pub count: usize,
+    /// Quality band in standard deviations of random allocations' totals above their mean:
+    /// LO,HI (e.g. 1,2).
+    #[arg(long, value_name = "LO,HI", default_value = "1,2", value_parser = band)]
     pub band: (f64, f64),
+    #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Write CSV (the reference code's column layout) instead of JSON.
+    #[arg(long)]
     pub csv: bool,
+    /// Output file (default: stdout).
+    #[arg(long)]
     pub out: Option<PathBuf>,
 }
 
-pub fn run(options: &DemosOptions) -> anyhow::Result<()> {
+/// Runs `cocoa demos`.
+pub fn run(args: Args) -> ExitCode {
+    finish(demos(&args), ExitCode::FAILURE)
+}
+
+/// Writes the demonstrations `options` ask for.
+pub fn demos(options: &Args) -> anyhow::Result<()> {
     if options.band.0 >= options.band.1 {
         bail!("--band: LO must be below HI");
     }

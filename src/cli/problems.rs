@@ -2,19 +2,53 @@
 //! [`crate::sim::generate`]) with their exact optima.
 
 use std::path::PathBuf;
+use std::process::ExitCode;
 
 use anyhow::{Context, bail};
 
 use crate::sim::generate::{Shape, generate};
 
-#[derive(Debug, Clone)]
-pub struct GenerateOptions {
+use super::finish;
+
+/// The flags of `cocoa problems`.
+#[derive(clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(clap::Subcommand)]
+enum Command {
+    /// Draw random problems from a seed (2-5 tasks, 3-6 species, 2-4 traits) and write them,
+    /// exact optima included, as a problem file; the same seed gives the same file.
+    Generate(GenerateArgs),
+}
+
+/// The flags of `cocoa problems generate`.
+#[derive(clap::Args)]
+pub struct GenerateArgs {
+    #[arg(long)]
     pub seed: u64,
+    /// Number of problems.
+    #[arg(long)]
     pub count: usize,
-    /// Shape names, used in turn.
+    /// Reward shapes, taken in turn (problem i gets the (i mod k)-th of the k listed).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "gaussian-bump,threshold,multimodal"
+    )]
     pub shapes: Vec<String>,
-    /// Output file (`None`: stdout).
+    /// Output file (default: stdout).
+    #[arg(long)]
     pub out: Option<PathBuf>,
+}
+
+/// Runs `cocoa problems`.
+pub fn run(args: Args) -> ExitCode {
+    match args.command {
+        Command::Generate(args) => finish(generate_file(&args), ExitCode::FAILURE),
+    }
 }
 
 /// Parses `--shapes`; the error lists the known names.
@@ -39,7 +73,8 @@ pub fn parse_shapes(names: &[String]) -> anyhow::Result<Vec<Shape>> {
     Ok(shapes)
 }
 
-pub fn run(options: &GenerateOptions) -> anyhow::Result<()> {
+/// Writes the problem file `options` describe.
+pub fn generate_file(options: &GenerateArgs) -> anyhow::Result<()> {
     if options.count == 0 {
         bail!("--count must be at least 1");
     }

@@ -1,6 +1,7 @@
 //! `cocoa simulate`: runs strategies on benchmark problems and writes the reports.
 
 use std::path::PathBuf;
+use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::{Context, bail};
@@ -9,6 +10,98 @@ use crate::sim::generate::{Shape, generate};
 use crate::sim::report::{summarise, table, write_all};
 use crate::sim::{Problem, RunConfig, load_problems_or_paper, run_experiment, select_problems};
 use crate::strategy::StrategySpec;
+
+use super::{band, finish};
+
+/// The flags of `cocoa simulate`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Problem file (JSON; format in the README) [default: the paper's problems
+    /// (data/paper-problems.json), built into the binary].
+    #[arg(long)]
+    problems: Option<PathBuf>,
+    /// Run on N problems generated from --generate-seed (every shape in turn, as
+    /// `cocoa problems generate`) instead of a file; they are saved as OUT/problems.json.
+    #[arg(long, value_name = "N", conflicts_with = "problems")]
+    generate: Option<usize>,
+    /// Seed of the problems --generate draws.
+    #[arg(long, value_name = "S", default_value_t = 1, requires = "generate")]
+    generate_seed: u64,
+    /// Problems to run, by name (default: the file's reported teams, else all).
+    #[arg(long, value_delimiter = ',')]
+    teams: Option<Vec<String>>,
+    /// Strategies to run, by name.
+    #[arg(long, value_delimiter = ',', default_value = "cmtab,ia,us,fd,random")]
+    strategies: Vec<String>,
+    /// JSON file of strategy variants: [{"label": "..", "name": "cmtab", "options": {..}}].
+    #[arg(long)]
+    strategy_file: Option<PathBuf>,
+    /// Independent rounds per problem and strategy.
+    #[arg(long, default_value_t = 5)]
+    rounds: usize,
+    /// Trials per run.
+    #[arg(long, default_value_t = 400)]
+    iterations: usize,
+    /// Seed of the whole experiment.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Runs in parallel (default: the number of cores).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Output folder.
+    #[arg(long, default_value = "results/simulate")]
+    out: PathBuf,
+    /// Hide the progress bar.
+    #[arg(long)]
+    quiet: bool,
+    /// Demonstrations given to every mission before its first trial.
+    #[arg(long, default_value_t = 0)]
+    demonstrations: usize,
+    /// Quality band of the demonstrations, in standard deviations of random allocations'
+    /// totals above their mean: LO,HI (e.g. 1,2).
+    #[arg(long, value_name = "LO,HI", default_value = "1,2", value_parser = band)]
+    demo_band: (f64, f64),
+    /// Demonstrations run by this problem's team (same file, same ground truth) for every
+    /// mission, as the paper's code does with team 0 (default: each problem's own team).
+    #[arg(long)]
+    demo_team: Option<String>,
+    /// Transfer experiment: first run --pretrain-trials trials on this problem's team (same
+    /// file, same ground truth), then change every mission's team to its own and record.
+    #[arg(long, requires = "pretrain_trials")]
+    pretrain_team: Option<String>,
+    /// Trials on --pretrain-team before the team change.
+    #[arg(long, requires = "pretrain_team")]
+    pretrain_trials: Option<usize>,
+}
+
+impl From<Args> for SimulateOptions {
+    fn from(a: Args) -> Self {
+        SimulateOptions {
+            problems: a.problems,
+            generate: a.generate.map(|count| (count, a.generate_seed)),
+            teams: a.teams,
+            strategies: a.strategies,
+            strategy_file: a.strategy_file,
+            rounds: a.rounds,
+            iterations: a.iterations,
+            seed: a.seed,
+            jobs: a.jobs.unwrap_or_else(|| {
+                std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+            }),
+            out: a.out,
+            progress: !a.quiet,
+            demonstrations: a.demonstrations,
+            demo_band: a.demo_band,
+            demo_team: a.demo_team,
+            pretrain: a.pretrain_team.zip(a.pretrain_trials),
+        }
+    }
+}
+
+/// Runs `cocoa simulate`.
+pub fn run(args: Args) -> ExitCode {
+    finish(simulate(&args.into()), ExitCode::FAILURE)
+}
 
 /// Everything `cocoa simulate` takes.
 #[derive(Debug, Clone)]
@@ -40,7 +133,8 @@ pub struct SimulateOptions {
     pub pretrain: Option<(String, usize)>,
 }
 
-pub fn run(options: &SimulateOptions) -> anyhow::Result<()> {
+/// Runs the experiment `options` describe and writes its reports.
+pub fn simulate(options: &SimulateOptions) -> anyhow::Result<()> {
     if options.rounds == 0 || options.iterations == 0 {
         bail!("--rounds and --iterations must be at least 1");
     }

@@ -1,28 +1,54 @@
 //! `cocoa token`: create, list and revoke API tokens on the database file itself, so that the
 //! first token exists before the daemon starts (and in a container, before it serves).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
 
 use anyhow::Context;
 
 use crate::auth::{Scope, Tokens};
 use crate::store::Store;
 
+use super::finish;
+
+/// The flags of `cocoa token`.
+#[derive(clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    command: Command,
+    /// SQLite database file.
+    #[arg(long, env = "COCOA_DB", default_value = "cocoa.db", global = true)]
+    db: PathBuf,
+}
+
+#[derive(clap::Subcommand)]
 pub enum Command {
+    /// Create a token and print its secret (shown this once; only its hash is stored).
     Create {
+        #[arg(long)]
         name: String,
+        /// read (every GET), write (read + every change to missions), admin (write + tokens).
+        #[arg(long, value_parser = ["read", "write", "admin"])]
         scope: String,
-        missions: Option<Vec<i64>>,
+        /// Limit the token to this mission (repeat for more); without it, every mission.
+        #[arg(long = "mission", value_name = "ID")]
+        missions: Vec<i64>,
     },
+    /// List the tokens (never their secrets).
     List,
-    Revoke {
-        name: String,
-    },
+    /// Revoke a token by name.
+    Revoke { name: String },
+}
+
+/// Runs `cocoa token`: the answer on stdout; an error on stderr, exit code 2.
+pub fn run(args: Args) -> ExitCode {
+    let result = tokens(&args.db, args.command).map(|out| print!("{out}"));
+    finish(result, ExitCode::from(2))
 }
 
 /// Runs one token command on the database at `db`; returns what to print on stdout (for
 /// `create`, the secret alone on one line).
-pub fn run(db: &Path, command: Command) -> anyhow::Result<String> {
+pub fn tokens(db: &Path, command: Command) -> anyhow::Result<String> {
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
@@ -39,6 +65,7 @@ pub fn run(db: &Path, command: Command) -> anyhow::Result<String> {
             } => {
                 let scope = Scope::parse(&scope)
                     .with_context(|| format!("scope {scope:?} is not read, write or admin"))?;
+                let missions = (!missions.is_empty()).then_some(missions);
                 let (info, secret) = tokens.create(&name, scope, missions).await?;
                 eprintln!(
                     "created token {:?} ({} scope{}); the secret below is shown only now",

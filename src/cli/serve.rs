@@ -1,0 +1,142 @@
+//! `cocoa serve`: the HTTP daemon, its flags converted into [`Settings`].
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use clap::ValueEnum;
+use tracing_subscriber::EnvFilter;
+
+use super::{at_least_one, positive_seconds, seconds};
+use crate::startup::{Application, DEFAULT_MAX_CONNECTIONS, EXIT_MARGIN, Settings};
+
+/// The flags of `cocoa serve`.
+#[derive(clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    settings: SettingsArgs,
+    /// Log format.
+    #[arg(long, env = "COCOA_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
+    log_format: LogFormat,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum LogFormat {
+    Text,
+    Json,
+}
+
+/// The flags of `cocoa serve` but the log format: the daemon's settings.
+#[derive(clap::Args)]
+struct SettingsArgs {
+    /// Address to listen on.
+    #[arg(long, env = "COCOA_ADDR", default_value = "127.0.0.1:8080")]
+    addr: SocketAddr,
+    /// SQLite database file (created with its schema on first start).
+    #[arg(long, env = "COCOA_DB", default_value = "cocoa.db")]
+    db: PathBuf,
+    /// Seconds a client has to send a request's headers, counted from the connection's
+    /// opening (first request) or from the first byte of a later request on a kept-alive
+    /// connection; a client still sending them then is disconnected (slowloris guard).
+    #[arg(long, env = "COCOA_HEADER_TIMEOUT", value_name = "SECONDS", default_value = "10", value_parser = positive_seconds)]
+    header_timeout: Duration,
+    /// Seconds a client has to send a request's whole body, counted from its headers; past
+    /// them the request is answered 408 and the connection closed.
+    #[arg(long, env = "COCOA_BODY_TIMEOUT", value_name = "SECONDS", default_value = "30", value_parser = positive_seconds)]
+    body_timeout: Duration,
+    /// Seconds a kept-alive connection may sit idle between two requests before the server
+    /// closes it.
+    #[arg(long, env = "COCOA_IDLE_TIMEOUT", value_name = "SECONDS", default_value = "60", value_parser = positive_seconds)]
+    idle_timeout: Duration,
+    /// Most client connections served at once; past it a new connection is answered 503
+    /// (with Retry-After) and closed. Keep it below the process's file-descriptor limit.
+    #[arg(long, env = "COCOA_MAX_CONNECTIONS", value_name = "N", default_value_t = DEFAULT_MAX_CONNECTIONS, value_parser = at_least_one)]
+    max_connections: usize,
+    /// Seconds one engine job (a suggestion, a model refit, a demonstration fit) may run;
+    /// past them it is cancelled and its request answered 503 (nothing is stored).
+    #[arg(long, env = "COCOA_SUGGEST_TIMEOUT", value_name = "SECONDS", default_value = "30", value_parser = positive_seconds)]
+    suggest_timeout: Duration,
+    /// Seconds the daemon takes at most to stop after SIGTERM or Ctrl-C: it stops
+    /// accepting, cancels engine work (those requests answer 503), lets requests in flight
+    /// finish, cuts the connections still open when the grace is nearly over, and closes
+    /// the database.
+    #[arg(long, env = "COCOA_SHUTDOWN_GRACE", value_name = "SECONDS", default_value = "10", value_parser = seconds)]
+    shutdown_grace: Duration,
+    /// Another host name requests may carry in `Host` (repeat, or separate with commas),
+    /// e.g. the name a proxy or the Docker host is reached by. `localhost` and IP addresses
+    /// are always served; any other name is answered 421 (a defence against DNS
+    /// rebinding).
+    #[arg(
+        long = "allowed-host",
+        env = "COCOA_ALLOWED_HOSTS",
+        value_name = "HOST",
+        value_delimiter = ','
+    )]
+    allowed_hosts: Vec<String>,
+    /// Serve without authentication (no token is checked), on any address; logged as a
+    /// warning at every start. Without it, a daemon whose database holds no token serves
+    /// only on a loopback address.
+    #[arg(long, env = "COCOA_NO_AUTH")]
+    no_auth: bool,
+    /// Serve /metrics without a token (it needs a read token otherwise).
+    #[arg(long, env = "COCOA_METRICS_PUBLIC")]
+    metrics_public: bool,
+}
+
+impl From<SettingsArgs> for Settings {
+    fn from(a: SettingsArgs) -> Self {
+        Settings {
+            addr: a.addr,
+            db: a.db,
+            header_timeout: a.header_timeout,
+            body_timeout: a.body_timeout,
+            idle_timeout: a.idle_timeout,
+            max_connections: a.max_connections,
+            suggest_timeout: a.suggest_timeout,
+            shutdown_grace: a.shutdown_grace,
+            allowed_hosts: a.allowed_hosts,
+            no_auth: a.no_auth,
+            metrics_public: a.metrics_public,
+        }
+    }
+}
+
+/// Runs the daemon until SIGTERM or Ctrl-C; an error is logged.
+pub fn run(args: Args) -> ExitCode {
+    init_tracing(args.log_format);
+    match serve(args.settings.into()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            tracing::error!(error = %format!("{err:#}"), "daemon stopped with an error");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn init_tracing(format: LogFormat) {
+    let filter = EnvFilter::try_from_env("COCOA_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()));
+    match format {
+        LogFormat::Text => builder.init(),
+        LogFormat::Json => builder.json().init(),
+    }
+}
+
+fn serve(settings: Settings) -> anyhow::Result<()> {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    let result = runtime.block_on(async move {
+        let app = Application::build(&settings).await?;
+        tracing::info!(addr = %app.local_addr()?, db = %settings.db.display(), "cocoa listening");
+        app.run_until_stopped().await
+    });
+    // Engine jobs were cancelled and stop within milliseconds; do not wait on a straggler
+    // (dropping the runtime would wait for every blocking thread).
+    runtime.shutdown_timeout(EXIT_MARGIN / 2);
+    result
+}
