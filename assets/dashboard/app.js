@@ -7,9 +7,26 @@
 // localStorage) and sent as `Authorization: Bearer` on every API call.
 "use strict";
 
-const POLL_MS = 2000;
-const MODEL_MIN_MS = 4000; // the model is re-read at most this often (it searches allocations)
-const GRID = 15;
+// What the page polls, and how often. The HTTP benchmark reads this object from the served
+// script (the line after the begin marker, to the end marker) as JSON, so it must stay JSON.
+// A path's `{name}` is replaced by that value, URI-encoded; see apiPath.
+// polling definition: begin
+const POLLING = {
+  "poll_ms": 2000,
+  "model_min_ms": 4000,
+  "grid": 15,
+  "point_scale": 1000,
+  "paths": {
+    "missions": "/v1/missions?limit=1000",
+    "mission": "/v1/missions/{id}",
+    "trials": "/v1/missions/{id}/trials?limit=1000",
+    "model": "/v1/missions/{id}/model?points={points}&space=raw&task={task}"
+  }
+};
+// polling definition: end
+const POLL_MS = POLLING.poll_ms;
+const MODEL_MIN_MS = POLLING.model_min_ms; // the model is re-read at most this often (it searches allocations)
+const GRID = POLLING.grid;
 const RECENT = 10;
 const SVG_NS = "http://www.w3.org/2000/svg";
 const TOKEN_KEY = "cocoa.token";
@@ -48,6 +65,17 @@ function fmt(x, digits = 2) {
   const a = Math.abs(x);
   if (a !== 0 && (a >= 1e5 || a < 1e-3)) return x.toExponential(2);
   return x.toFixed(digits).replace(/\.?0+$/, "") || "0";
+}
+
+/// The path `POLLING.paths[name]` with each `{key}` replaced by `vars[key]`, then each of
+/// `optional`'s parameters whose value is not null appended as `&key=value`, in order (values
+/// URI-encoded).
+function apiPath(name, vars, optional) {
+  let path = POLLING.paths[name].replace(/\{(\w+)\}/g, (_, key) => encodeURIComponent(String(vars[key])));
+  for (const [key, value] of Object.entries(optional || {})) {
+    if (value !== null && value !== undefined) path += `&${key}=${encodeURIComponent(String(value))}`;
+  }
+  return path;
 }
 
 function fmtTime(text) {
@@ -267,7 +295,7 @@ async function pollList(gen) {
     const missions = [];
     let after = null;
     do {
-      const body = await getJson(`/v1/missions?limit=1000${after === null ? "" : `&after=${after}`}`);
+      const body = await getJson(apiPath("missions", {}, { after }));
       missions.push(...body.missions);
       after = body.next_after ?? null;
     } while (after !== null);
@@ -342,14 +370,13 @@ function startMission(id, gen) {
   pollMission(gen);
 }
 
-/// Reads every trial page (cursor `after`) of a query, merging into `state.trials`; returns
-/// the revision of the first page.
-async function readTrials(state, query) {
+/// Reads every trial page (cursor `after`) of the trials changed since revision `since` (null:
+/// every trial), merging into `state.trials`; returns the revision of the first page.
+async function readTrials(state, since) {
   let after = null;
   let revision = null;
   for (;;) {
-    const cursor = after === null ? "" : `&after=${after}`;
-    const page = await getJson(`/v1/missions/${state.id}/trials?limit=1000${query}${cursor}`);
+    const page = await getJson(apiPath("trials", { id: state.id }, { since_revision: since, after }));
     if (revision === null) revision = page.revision;
     for (const t of page.trials) state.trials.set(t.number, t);
     if (page.next_after === null || page.next_after === undefined) return revision;
@@ -360,15 +387,15 @@ async function readTrials(state, query) {
 async function pollMission(gen) {
   const state = current;
   try {
-    const mission = await getJson(`/v1/missions/${state.id}`);
+    const mission = await getJson(apiPath("mission", { id: state.id }));
     if (gen !== generation) return;
     if (state.revision === null) {
       // First read: every trial. The revision kept is the one the server read before the
       // trials, so a change racing this read comes again with the next poll.
-      const revision = await readTrials(state, "");
+      const revision = await readTrials(state, null);
       state.revision = revision === null ? mission.revision : revision;
     } else if (mission.revision !== state.revision) {
-      const revision = await readTrials(state, `&since_revision=${state.revision}`);
+      const revision = await readTrials(state, state.revision);
       if (revision !== null) state.revision = revision;
     }
     if (gen !== generation) return;
@@ -670,12 +697,11 @@ async function refreshModel(state, gen, force) {
             const p = fixed.slice();
             p[xi] = (totals[xi] * i) / (GRID - 1);
             p[yi] = (totals[yi] * j) / (GRID - 1);
-            points.push(p.map((v) => Math.round(v * 1000) / 1000)); // a shorter URL
+            points.push(p.map((v) => Math.round(v * POLLING.point_scale) / POLLING.point_scale)); // a shorter URL
           }
         }
       }
-      const query = `points=${encodeURIComponent(JSON.stringify(points))}&space=raw&task=${encodeURIComponent(tasks[m])}`;
-      const body = await getJson(`/v1/missions/${state.id}/model?${query}`);
+      const body = await getJson(apiPath("model", { id: state.id, points: JSON.stringify(points), task: tasks[m] }));
       if (gen !== generation) return;
       results.push(body);
     }

@@ -65,6 +65,7 @@ mod cancel;
 mod client;
 pub(crate) mod daemon;
 mod dashboards;
+mod page;
 mod storage;
 
 /// The parts of the benchmark.

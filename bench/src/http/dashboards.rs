@@ -12,15 +12,14 @@
 //! measured as in part A: client latency of the ask and of the observation, handler times and
 //! engine time from `/metrics` (only the measuring client posts, so each difference is its own).
 //!
-//! A dashboard does what the mission page of `assets/dashboard/app.js` does, every
-//! [`POLL`] (the page itself waits 2 s, so this is twice its load): `GET /v1/missions/{id}`;
-//! when the revision moved, the trials changed since its cursor
-//! (`trials?limit=1000&since_revision=R`, paged by `after`); the heat maps when the completed
-//! count changed and the last ones are at least [`MODEL_MIN`] old (one
-//! `model?points=…&space=raw&task=…` per task, in turn, on its own connection while the page
-//! keeps polling, a 15×15 grid over the first two traits with the others at the best trial's
-//! aggregate, numbers written as the page writes them); and, in addition, the missions list
-//! (`GET /v1/missions`). The next poll starts a period after the last one ended, as with the
+//! A dashboard does what the mission page the daemon serves (`/dashboard/app.js`) does, with
+//! the paths, heat-map grid, rounding and model period of that script's polling definition
+//! (see [`super::page`]), every [`POLL`] (twice the page's load when the page waits 2 s): the
+//! mission; when the revision moved, the trials changed since its cursor (paged by `after`);
+//! the heat maps when the completed count changed and the last ones are older than the page's
+//! model period (one model request per task, in turn, on its own connection while the page
+//! keeps polling, a grid over the first two traits with the others at the best trial's
+//! aggregate, numbers written as the page writes them); and, in addition, the missions list. The next poll starts a period after the last one ended, as with the
 //! page's `setTimeout`. The dashboards start staggered over one period, run on a thread and
 //! runtime of their own (a browser is not the daemon's executor), and between polled stretches
 //! (two adjacent polled blocks) they pause: the unpolled blocks start only when no dashboard
@@ -32,16 +31,11 @@ use std::sync::Mutex;
 
 use tokio::sync::watch;
 
+use super::page::{Polling, js_number};
 use super::*;
 
 /// The dashboards' poll period (the requirement: every second).
 const POLL: Duration = Duration::from_secs(1);
-/// The page's own poll period (`POLL_MS`), for the report.
-const PAGE_POLL: Duration = Duration::from_secs(2);
-/// The page re-reads the model at most this often (`MODEL_MIN_MS`).
-const MODEL_MIN: Duration = Duration::from_secs(4);
-/// Heat-map grid side (`GRID`).
-const GRID: usize = 15;
 /// One measured cycle starts every `PACE`.
 const PACE: Duration = Duration::from_millis(200);
 /// Cycles per block (a block spans four dashboard periods).
@@ -57,26 +51,7 @@ fn polled(b: usize) -> bool {
 }
 
 // ---------------------------------------------------------------------------------------------
-// The page's request strings.
-
-/// A number as JavaScript's `String(x)` writes it (for the values the page sends).
-fn js_number(x: f64) -> String {
-    // `+ 0.0` turns -0 into 0, which JavaScript prints as "0".
-    format!("{}", x + 0.0)
-}
-
-/// `encodeURIComponent`.
-fn encode_component(text: &str) -> String {
-    let mut out = String::with_capacity(text.len() * 3);
-    for b in text.bytes() {
-        if b.is_ascii_alphanumeric() || b"-_.!~*'()".contains(&b) {
-            out.push(char::from(b));
-        } else {
-            out.push_str(&format!("%{b:02X}"));
-        }
-    }
-    out
-}
+// The page's requests.
 
 /// What a dashboard keeps of a trial.
 struct SeenTrial {
@@ -86,10 +61,11 @@ struct SeenTrial {
 
 /// The `model` requests of one heat-map refresh (one per task) and the page's key of it.
 fn model_requests(
+    polling: &Polling,
     id: i64,
     mission: &Value,
     trials: &BTreeMap<i64, SeenTrial>,
-) -> (String, Vec<String>) {
+) -> anyhow::Result<(String, Vec<String>)> {
     let traits = mission["traits"].as_array().map_or(0, Vec::len);
     let tasks: Vec<&str> = mission["tasks"]
         .as_array()
@@ -134,7 +110,7 @@ fn model_requests(
         (Some(x), Some(y)) if x != y => Some((x, y)),
         _ => None,
     };
-    let paths = tasks
+    let paths: Vec<String> = tasks
         .iter()
         .enumerate()
         .map(|(m, task)| {
@@ -149,28 +125,27 @@ fn model_requests(
                             .unwrap_or(totals[k] / 2.0)
                     })
                     .collect();
-                for j in 0..GRID {
-                    for i in 0..GRID {
+                let grid = polling.grid;
+                for j in 0..grid {
+                    for i in 0..grid {
                         let mut p = fixed.clone();
-                        p[x] = totals[x] * i as f64 / (GRID - 1) as f64;
-                        p[y] = totals[y] * j as f64 / (GRID - 1) as f64;
-                        let p: Vec<String> = p
-                            .iter()
-                            .map(|v| js_number((v * 1000.0).round() / 1000.0))
-                            .collect();
+                        p[x] = totals[x] * i as f64 / (grid - 1) as f64;
+                        p[y] = totals[y] * j as f64 / (grid - 1) as f64;
+                        let p: Vec<String> =
+                            p.iter().map(|&v| js_number(polling.round(v))).collect();
                         points.push(format!("[{}]", p.join(",")));
                     }
                 }
             }
             let points = format!("[{}]", points.join(","));
-            format!(
-                "/v1/missions/{id}/model?points={}&space=raw&task={}",
-                encode_component(&points),
-                encode_component(task)
+            polling.path(
+                "model",
+                &[("id", &id.to_string()), ("points", &points), ("task", task)],
+                &[],
             )
         })
-        .collect();
-    (key, paths)
+        .collect::<anyhow::Result<_>>()?;
+    Ok((key, paths))
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -207,9 +182,27 @@ struct Shared {
     /// Dashboards that have read every trial and drawn their first heat maps.
     opened: Arc<watch::Sender<usize>>,
     log: Arc<Mutex<Log>>,
+    /// What the page polls.
+    polling: Arc<Polling>,
 }
 
 impl Shared {
+    /// One of the page's paths; a path the definition cannot fill is logged as an error.
+    fn path(
+        &self,
+        name: &'static str,
+        vars: &[(&str, &str)],
+        optional: &[(&str, Option<&str>)],
+    ) -> Option<String> {
+        match self.polling.path(name, vars, optional) {
+            Ok(path) => Some(path),
+            Err(e) => {
+                self.record(name, 0.0, &Err(e));
+                None
+            }
+        }
+    }
+
     fn record(&self, what: &'static str, seconds: f64, answer: &anyhow::Result<Answer>) {
         let mut log = self.log.lock().expect("log lock");
         match answer {
@@ -266,13 +259,23 @@ struct Dashboard {
 }
 
 impl Dashboard {
-    /// Reads every page of a trial query into `trials`; returns the revision of the first.
-    async fn read_trials(&mut self, query: &str) -> Option<i64> {
+    /// Reads every page of the trials changed since revision `since` (`None`: every trial)
+    /// into `trials`; returns the revision of the first.
+    async fn read_trials(&mut self, since: Option<i64>) -> Option<i64> {
         let mut after: Option<i64> = None;
         let mut revision = None;
+        let id = self.id.to_string();
+        let since = since.map(|r| r.to_string());
         loop {
-            let cursor = after.map_or(String::new(), |a| format!("&after={a}"));
-            let path = format!("/v1/missions/{}/trials?limit=1000{query}{cursor}", self.id);
+            let after_text = after.map(|a| a.to_string());
+            let path = self.shared.path(
+                "trials",
+                &[("id", &id)],
+                &[
+                    ("since_revision", since.as_deref()),
+                    ("after", after_text.as_deref()),
+                ],
+            )?;
             let page = get_json(&mut self.page, &self.shared, "trials", &path).await?;
             if revision.is_none() {
                 revision = page["revision"].as_i64();
@@ -331,11 +334,21 @@ impl Dashboard {
         if self.refresh.is_some() {
             return;
         }
-        let (key, paths) = model_requests(self.id, mission, &self.trials);
+        let (key, paths) =
+            match model_requests(&self.shared.polling, self.id, mission, &self.trials) {
+                Ok(requests) => requests,
+                Err(e) => {
+                    self.shared.record("model", 0.0, &Err(e));
+                    return;
+                }
+            };
         if self.model_key.as_deref() == Some(key.as_str()) {
             return;
         }
-        if self.model_at.is_some_and(|at| at.elapsed() < MODEL_MIN) {
+        if self
+            .model_at
+            .is_some_and(|at| at.elapsed() < self.shared.polling.model_min())
+        {
             return;
         }
         let mut client = self
@@ -360,15 +373,17 @@ impl Dashboard {
     /// One poll of the mission page, then the missions list.
     async fn poll(&mut self) {
         self.reap(false).await;
-        let path = format!("/v1/missions/{}", self.id);
+        let Some(path) = self
+            .shared
+            .path("mission", &[("id", &self.id.to_string())], &[])
+        else {
+            return;
+        };
         if let Some(mission) = get_json(&mut self.page, &self.shared, "mission", &path).await {
             let now = mission["revision"].as_i64();
             let fresh = match self.revision {
-                None => Some(self.read_trials("").await.or(now)),
-                Some(r) if now != Some(r) => {
-                    let query = format!("&since_revision={r}");
-                    Some(self.read_trials(&query).await.or(Some(r)))
-                }
+                None => Some(self.read_trials(None).await.or(now)),
+                Some(r) if now != Some(r) => Some(self.read_trials(Some(r)).await.or(Some(r))),
                 Some(_) => None,
             };
             if let Some(revision) = fresh {
@@ -376,7 +391,9 @@ impl Dashboard {
             }
             self.refresh_model(&mission);
         }
-        get_json(&mut self.page, &self.shared, "missions", "/v1/missions").await;
+        if let Some(path) = self.shared.path("missions", &[], &[("after", None)]) {
+            get_json(&mut self.page, &self.shared, "missions", &path).await;
+        }
     }
 }
 
@@ -442,7 +459,7 @@ struct Dashboards {
 }
 
 impl Dashboards {
-    fn start(n: usize, addr: SocketAddr, id: i64) -> anyhow::Result<Self> {
+    fn start(n: usize, addr: SocketAddr, id: i64, polling: Arc<Polling>) -> anyhow::Result<Self> {
         let (control, control_rx) = watch::channel(Control::Pause);
         let (paused_tx, paused) = watch::channel(n);
         let (opened_tx, opened) = watch::channel(0);
@@ -451,6 +468,7 @@ impl Dashboards {
             paused: Arc::new(paused_tx),
             opened: Arc::new(opened_tx),
             log: Arc::new(Mutex::new(Log::default())),
+            polling,
         };
         let log = shared.log.clone();
         let thread = std::thread::Builder::new()
@@ -534,6 +552,8 @@ struct Block {
 }
 
 pub(super) struct PartC {
+    /// The served page's polling definition.
+    polling: Arc<Polling>,
     dashboards: usize,
     warmup_seconds: f64,
     opening: Log,
@@ -589,7 +609,8 @@ pub(super) async fn part_c(
         strict_cycle(client, problem, id, number as i64).await?;
     }
     let warmup_seconds = warmup.elapsed().as_secs_f64();
-    let mut dashboards = Dashboards::start(n, addr, id)?;
+    let polling = Arc::new(Polling::served(client).await?);
+    let mut dashboards = Dashboards::start(n, addr, id, polling.clone())?;
     let opening = Instant::now();
     let opened = dashboards.open().await;
     let opening_seconds = opening.elapsed().as_secs_f64();
@@ -607,6 +628,7 @@ pub(super) async fn part_c(
     let (opening, blocks, server) = measured?;
     stopped?;
     Ok(PartC {
+        polling,
         dashboards: n,
         warmup_seconds,
         opening,
@@ -813,9 +835,9 @@ pub(super) fn part_c_json(c: &PartC) -> Value {
         "strategy": "cmtab",
         "dashboards": c.dashboards,
         "poll_seconds": POLL.as_secs_f64(),
-        "page_poll_seconds": PAGE_POLL.as_secs_f64(),
-        "model_min_seconds": MODEL_MIN.as_secs_f64(),
-        "heat_map_grid": GRID,
+        "page_poll_seconds": c.polling.poll().as_secs_f64(),
+        "model_min_seconds": c.polling.model_min().as_secs_f64(),
+        "heat_map_grid": c.polling.grid,
         "pace_ms": PACE.as_secs_f64() * 1e3,
         "block_cycles": BLOCK,
         "blocks_per_condition": BLOCKS / 2,
@@ -949,22 +971,6 @@ mod tests {
     use super::*;
 
     #[test]
-    fn numbers_and_components_are_written_as_the_page_writes_them() {
-        assert_eq!(js_number(3.0), "3");
-        assert_eq!(js_number(-0.0), "0");
-        assert_eq!(js_number(12.5), "12.5");
-        assert_eq!(
-            js_number((2.0 / 3.0 * 1000.0_f64).round() / 1000.0),
-            "0.667"
-        );
-        assert_eq!(encode_component("[[1,2.5]]"), "%5B%5B1%2C2.5%5D%5D");
-        assert_eq!(
-            encode_component("task-1 a_b.c!~*'()"),
-            "task-1%20a_b.c!~*'()"
-        );
-    }
-
-    #[test]
     fn the_order_alternates_in_balanced_pairs() {
         let order: String = (0..BLOCKS)
             .map(|b| if polled(b) { 'P' } else { 'U' })
@@ -1018,7 +1024,10 @@ mod tests {
         trials.insert(1, trial(Some(5.0), 1.0));
         trials.insert(2, trial(Some(7.0), 2.0));
         trials.insert(3, trial(None, 4.0));
-        let (key, paths) = model_requests(9, &mission, &trials);
+        let polling = Polling::from_script(include_str!("../../../assets/dashboard/app.js"))
+            .expect("the page's polling definition");
+        let grid = polling.grid;
+        let (key, paths) = model_requests(&polling, 9, &mission, &trials).expect("the requests");
         assert_eq!(key, "0:2:0:1");
         assert_eq!(paths.len(), 2);
         assert!(paths[1].starts_with("/v1/missions/9/model?points=%5B%5B0%2C0%2C4%5D%2C"));
@@ -1041,11 +1050,11 @@ mod tests {
             }
         }
         let points: Vec<Vec<f64>> = serde_json::from_str(&text).expect("points JSON");
-        assert_eq!(points.len(), GRID * GRID);
+        assert_eq!(points.len(), grid * grid);
         // Totals 5 and 20; the third trait at trial 2's aggregate (the best completed).
         assert_eq!(points[0], vec![0.0, 0.0, 2.0]);
-        assert_eq!(points[GRID - 1], vec![5.0, 0.0, 2.0]);
-        assert_eq!(points[GRID * GRID - 1], vec![5.0, 20.0, 2.0]);
+        assert_eq!(points[grid - 1], vec![5.0, 0.0, 2.0]);
+        assert_eq!(points[grid * grid - 1], vec![5.0, 20.0, 2.0]);
         assert_eq!(points[1], vec![0.357, 0.0, 2.0]);
     }
 }
