@@ -5,6 +5,8 @@ FROM rust:1.95-bookworm AS build
 WORKDIR /src
 COPY Cargo.toml Cargo.lock build.rs ./
 COPY src ./src
+# The workspace's other member (the benchmarks): cargo reads its manifest; only cocoa is built.
+COPY bench ./bench
 COPY migrations ./migrations
 # Embedded in the binary: the dashboard (include_str!) and the paper's problems (the default
 # of `cocoa demos` and `cocoa simulate`).

@@ -9,7 +9,7 @@
 //!
 //! Read-side computation (the maps at given points and the best believed allocation, for
 //! `GET /model`) runs off the executor too, in a pool of its own that leaves at least one core
-//! to the writers. A read job starts once no write is in flight, or after [`READ_YIELD`] (a
+//! to the writers. A read job starts once no write is in flight, or after `READ_YIELD` (a
 //! steady stream of writes delays reads but never stops them). Its results are cached with
 //! the snapshot they were computed from: every write that changes the maps or the team
 //! publishes a snapshot with an empty cache, so no read after a write is answered from before

@@ -3,7 +3,7 @@
 //! `Application::build` binds its own listener, so tests can ask for port 0 and read the port
 //! back; `run_until_stopped` serves until Ctrl-C or SIGTERM.
 //!
-//! The transport (the accept loop and its per-connection limits) is [`crate::http::server`].
+//! The transport (the accept loop and its per-connection limits) is `crate::http::server`.
 //!
 //! **Shutdown.** When the shutdown future resolves the listener is closed, every engine job is
 //! cancelled ([`Missions::shutdown`](crate::service::Missions::shutdown): their requests answer
