@@ -72,23 +72,11 @@ struct HttpArgs {
 }
 
 fn run(target: Target) -> anyhow::Result<()> {
-    let (common, figures) = match target {
-        Target::Solver(c) => {
-            let figures = solver::run(c.seed, c.instances)?;
-            (c, figures)
-        }
-        Target::Gp(c) => {
-            let figures = gp::run(c.seed, c.instances)?;
-            (c, figures)
-        }
-        Target::Strategy(c) => {
-            let figures = strategy::run(c.seed, c.instances)?;
-            (c, figures)
-        }
-        Target::Scaling(c) => {
-            let figures = scaling::run(c.seed, c.instances)?;
-            (c, figures)
-        }
+    let (figures, common) = match target {
+        Target::Solver(c) => (solver::run(c.seed, c.instances)?, c),
+        Target::Gp(c) => (gp::run(c.seed, c.instances)?, c),
+        Target::Strategy(c) => (strategy::run(c.seed, c.instances)?, c),
+        Target::Scaling(c) => (scaling::run(c.seed, c.instances)?, c),
         Target::Http(args) => {
             let options = http::Options {
                 instances: args.common.instances,
@@ -101,8 +89,7 @@ fn run(target: Target) -> anyhow::Result<()> {
                 },
                 baseline_daemon: args.baseline_daemon,
             };
-            let figures = http::run(args.common.seed, &options)?;
-            (args.common, figures)
+            (http::run(args.common.seed, &options)?, args.common)
         }
     };
     if let Some(path) = common.json {
