@@ -1138,7 +1138,7 @@ pub fn run(seed: u64, options: &Options) -> anyhow::Result<Value> {
             parts = parts(seed, options, &problems, dir.path()) => parts,
             signal = tokio::signal::ctrl_c() => {
                 signal.context("cannot listen for Ctrl-C")?;
-                bail!("interrupted: the daemons were stopped")
+                bail!("interrupted: the daemons were killed")
             }
         }
     });
