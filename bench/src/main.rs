@@ -60,8 +60,8 @@ struct HttpArgs {
     dashboards: usize,
     /// Trials of each mission of part E (storage); its marks are a fifteenth, a third and
     /// all of them.
-    #[arg(long, default_value_t = 1500, value_parser = clap::value_parser!(u64).range(http::STORAGE_WINDOW as u64..))]
-    trials: u64,
+    #[arg(long, default_value_t = 1500, value_parser = storage_trials)]
+    trials: usize,
     /// The daemon binary to measure [default: the `cocoa` binary beside this one].
     #[arg(long, value_name = "PATH")]
     daemon: Option<PathBuf>,
@@ -69,6 +69,17 @@ struct HttpArgs {
     /// it, and the ratio of the throughputs is reported.
     #[arg(long, value_name = "PATH")]
     baseline_daemon: Option<PathBuf>,
+}
+
+/// Part E's trials: at least its measured window.
+fn storage_trials(text: &str) -> Result<usize, String> {
+    match text.trim().parse::<usize>() {
+        Ok(n) if n >= http::STORAGE_WINDOW => Ok(n),
+        _ => Err(format!(
+            "{text:?}: expected a whole number, at least {} (the cycles measured at each mark)",
+            http::STORAGE_WINDOW
+        )),
+    }
 }
 
 fn run(target: Target) -> anyhow::Result<()> {
@@ -81,7 +92,7 @@ fn run(target: Target) -> anyhow::Result<()> {
             let options = http::Options {
                 instances: args.common.instances,
                 dashboards: args.dashboards,
-                trials: usize::try_from(args.trials)?,
+                trials: args.trials,
                 only: args.only,
                 daemon: match args.daemon {
                     Some(path) => path,
