@@ -323,11 +323,13 @@ impl Store {
         match trial.rewards {
             Some(rewards) => record_completion(&mut tx, id, rewards).await?,
             None => {
-                sqlx::query("UPDATE missions SET pending = json_insert(pending, '$[#]', $2) WHERE id = $1")
-                    .bind(id)
-                    .bind(number.0)
-                    .execute(&mut *tx)
-                    .await?;
+                sqlx::query(
+                    "UPDATE missions SET pending = json_insert(pending, '$[#]', $2) WHERE id = $1",
+                )
+                .bind(id)
+                .bind(number.0)
+                .execute(&mut *tx)
+                .await?;
             }
         }
         let trial = trial_in(&mut tx, id, number.0).await?;
