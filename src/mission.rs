@@ -11,6 +11,8 @@
 //! is `Some`, and leaves the mission as it was (`ask` still counts nothing, `tell` and the
 //! uploads work on copies).
 
+use std::sync::Arc;
+
 use nalgebra::DMatrix;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -117,19 +119,23 @@ pub struct EngineRecord {
 }
 
 /// One mission's whole state.
+///
+/// The maps, the history and the demonstrations are shared between copies (a copy is what a
+/// change works on until it is committed): a suggestion, which changes none of them, copies
+/// only the strategy's state; an observation copies the maps it extends.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Mission {
     config: MissionConfig,
     team: Team,
     team_version: u32,
-    maps: TraitRewardMaps,
-    history: Vec<Observation>,
+    maps: Arc<TraitRewardMaps>,
+    history: Arc<Vec<Observation>>,
     strategy: StrategyState,
     proposals: u64,
     updates: u64,
     /// Demonstrations warm-starting the maps (see [`Mission::add_demonstrations`]).
     #[serde(default)]
-    demonstrations: Vec<Demonstration>,
+    demonstrations: Arc<Vec<Demonstration>>,
 }
 
 impl Mission {
@@ -162,12 +168,12 @@ impl Mission {
             },
             team,
             team_version: 0,
-            maps,
-            history: Vec::new(),
+            maps: Arc::new(maps),
+            history: Arc::default(),
             strategy: state,
             proposals: 0,
             updates: 0,
-            demonstrations: Vec::new(),
+            demonstrations: Arc::default(),
         })
     }
 
@@ -294,12 +300,12 @@ impl Mission {
             config,
             team,
             team_version,
-            maps,
-            history,
+            maps: Arc::new(maps),
+            history: Arc::new(history),
             strategy,
             proposals: head.proposals,
             updates: head.updates,
-            demonstrations,
+            demonstrations: Arc::new(demonstrations),
         })
     }
 
@@ -355,12 +361,12 @@ impl Mission {
                 });
             }
         }
-        let mut all = self.demonstrations.clone();
+        let mut all = (*self.demonstrations).clone();
         all.extend(demos);
         let mut rng = self.rng(UPDATE_STREAM + self.updates);
         let maps = self.rebuilt_maps(&self.team, &all, &mut rng)?;
-        self.maps = maps;
-        self.demonstrations = all;
+        self.maps = Arc::new(maps);
+        self.demonstrations = Arc::new(all);
         self.updates += 1;
         self.strategy.demonstrations_changed();
         Ok(())
@@ -374,8 +380,8 @@ impl Mission {
         crate::cancel::check()?;
         let mut rng = self.rng(UPDATE_STREAM + self.updates);
         let maps = self.rebuilt_maps(&self.team, &demos, &mut rng)?;
-        self.maps = maps;
-        self.demonstrations = demos;
+        self.maps = Arc::new(maps);
+        self.demonstrations = Arc::new(demos);
         self.updates += 1;
         self.strategy.demonstrations_changed();
         Ok(())
@@ -541,11 +547,11 @@ impl Mission {
         let inputs = allocation.normalised_aggregate(&self.team);
         let mut rng = self.rng(UPDATE_STREAM + self.updates);
         // Update the model on a copy so that a failure leaves the mission unchanged.
-        let mut maps = self.maps.clone();
+        let mut maps = (*self.maps).clone();
         maps.add(&inputs, rewards, &mut rng)?;
-        self.maps = maps;
+        self.maps = Arc::new(maps);
         self.updates += 1;
-        self.history.push(Observation {
+        Arc::make_mut(&mut self.history).push(Observation {
             allocation,
             aggregate: rows_of(&aggregate),
             rewards: rewards.to_vec(),
@@ -581,7 +587,7 @@ impl Mission {
         let mut rng = self.rng(UPDATE_STREAM + self.updates);
         let maps = self.rebuilt_maps(&team, &self.demonstrations, &mut rng)?;
         self.updates += 1;
-        self.maps = maps;
+        self.maps = Arc::new(maps);
         self.team = team;
         self.team_version += 1;
         self.strategy.team_changed();

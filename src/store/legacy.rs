@@ -52,7 +52,7 @@ impl Store {
             clear: true,
             upsert: engine.arms(),
         };
-        let mut tx = self.pool.begin().await?;
+        let mut tx = self.writer.begin().await?;
         sqlx::query("UPDATE missions SET head = $2 WHERE id = $1")
             .bind(id)
             .bind(serde_json::to_string(&head)?)

@@ -69,7 +69,7 @@ fn json<T: serde::Serialize>(value: &T) -> String {
 impl Store {
     /// Inserts a mission, its first team version and its engine; returns the new id.
     pub async fn insert_mission(&self, m: &NewMission<'_>) -> Result<i64, StoreError> {
-        let mut tx = self.pool.begin().await?;
+        let mut tx = self.writer.begin().await?;
         let id: (i64,) = sqlx::query_as(dynamic(format!(
             "INSERT INTO missions (name, strategy, horizon, max_pending, seed, spec, head, revision, team_version, created_at, updated_at)
              VALUES ($1, $2, $3, $4, $5, $6, $7, 1, 0, {NOW}, {NOW}) RETURNING id"
@@ -142,7 +142,7 @@ impl Store {
     pub async fn delete_mission(&self, id: i64) -> Result<bool, StoreError> {
         let done = sqlx::query("DELETE FROM missions WHERE id = $1")
             .bind(id)
-            .execute(&self.pool)
+            .execute(&self.writer)
             .await?;
         Ok(done.rows_affected() > 0)
     }
@@ -292,7 +292,7 @@ impl Store {
         trial: &NewTrial<'_>,
         engine: &EngineWrite<'_>,
     ) -> Result<TrialRecord, StoreError> {
-        let mut tx = self.pool.begin().await?;
+        let mut tx = self.writer.begin().await?;
         let revision = bump(&mut tx, id, Some(engine)).await?;
         let number: (i64,) =
             sqlx::query_as("SELECT COALESCE(MAX(number), 0) + 1 FROM trials WHERE mission_id = $1")
@@ -345,7 +345,7 @@ impl Store {
         rewards: &[f64],
         engine: &EngineWrite<'_>,
     ) -> Result<TrialRecord, StoreError> {
-        let mut tx = self.pool.begin().await?;
+        let mut tx = self.writer.begin().await?;
         let revision = bump(&mut tx, id, Some(engine)).await?;
         let total: f64 = rewards.iter().sum();
         sqlx::query(dynamic(format!(
@@ -368,7 +368,7 @@ impl Store {
 
     /// Marks a pending trial abandoned (its robots are released; the engine is unchanged).
     pub async fn abandon_trial(&self, id: i64, number: i64) -> Result<TrialRecord, StoreError> {
-        let mut tx = self.pool.begin().await?;
+        let mut tx = self.writer.begin().await?;
         let revision = bump(&mut tx, id, None).await?;
         sqlx::query(dynamic(format!(
             "UPDATE trials SET status = 'abandoned', revision = $3, completed_at = {NOW}
@@ -406,7 +406,7 @@ impl Store {
         team: &Team,
         engine: &EngineWrite<'_>,
     ) -> Result<(), StoreError> {
-        let mut tx = self.pool.begin().await?;
+        let mut tx = self.writer.begin().await?;
         bump(&mut tx, id, Some(engine)).await?;
         let next: (i64,) =
             sqlx::query_as("SELECT COALESCE(MAX(number), 0) + 1 FROM trials WHERE mission_id = $1")
@@ -448,7 +448,7 @@ impl Store {
         bodies: &[String],
         engine: &EngineWrite<'_>,
     ) -> Result<(), StoreError> {
-        let mut tx = self.pool.begin().await?;
+        let mut tx = self.writer.begin().await?;
         bump(&mut tx, id, Some(engine)).await?;
         for body in bodies {
             sqlx::query(dynamic(format!(
@@ -470,7 +470,7 @@ impl Store {
         demo: Option<i64>,
         engine: &EngineWrite<'_>,
     ) -> Result<u64, StoreError> {
-        let mut tx = self.pool.begin().await?;
+        let mut tx = self.writer.begin().await?;
         bump(&mut tx, id, Some(engine)).await?;
         let done = sqlx::query(
             "DELETE FROM demonstrations WHERE mission_id = $1 AND ($2 IS NULL OR id = $2)",

@@ -68,11 +68,18 @@ impl StoreError {
     }
 }
 
-/// The service's database handle.
+/// The service's database handle: one connection that writes (SQLite takes one writer at a
+/// time; writers queue for it in the pool, in order, rather than in SQLite's busy handler, whose
+/// back-off sleeps grow to 100 ms) and a pool of read-only connections (WAL lets them read
+/// beside the writer).
 #[derive(Debug, Clone)]
 pub struct Store {
     pool: SqlitePool,
+    writer: SqlitePool,
 }
+
+/// Read-only connections beside the writer.
+const READERS: u32 = 4;
 
 impl Store {
     /// Opens (creating if missing) the SQLite file at `path` and applies pending migrations.
@@ -89,16 +96,23 @@ impl Store {
             .synchronous(SqliteSynchronous::Full)
             .busy_timeout(Duration::from_secs(5))
             .foreign_keys(true);
-        let pool = SqlitePoolOptions::new()
-            .max_connections(4)
-            .connect_with(options)
-            .await
-            .map_err(|source| StoreError::Open {
-                path: display,
-                source,
-            })?;
-        sqlx::migrate!("./migrations").run(&pool).await?;
-        let store = Store { pool };
+        let open = |options: SqliteConnectOptions, connections: u32| {
+            let display = display.clone();
+            async move {
+                SqlitePoolOptions::new()
+                    .max_connections(connections)
+                    .connect_with(options)
+                    .await
+                    .map_err(|source| StoreError::Open {
+                        path: display,
+                        source,
+                    })
+            }
+        };
+        let writer = open(options.clone(), 1).await?;
+        sqlx::migrate!("./migrations").run(&writer).await?;
+        let pool = open(options.create_if_missing(false).read_only(true), READERS).await?;
+        let store = Store { pool, writer };
         store.convert_legacy().await?;
         Ok(store)
     }
@@ -119,6 +133,7 @@ impl Store {
 
     pub async fn close(&self) {
         self.pool.close().await;
+        self.writer.close().await;
     }
 }
 

@@ -45,7 +45,7 @@ impl Store {
     pub async fn insert_token(&self, token: &NewToken<'_>) -> Result<TokenInsert, StoreError> {
         // The first statement writes, so the transaction takes the write lock at once (waiting
         // up to the busy timeout) instead of failing to upgrade from a read.
-        let mut tx = self.pool.begin().await?;
+        let mut tx = self.writer.begin().await?;
         let id: Option<(i64,)> = sqlx::query_as(dynamic(format!(
             "INSERT INTO tokens (name, public_id, hash, scope, limited, created_at) \
              VALUES ($1, $2, $3, $4, $5, {NOW}) ON CONFLICT (name) DO NOTHING RETURNING id"
@@ -134,7 +134,7 @@ impl Store {
             "UPDATE tokens SET revoked_at = {NOW} WHERE name = $1 AND revoked_at IS NULL"
         )))
         .bind(name)
-        .execute(&self.pool)
+        .execute(&self.writer)
         .await?;
         if done.rows_affected() > 0 {
             return Ok(Some(true));
@@ -152,7 +152,7 @@ impl Store {
             "UPDATE tokens SET last_used_at = {NOW} WHERE id = $1"
         )))
         .bind(id)
-        .execute(&self.pool)
+        .execute(&self.writer)
         .await?;
         Ok(())
     }

@@ -38,6 +38,7 @@
 //! re-pulling a dead ball.
 
 use std::collections::HashMap;
+use std::sync::Arc;
 
 use nalgebra::DMatrix;
 use rand_chacha::ChaCha8Rng;
@@ -148,8 +149,9 @@ pub struct Ball {
     pub center: Vec<f64>,
     pub radius: f64,
     pub pulls: u32,
-    /// Per task, the distinct lattice points (integer indices) of the neighbourhood.
-    pub neighbourhood: Vec<Vec<Vec<i32>>>,
+    /// Per task, the distinct lattice points (integer indices) of the neighbourhood (shared
+    /// between copies of the state: it is replaced, never changed in place).
+    pub neighbourhood: Arc<Vec<Vec<Vec<i32>>>>,
 }
 
 impl Ball {
@@ -306,7 +308,7 @@ impl Cmtab {
             let target = DMatrix::from_row_slice(m, dim, &center);
             if project(ctx, &target, CoverPolicy::Require)?.is_some() {
                 let radius = self.options.initial_radius;
-                let neighbourhood = neighbourhood(&center, radius, &zooming, step);
+                let neighbourhood = Arc::new(neighbourhood(&center, radius, &zooming, step));
                 zooming.balls.push(Ball {
                     center,
                     radius,
@@ -374,7 +376,7 @@ impl Cmtab {
             if center.iter().all(|&c| c >= lo && c <= hi) {
                 let matrix = DMatrix::from_row_slice(zooming.n_tasks, zooming.dim, &center);
                 if project(ctx, &matrix, CoverPolicy::Require)?.is_some() {
-                    let neighbourhood = neighbourhood(&center, new_radius, zooming, step);
+                    let neighbourhood = Arc::new(neighbourhood(&center, new_radius, zooming, step));
                     children.push(Ball {
                         center,
                         radius: new_radius,
@@ -393,7 +395,7 @@ impl Cmtab {
                 ball.radius = new_radius;
                 let center = ball.center.clone();
                 let neighbourhood = neighbourhood(&center, new_radius, zooming, step);
-                zooming.balls[b].neighbourhood = neighbourhood;
+                zooming.balls[b].neighbourhood = Arc::new(neighbourhood);
                 Ok(Some(Ok(Proposal {
                     allocation,
                     target: Some(rows(&target_values, zooming.n_tasks, zooming.dim)),
@@ -403,7 +405,7 @@ impl Cmtab {
             None => {
                 // A dead ball is never scored: its neighbourhood goes too (as on a restore).
                 ball.radius = 0.0;
-                ball.neighbourhood = Vec::new();
+                ball.neighbourhood = Arc::default();
                 Ok(Some(Err(())))
             }
         }
@@ -603,9 +605,9 @@ impl Cmtab {
             };
             for (_, arm) in arms {
                 let neighbourhood = if arm.radius > 0.0 {
-                    neighbourhood(&arm.center, arm.radius, &zooming, step)
+                    Arc::new(neighbourhood(&arm.center, arm.radius, &zooming, step))
                 } else {
-                    Vec::new()
+                    Arc::default()
                 };
                 zooming.balls.push(Ball {
                     center: arm.center,
