@@ -185,7 +185,7 @@ impl ApiError {
         }
     }
 
-    /// 500: the cause goes to the log (see [`log_internal`]), not to the client.
+    /// 500: the cause goes to the log (once, by the error-logging middleware), not to the client.
     pub fn internal(cause: impl std::error::Error + Send + Sync + 'static) -> Self {
         ApiError {
             status: StatusCode::INTERNAL_SERVER_ERROR,

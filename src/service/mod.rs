@@ -1,14 +1,14 @@
 //! The application layer of the daemon: the database as the source of truth, one writer per
 //! mission, the engine computed off the async executor, view-ready records out.
 //!
-//! Every write to a mission takes that mission's writer lock ([`cells`]), computes on a copy of
-//! the engine in a blocking job ([`jobs`]), stores the record and the engine's head and changed
+//! Every write to a mission takes that mission's writer lock (`cells`), computes on a copy of
+//! the engine in a blocking job (`jobs`), stores the record and the engine's head and changed
 //! arms in one transaction, and only then publishes the new engine as the mission's snapshot.
 //! Reads use the snapshot (or the database) and never take a writer lock; model reads have a
-//! pool and a cache of their own ([`reads`]). A crash at any point leaves the last committed
+//! pool and a cache of their own (`reads`). A crash at any point leaves the last committed
 //! state, from which the next suggestion is the one the uninterrupted process would have made.
 //!
-//! The business rules are per resource: [`missions`](self) (create, read, list, delete, the
+//! The business rules are per resource: missions (create, read, list, delete, the
 //! team), trials (ask, observe, abandon, external) and demonstrations. What comes out is typed
 //! records ([`crate::store`]'s, decoded once) with the labels they are shown with; the HTTP
 //! layer never reaches the store.

@@ -4,8 +4,8 @@
 //! The database file is the source of truth of the service. Connections use WAL, synchronous
 //! FULL (a commit is on disk before the reply that acknowledges it), a busy timeout and foreign
 //! keys; the schema in `migrations/` is applied at start-up, then missions written by the
-//! previous storage format are converted ([`legacy`]). Only this module contains SQL, and it
-//! decodes every JSON column once, into typed records ([`records`]): a corrupt row is a
+//! previous storage format are converted (`legacy`). Only this module contains SQL, and it
+//! decodes every JSON column once, into typed records (`records`): a corrupt row is a
 //! [`StoreError::Corrupt`], never a panic.
 //!
 //! The record (trials, observations, team versions, demonstrations) is append-mostly; an engine

@@ -238,7 +238,7 @@ impl Ia {
         out
     }
 
-    /// The arms that differ from `before`'s (see [`list_changes`]), task by task.
+    /// The arms that differ from `before`'s (balls change in place or are appended), task by task.
     pub fn arm_changes(&self, before: &Ia) -> ArmChanges {
         let (old, new) = match (&before.balls, &self.balls) {
             (Some(old), Some(new)) if old.len() == new.len() => (old, new),
