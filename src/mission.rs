@@ -319,16 +319,8 @@ impl Mission {
                 reason: format!("unreadable engine state: {e}"),
             })?;
         let counts = mission.team.counts();
-        let ctx = Context {
-            team: &mission.team,
-            available: &counts,
-            n_tasks: mission.n_tasks(),
-            horizon: mission.config.horizon,
-            maps: &mission.maps,
-            history: &mission.history,
-        };
         let mut strategy = mission.strategy.clone();
-        let exact = strategy.settle_legacy(&ctx)?;
+        let exact = strategy.settle_legacy(&mission.context(&counts))?;
         mission.strategy = strategy;
         Ok((mission, exact))
     }
@@ -435,6 +427,18 @@ impl Mission {
         )?)
     }
 
+    /// The strategies' view of this engine with `available` robots per species.
+    fn context<'a>(&'a self, available: &'a [u32]) -> Context<'a> {
+        Context {
+            team: &self.team,
+            available,
+            n_tasks: self.config.tasks.len(),
+            horizon: self.config.horizon,
+            maps: &self.maps,
+            history: &self.history,
+        }
+    }
+
     fn rng(&self, stream: u64) -> ChaCha8Rng {
         let mut rng = ChaCha8Rng::seed_from_u64(self.config.seed);
         rng.set_stream(stream);
@@ -463,14 +467,7 @@ impl Mission {
             });
         }
         let mut rng = self.rng(self.proposals);
-        let ctx = Context {
-            team: &self.team,
-            available,
-            n_tasks: self.config.tasks.len(),
-            horizon: self.config.horizon,
-            maps: &self.maps,
-            history: &self.history,
-        };
+        let ctx = self.context(available);
         // Propose on a copy of the strategy's state, so that a failed (e.g. cancelled) ask
         // leaves the mission exactly as it was.
         let mut strategy = self.strategy.clone();
@@ -508,14 +505,7 @@ impl Mission {
     /// two random ones (a local optimum; fixed seed, so repeated calls agree).
     pub fn best_believed(&self) -> Result<(f64, Allocation), MissionError> {
         let counts = self.team.counts();
-        let ctx = Context {
-            team: &self.team,
-            available: &counts,
-            n_tasks: self.n_tasks(),
-            horizon: self.config.horizon,
-            maps: &self.maps,
-            history: &self.history,
-        };
+        let ctx = self.context(&counts);
         let mut rng = self.rng(BELIEVED_STREAM);
         let found = believed_best(&ctx, &mut rng)?;
         Ok((found.total, Allocation::from_rows_unchecked(found.rows)))
@@ -557,15 +547,17 @@ impl Mission {
             rewards: rewards.to_vec(),
             team_version: self.team_version,
         });
+        let counts = self.team.counts();
+        let last = self.history.last().expect("just pushed").clone();
+        // Field by field (not `self.context`): the strategy is borrowed mutably beside it.
         let ctx = Context {
             team: &self.team,
-            available: &self.team.counts(),
+            available: &counts,
             n_tasks: self.config.tasks.len(),
             horizon: self.config.horizon,
             maps: &self.maps,
             history: &self.history,
         };
-        let last = self.history.last().expect("just pushed").clone();
         self.strategy.observe(&ctx, &last);
         Ok(self.history.last().expect("just pushed"))
     }
