@@ -28,18 +28,22 @@ ALTER TABLE missions DROP COLUMN state;
 
 -- Pages a write touches: the mission row, the trial row, the revision index and (for zooming
 -- strategies) the arms that changed. Per-task rewards live in the trial row only (the
--- `observations` table repeated them and was never read); trials are clustered by their key
--- (no separate key index); a mission's pending trials are listed in its row (at most
--- `max_pending`), so no status index is written either. An engine's history is its completed
--- trials in the order of their last revision.
+-- `observations` table repeated them and was never read). A trial's rowid is its key,
+-- `mission_id * 2^32 + number`: a mission's trials are one range of rowids, found and appended
+-- without a key index (so trials hold no foreign key either: deleting a mission deletes that
+-- range, and a trial is only ever inserted by a write that updates its mission's row in the same
+-- transaction). A mission's pending trials are listed in its row (at most `max_pending`), so no
+-- status index is written either. An engine's history is its completed trials in the order of
+-- their last revision.
 
 DROP TABLE observations;
 
 ALTER TABLE missions ADD COLUMN pending TEXT NOT NULL DEFAULT '[]';  -- numbers of its pending trials (JSON)
 
-CREATE TABLE trials_clustered (
-    mission_id   INTEGER NOT NULL REFERENCES missions (id) ON DELETE CASCADE,
-    number       INTEGER NOT NULL,
+CREATE TABLE trials_keyed (
+    key          INTEGER PRIMARY KEY,          -- mission_id * 2^32 + number
+    mission_id   INTEGER NOT NULL,
+    number       INTEGER NOT NULL CHECK (number BETWEEN 1 AND 4294967295),
     status       TEXT NOT NULL CHECK (status IN ('pending', 'completed', 'abandoned')),
     source       TEXT NOT NULL CHECK (source IN ('suggested', 'external')),
     team_version INTEGER NOT NULL,
@@ -53,15 +57,16 @@ CREATE TABLE trials_clustered (
     revision     INTEGER NOT NULL,             -- mission revision of the trial's last change
     created_at   TEXT NOT NULL,
     completed_at TEXT,
-    PRIMARY KEY (mission_id, number)
-) STRICT, WITHOUT ROWID;
+    CHECK (key = mission_id * 4294967296 + number)
+) STRICT;
 
-INSERT INTO trials_clustered SELECT mission_id, number, status, source, team_version, allocation,
-    aggregate, prediction, target, reason, rewards, total, revision, created_at, completed_at FROM trials;
+INSERT INTO trials_keyed SELECT mission_id * 4294967296 + number, mission_id, number, status, source,
+    team_version, allocation, aggregate, prediction, target, reason, rewards, total, revision,
+    created_at, completed_at FROM trials;
 
 DROP TABLE trials;
 
-ALTER TABLE trials_clustered RENAME TO trials;
+ALTER TABLE trials_keyed RENAME TO trials;
 
 CREATE INDEX trials_by_revision ON trials (mission_id, revision);
 

@@ -62,6 +62,16 @@ pub struct StoredEngine {
     pub revision: i64,
 }
 
+/// A trial's rowid: `mission_id * 2^32 + number` (see the migration `engine_head`).
+fn key(id: i64, number: i64) -> i64 {
+    (id << 32) + number
+}
+
+/// The rowids of a mission's trials: `key(id, 1)..=key(id, 2^32 - 1)`.
+fn keys(id: i64) -> (i64, i64) {
+    (key(id, 1), key(id, u32::MAX as i64))
+}
+
 fn json<T: serde::Serialize>(value: &T) -> String {
     serde_json::to_string(value).expect("plain data serialises")
 }
@@ -140,10 +150,18 @@ impl Store {
 
     /// Deletes a mission and everything it owns; false if there was none.
     pub async fn delete_mission(&self, id: i64) -> Result<bool, StoreError> {
+        let mut tx = self.writer.begin().await?;
         let done = sqlx::query("DELETE FROM missions WHERE id = $1")
             .bind(id)
-            .execute(&self.writer)
+            .execute(&mut *tx)
             .await?;
+        let (lo, hi) = keys(id);
+        sqlx::query("DELETE FROM trials WHERE key BETWEEN $1 AND $2")
+            .bind(lo)
+            .bind(hi)
+            .execute(&mut *tx)
+            .await?;
+        tx.commit().await?;
         Ok(done.rows_affected() > 0)
     }
 
@@ -243,11 +261,13 @@ impl Store {
     }
 
     pub async fn trial(&self, id: i64, number: i64) -> Result<Option<TrialRecord>, StoreError> {
+        if !(1..=i64::from(u32::MAX)).contains(&number) {
+            return Ok(None);
+        }
         let row: Option<TrialRow> = sqlx::query_as(dynamic(format!(
-            "SELECT {TRIAL_COLUMNS} FROM trials WHERE mission_id = $1 AND number = $2"
+            "SELECT {TRIAL_COLUMNS} FROM trials WHERE key = $1"
         )))
-        .bind(id)
-        .bind(number)
+        .bind(key(id, number))
         .fetch_optional(&self.pool)
         .await?;
         row.map(TrialRecord::try_from).transpose()
@@ -258,18 +278,23 @@ impl Store {
         id: i64,
         filter: &TrialFilter,
     ) -> Result<Vec<TrialRecord>, StoreError> {
+        let (lo, hi) = keys(id);
+        let after = filter
+            .after
+            .map(|n| key(id, n.clamp(0, i64::from(u32::MAX))));
         let rows: Vec<TrialRow> = sqlx::query_as(dynamic(format!(
-            "SELECT {TRIAL_COLUMNS} FROM trials WHERE mission_id = $1
+            "SELECT {TRIAL_COLUMNS} FROM trials WHERE key BETWEEN $1 AND $6
                AND ($2 IS NULL OR status = $2)
-               AND ($3 IS NULL OR number > $3)
+               AND ($3 IS NULL OR key > $3)
                AND ($4 IS NULL OR revision > $4)
-             ORDER BY number LIMIT $5"
+             ORDER BY key LIMIT $5"
         )))
-        .bind(id)
+        .bind(lo)
         .bind(filter.status.map(TrialStatus::as_str))
-        .bind(filter.after)
+        .bind(after)
         .bind(filter.since_revision)
         .bind(filter.limit)
+        .bind(hi)
         .fetch_all(&self.pool)
         .await?;
         rows.into_iter().map(TrialRecord::try_from).collect()
@@ -294,16 +319,12 @@ impl Store {
     ) -> Result<TrialRecord, StoreError> {
         let mut tx = self.writer.begin().await?;
         let revision = bump(&mut tx, id, Some(engine)).await?;
-        let number: (i64,) =
-            sqlx::query_as("SELECT COALESCE(MAX(number), 0) + 1 FROM trials WHERE mission_id = $1")
-                .bind(id)
-                .fetch_one(&mut *tx)
-                .await?;
+        let number = (next_number(&mut tx, id).await?,);
         let total = trial.rewards.map(|r| r.iter().sum::<f64>());
         let completed = if trial.rewards.is_some() { NOW } else { "NULL" };
         sqlx::query(dynamic(format!(
-            "INSERT INTO trials (mission_id, number, status, source, team_version, allocation, aggregate, prediction, target, reason, rewards, total, revision, created_at, completed_at)
-             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, {NOW}, {completed})"
+            "INSERT INTO trials (key, mission_id, number, status, source, team_version, allocation, aggregate, prediction, target, reason, rewards, total, revision, created_at, completed_at)
+             VALUES ($14, $1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, {NOW}, {completed})"
         )))
         .bind(id)
         .bind(number.0)
@@ -318,6 +339,7 @@ impl Store {
         .bind(trial.rewards.map(|r| json(&r)))
         .bind(total)
         .bind(revision)
+        .bind(key(id, number.0))
         .execute(&mut *tx)
         .await?;
         match trial.rewards {
@@ -349,11 +371,10 @@ impl Store {
         let revision = bump(&mut tx, id, Some(engine)).await?;
         let total: f64 = rewards.iter().sum();
         sqlx::query(dynamic(format!(
-            "UPDATE trials SET status = 'completed', rewards = $3, total = $4, revision = $5, completed_at = {NOW}
-             WHERE mission_id = $1 AND number = $2 AND status = 'pending'"
+            "UPDATE trials SET status = 'completed', rewards = $2, total = $3, revision = $4, completed_at = {NOW}
+             WHERE key = $1 AND status = 'pending'"
         )))
-        .bind(id)
-        .bind(number)
+        .bind(key(id, number))
         .bind(json(&rewards))
         .bind(total)
         .bind(revision)
@@ -371,11 +392,10 @@ impl Store {
         let mut tx = self.writer.begin().await?;
         let revision = bump(&mut tx, id, None).await?;
         sqlx::query(dynamic(format!(
-            "UPDATE trials SET status = 'abandoned', revision = $3, completed_at = {NOW}
-             WHERE mission_id = $1 AND number = $2 AND status = 'pending'"
+            "UPDATE trials SET status = 'abandoned', revision = $2, completed_at = {NOW}
+             WHERE key = $1 AND status = 'pending'"
         )))
-        .bind(id)
-        .bind(number)
+        .bind(key(id, number))
         .bind(revision)
         .execute(&mut *tx)
         .await?;
@@ -388,11 +408,12 @@ impl Store {
     /// The pending trials of a mission, in number order (its row lists them).
     pub async fn pending(&self, id: i64) -> Result<Vec<TrialRecord>, StoreError> {
         let rows: Vec<TrialRow> = sqlx::query_as(dynamic(format!(
-            "SELECT {TRIAL_COLUMNS} FROM trials WHERE mission_id = $1 AND number IN
-               (SELECT value FROM json_each((SELECT pending FROM missions WHERE id = $1)))
-             ORDER BY number"
+            "SELECT {TRIAL_COLUMNS} FROM trials WHERE key IN
+               (SELECT $2 + value FROM json_each((SELECT pending FROM missions WHERE id = $1)))
+             ORDER BY key"
         )))
         .bind(id)
+        .bind(key(id, 0))
         .fetch_all(&self.pool)
         .await?;
         rows.into_iter().map(TrialRecord::try_from).collect()
@@ -408,11 +429,7 @@ impl Store {
     ) -> Result<(), StoreError> {
         let mut tx = self.writer.begin().await?;
         bump(&mut tx, id, Some(engine)).await?;
-        let next: (i64,) =
-            sqlx::query_as("SELECT COALESCE(MAX(number), 0) + 1 FROM trials WHERE mission_id = $1")
-                .bind(id)
-                .fetch_one(&mut *tx)
-                .await?;
+        let next = (next_number(&mut tx, id).await?,);
         sqlx::query(dynamic(format!(
             "INSERT INTO teams (mission_id, version, team, first_trial, created_at) VALUES ($1, $2, $3, $4, {NOW})"
         )))
@@ -540,16 +557,27 @@ pub(super) async fn write_arms(
     Ok(())
 }
 
+/// The number the next trial of mission `id` gets.
+async fn next_number(tx: &mut Transaction<'_, Sqlite>, id: i64) -> Result<i64, StoreError> {
+    let (lo, hi) = keys(id);
+    let last: (Option<i64>,) =
+        sqlx::query_as("SELECT MAX(key) FROM trials WHERE key BETWEEN $1 AND $2")
+            .bind(lo)
+            .bind(hi)
+            .fetch_one(&mut **tx)
+            .await?;
+    Ok(last.0.map_or(1, |k| k - key(id, 0) + 1))
+}
+
 async fn trial_in(
     tx: &mut Transaction<'_, Sqlite>,
     id: i64,
     number: i64,
 ) -> Result<TrialRecord, StoreError> {
     let row: TrialRow = sqlx::query_as(dynamic(format!(
-        "SELECT {TRIAL_COLUMNS} FROM trials WHERE mission_id = $1 AND number = $2"
+        "SELECT {TRIAL_COLUMNS} FROM trials WHERE key = $1"
     )))
-    .bind(id)
-    .bind(number)
+    .bind(key(id, number))
     .fetch_one(&mut **tx)
     .await?;
     TrialRecord::try_from(row)
