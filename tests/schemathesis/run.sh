@@ -17,6 +17,7 @@ fi
 
 cd "$root"
 cargo build --locked --bin cocoa
+cocoa="${CARGO_TARGET_DIR:-$root/target}/debug/cocoa"
 
 tmp="$(mktemp -d)"
 port="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1]); s.close()')"
@@ -31,8 +32,8 @@ cleanup() {
 }
 trap cleanup EXIT
 
-secret="$(target/debug/cocoa token create --name schemathesis-admin --scope admin --db "$tmp/cocoa.db" 2>/dev/null)"
-COCOA_LOG=warn target/debug/cocoa serve --addr "127.0.0.1:$port" --db "$tmp/cocoa.db" 2>"$tmp/daemon.log" &
+secret="$("$cocoa" token create --name schemathesis-admin --scope admin --db "$tmp/cocoa.db" 2>/dev/null)"
+COCOA_LOG=warn "$cocoa" serve --addr "127.0.0.1:$port" --db "$tmp/cocoa.db" 2>"$tmp/daemon.log" &
 pid=$!
 for _ in $(seq 1 100); do
   if python3 -c "import urllib.request,sys; urllib.request.urlopen('$url/healthz', timeout=1)" 2>/dev/null; then
