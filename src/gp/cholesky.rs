@@ -81,13 +81,75 @@ fn factor_row(prev: &[f64], i: usize, row: &mut [f64]) -> bool {
     true
 }
 
-/// Rows of `L` computed together: the finished rows above a block are streamed once per block
-/// (not once per row), in chunks of [`FACTOR_CHUNK`] rows, and the block's rows are shared
-/// between threads. The token is polled once per block.
+/// [`dot`] of several rows against one vector at once: for each row exactly the operations of
+/// `dot(&row[..n], b)` (the same eight partial sums in the same order, the same tail, the same
+/// reduction), so every result is bit for bit the single dot product; only `b` is loaded once
+/// for all rows. `n = b.len()`; every row must be at least that long.
+#[inline(always)]
+fn dot_rows<const R: usize>(rows: [&[f64]; R], b: &[f64]) -> [f64; R] {
+    let n = b.len();
+    let chunks = n / 8;
+    let mut acc = [[0.0f64; 8]; R];
+    for c in 0..chunks {
+        let pb = &b[c * 8..c * 8 + 8];
+        for r in 0..R {
+            let pa = &rows[r][c * 8..c * 8 + 8];
+            for k in 0..8 {
+                acc[r][k] += pa[k] * pb[k];
+            }
+        }
+    }
+    let mut out = [0.0f64; R];
+    for r in 0..R {
+        let mut tail = 0.0;
+        for k in chunks * 8..n {
+            tail += rows[r][k] * b[k];
+        }
+        let a = &acc[r];
+        out[r] = ((a[0] + a[4]) + (a[1] + a[5])) + ((a[2] + a[6]) + (a[3] + a[7])) + tail;
+    }
+    out
+}
+
+/// Columns `j0..j1` of rows `rows` of `L`, from the finished rows in `prev` (all `j < j1`
+/// there), each entry by exactly the operations of [`factor_row`]:
+/// `row[j] = (row[j] - dot(&row[..j], &L_j[..j])) / L_jj`, in increasing `j` per row. The
+/// rows go [`ROW_GROUP`] at a time so that each finished row is loaded once per group.
+fn factor_columns(prev: &[f64], j0: usize, j1: usize, rows: &mut [&mut [f64]]) {
+    let (groups, remainder) = rows.as_chunks_mut::<ROW_GROUP>();
+    for [r0, r1, r2, r3] in groups {
+        for j in j0..j1 {
+            let lj = &prev[row_start(j)..row_start(j) + j + 1];
+            let [d0, d1, d2, d3] = dot_rows([&r0[..j], &r1[..j], &r2[..j], &r3[..j]], &lj[..j]);
+            r0[j] = (r0[j] - d0) / lj[j];
+            r1[j] = (r1[j] - d1) / lj[j];
+            r2[j] = (r2[j] - d2) / lj[j];
+            r3[j] = (r3[j] - d3) / lj[j];
+        }
+    }
+    for row in remainder {
+        for j in j0..j1 {
+            let lj = &prev[row_start(j)..row_start(j) + j + 1];
+            let [d] = dot_rows([&row[..j]], &lj[..j]);
+            row[j] = (row[j] - d) / lj[j];
+        }
+    }
+}
+
+/// Rows of `L` computed together: the finished rows above a block are streamed once per
+/// group of [`ROW_GROUP`] rows of the block (not once per row), in chunks of [`FACTOR_CHUNK`]
+/// finished rows that stay in cache while every group of a thread's share uses them; the
+/// block's rows are shared between threads. The token is polled once per block.
 const FACTOR_BLOCK: usize = 64;
 
 /// Finished rows streamed through the cache together (see [`FACTOR_BLOCK`]).
-const FACTOR_CHUNK: usize = 16;
+const FACTOR_CHUNK: usize = 32;
+
+/// Rows of a block whose dot products share their loads (see [`dot_rows`]).
+const ROW_GROUP: usize = 4;
+
+/// Rows of a block one thread takes at a time (a multiple of [`ROW_GROUP`]).
+const THREAD_ROWS: usize = 16;
 
 /// Factors below this order run on the calling thread only.
 const PARALLEL_MIN_ROWS: usize = 256;
@@ -122,20 +184,16 @@ pub(crate) fn factor_in_place(data: &mut [f64], n: usize) -> Result<(), usize> {
             rows.push(row);
             tail = after;
         }
-        let above = |row: &mut [f64]| {
+        let above = |share: &mut [&mut [f64]]| {
             for jc in (0..i0).step_by(FACTOR_CHUNK) {
-                for j in jc..(jc + FACTOR_CHUNK).min(i0) {
-                    let lj = &prev[row_start(j)..row_start(j) + j + 1];
-                    let s = row[j] - dot(&row[..j], &lj[..j]);
-                    row[j] = s / lj[j];
-                }
+                factor_columns(prev, jc, (jc + FACTOR_CHUNK).min(i0), share);
             }
         };
         if parallel && i0 > 0 {
             use rayon::prelude::*;
-            rows.par_iter_mut().for_each(|row| above(row));
+            rows.par_chunks_mut(THREAD_ROWS).for_each(above);
         } else {
-            rows.iter_mut().for_each(|row| above(row));
+            above(&mut rows);
         }
         for b in 0..rows.len() {
             let i = i0 + b;

@@ -15,7 +15,7 @@ use nalgebra::DMatrix;
 
 use super::budget::Budget;
 use super::table::TableEngine;
-use super::{CoalitionProblem, Engine, evaluate};
+use super::{CoalitionProblem, Engine, Stop, evaluate};
 
 /// Node limit of one exact sub-solve.
 const SUB_NODES: u64 = 500;
@@ -100,7 +100,7 @@ pub(crate) fn improve_species(
             continue;
         }
         let mut sub_budget = Budget::new(budget.time_left(), Some(SUB_NODES));
-        let res = TableEngine.run(&sub, cover, &mut sub_budget, false);
+        let res = TableEngine.run(&sub, cover, &mut sub_budget, false, Stop::AtOptimum);
         budget.tick(sub_budget.nodes().max(1));
         let Some(res) = res else { continue };
         if !res.allocation_found {

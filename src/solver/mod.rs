@@ -333,11 +333,7 @@ pub fn solve(problem: &CoalitionProblem, options: &SolveOptions) -> Result<Solut
             cover_proven_impossible: false,
         });
     }
-    let engine: &dyn Engine = if table::fits(problem) {
-        &table::TableEngine
-    } else {
-        &relax::RelaxEngine
-    };
+    let engine = engine_for(problem);
     let finish = |res: PhaseResult, budget: &budget::Budget| -> Solution {
         let (d2, covered) = evaluate(problem, &res.allocation);
         let objective = d2.max(0.0).sqrt();
@@ -364,7 +360,7 @@ pub fn solve(problem: &CoalitionProblem, options: &SolveOptions) -> Result<Solut
     };
     match options.cover {
         CoverPolicy::Ignore => {
-            let res = engine.run(problem, false, &mut budget, true);
+            let res = engine.run(problem, false, &mut budget, true, Stop::AtOptimum);
             cancelled(&budget)?;
             let res = res
                 .filter(|r| r.allocation_found)
@@ -372,7 +368,7 @@ pub fn solve(problem: &CoalitionProblem, options: &SolveOptions) -> Result<Solut
             Ok(finish(res, &budget))
         }
         CoverPolicy::Require | CoverPolicy::Prefer => {
-            let phase1 = engine.run(problem, true, &mut budget, false);
+            let phase1 = engine.run(problem, true, &mut budget, false, Stop::AtOptimum);
             cancelled(&budget)?;
             match phase1 {
                 Some(res) if res.allocation_found => Ok(finish(res, &budget)),
@@ -385,7 +381,7 @@ pub fn solve(problem: &CoalitionProblem, options: &SolveOptions) -> Result<Solut
                             SolverError::NoIncumbent
                         });
                     }
-                    let res = engine.run(problem, false, &mut budget, true);
+                    let res = engine.run(problem, false, &mut budget, true, Stop::AtOptimum);
                     cancelled(&budget)?;
                     let res = res
                         .filter(|r| r.allocation_found)
@@ -405,6 +401,48 @@ pub fn solve(problem: &CoalitionProblem, options: &SolveOptions) -> Result<Solut
             }
         }
     }
+}
+
+/// Whether some allocation covers the targets (`X Q >= Y*` within [`COVER_TOL`]): the answer
+/// [`solve`] gives under [`CoverPolicy::Require`] with the same `node_limit` and no time limit
+/// (`true` for a solution, `false` for [`SolverError::NotCoverable`] and
+/// [`SolverError::NoIncumbent`]), from the same search stopped at its first covering
+/// allocation. The searches are deterministic and never lose an allocation once found, so
+/// stopping there cannot change the answer, only the work (the tables, the greedy dive and, when
+/// that finds one, nothing else).
+///
+/// Returns [`SolverError::Cancelled`] when the current cancellation token fires.
+pub fn coverable(problem: &CoalitionProblem, node_limit: Option<u64>) -> Result<bool, SolverError> {
+    if problem.n_tasks() == 0 {
+        return Ok(true);
+    }
+    let mut budget = budget::Budget::new(None, node_limit);
+    crate::cancel::check()?;
+    let found = engine_for(problem)
+        .run(problem, true, &mut budget, false, Stop::AtFirst)
+        .is_some_and(|r| r.allocation_found);
+    if let Some(c) = budget.cancelled() {
+        return Err(SolverError::Cancelled(c));
+    }
+    Ok(found)
+}
+
+/// The exact engine for a problem's size (see the module documentation).
+fn engine_for(problem: &CoalitionProblem) -> &'static dyn Engine {
+    if table::fits(problem) {
+        &table::TableEngine
+    } else {
+        &relax::RelaxEngine
+    }
+}
+
+/// When an engine's phase may stop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Stop {
+    /// At a proven optimum (or a limit).
+    AtOptimum,
+    /// At the first allocation of the mode (only `allocation_found` is then meaningful).
+    AtFirst,
 }
 
 /// Outcome of one phase (one coverage mode) of an engine.
@@ -435,13 +473,14 @@ impl PhaseResult {
 pub(crate) trait Engine {
     /// Runs one phase. `cover`: restrict to covering allocations. `must_finish`: give at least a
     /// first incumbent even if the budget is already spent. `None` only when the engine could not
-    /// start (treated as an unproven empty result).
+    /// start (treated as an unproven empty result). `stop`: see [`Stop`].
     fn run(
         &self,
         p: &CoalitionProblem,
         cover: bool,
         budget: &mut budget::Budget,
         must_finish: bool,
+        stop: Stop,
     ) -> Option<PhaseResult>;
 }
 
@@ -589,6 +628,45 @@ mod tests {
         .unwrap();
         assert!(p.is_feasible(&sol.allocation));
         assert!(sol.lower_bound <= sol.objective);
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(160))]
+        /// `coverable` is `solve` under `Require` stopped early: the same answer on random
+        /// problems of both engines (small boxes: tables; large counts: relaxations), with node
+        /// limits from ones that cut every search short to ones that let small ones finish.
+        #[test]
+        fn coverable_answers_as_the_required_cover_solve_does(
+            species in 1usize..4,
+            tasks in 1usize..4,
+            traits in 1usize..3,
+            large in proptest::bool::ANY,
+            limit in 1u64..3_000,
+            seed in 0u64..u64::MAX,
+        ) {
+            use rand::{RngExt, SeedableRng};
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let q = DMatrix::from_fn(species, traits, |_, _| f64::from(rng.random_range(0u32..5)));
+            let counts: Vec<u32> = (0..species)
+                .map(|_| if large { rng.random_range(30u32..300) } else { rng.random_range(0u32..5) })
+                .collect();
+            let totals: Vec<f64> = (0..traits)
+                .map(|u| (0..species).map(|s| f64::from(counts[s]) * q[(s, u)]).sum::<f64>().max(1.0))
+                .collect();
+            // Targets of up to 0.6 of the total per task: sometimes coverable, sometimes not.
+            let target = DMatrix::from_fn(tasks, traits, |_, u| totals[u] * rng.random_range(0.0..0.6));
+            let p = CoalitionProblem::new(q, counts, totals, target).unwrap();
+            let options = SolveOptions { cover: CoverPolicy::Require, time_limit: None, node_limit: Some(limit) };
+            let solved = match solve(&p, &options) {
+                Ok(sol) => {
+                    proptest::prop_assert!(sol.covered);
+                    true
+                }
+                Err(SolverError::NotCoverable | SolverError::NoIncumbent) => false,
+                Err(other) => panic!("unexpected error {other}"),
+            };
+            proptest::prop_assert_eq!(coverable(&p, Some(limit)).unwrap(), solved);
+        }
     }
 
     #[test]

@@ -23,7 +23,7 @@ use std::collections::BinaryHeap;
 use super::budget::Budget;
 use super::heuristic::{Inst, better, improve};
 use super::table::active_species;
-use super::{COVER_TOL, CoalitionProblem, Engine, PhaseResult};
+use super::{COVER_TOL, CoalitionProblem, Engine, PhaseResult, Stop};
 
 /// Relative optimality tolerance on `D^2` for closing nodes.
 pub(crate) const REL_TOL: f64 = 1e-9;
@@ -374,6 +374,7 @@ impl Engine for RelaxEngine {
         cover: bool,
         budget: &mut Budget,
         must_finish: bool,
+        stop: Stop,
     ) -> Option<PhaseResult> {
         let inst = Inst::new(p, active_species(p));
         let (m_n, k) = (inst.m, inst.k);
@@ -413,6 +414,16 @@ impl Engine for RelaxEngine {
         {
             inc = super::evaluate(p, &inst.expand(&x, s_n)).0;
             inc_x = Some(x);
+        }
+        if stop == Stop::AtFirst
+            && let Some(x) = &inc_x
+        {
+            return Some(PhaseResult {
+                allocation: inst.expand(x, s_n),
+                allocation_found: true,
+                lower_bound2: root.bound,
+                proven: false,
+            });
         }
         // Exact re-optimisation of species pairs and triples around the incumbent.
         if let Some(x) = &inc_x {
@@ -579,7 +590,9 @@ mod tests {
         let p = small();
         for cover in [false, true] {
             let mut b = Budget::new(None, Some(100_000));
-            let res = RelaxEngine.run(&p, cover, &mut b, true).unwrap();
+            let res = RelaxEngine
+                .run(&p, cover, &mut b, true, Stop::AtOptimum)
+                .unwrap();
             let policy = if cover {
                 CoverPolicy::Require
             } else {
@@ -637,7 +650,9 @@ mod tests {
             let p = random_problem(seed);
             for cover in [false, true] {
                 let mut b = Budget::new(None, Some(200_000));
-                let res = RelaxEngine.run(&p, cover, &mut b, true).unwrap();
+                let res = RelaxEngine
+                    .run(&p, cover, &mut b, true, Stop::AtOptimum)
+                    .unwrap();
                 let policy = if cover {
                     CoverPolicy::Require
                 } else {

@@ -22,7 +22,7 @@
 
 use super::budget::Budget;
 use super::heuristic::{Inst, improve};
-use super::{COVER_TOL, CoalitionProblem, Engine, PhaseResult, row_eval};
+use super::{COVER_TOL, CoalitionProblem, Engine, PhaseResult, Stop, row_eval};
 
 /// Largest per-task box handled by tables.
 pub(crate) const TABLE_MAX_BOX: u64 = 1 << 20;
@@ -545,6 +545,7 @@ impl Engine for TableEngine {
         cover: bool,
         budget: &mut Budget,
         must_finish: bool,
+        stop: Stop,
     ) -> Option<PhaseResult> {
         let g = Geometry::new(p);
         let m_n = p.n_tasks();
@@ -604,6 +605,15 @@ impl Engine for TableEngine {
             greedy_by_task[t] = idx;
             cap -= idx;
         }
+        let first = |greedy_by_task: &[u32]| PhaseResult {
+            allocation: to_alloc(greedy_by_task),
+            allocation_found: true,
+            lower_bound2: root_lb,
+            proven: false,
+        };
+        if stop == Stop::AtFirst && greedy_cost.is_finite() {
+            return Some(first(&greedy_by_task));
+        }
         // Polish the greedy allocation (or, without one, the empty allocation) by local search.
         {
             let inst = Inst::new(p, g.active.clone());
@@ -638,6 +648,9 @@ impl Engine for TableEngine {
                     greedy_by_task = by_task;
                 }
             }
+        }
+        if stop == Stop::AtFirst && greedy_cost.is_finite() {
+            return Some(first(&greedy_by_task));
         }
         // Without a greedy incumbent (coverage mode), any covering allocation can be reduced to
         // efficient rows, so its cost is at most the sum of the largest efficient-row costs:

@@ -38,13 +38,13 @@
 //! re-pulling a dead ball.
 
 use std::collections::HashMap;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, PoisonError};
 
 use nalgebra::DMatrix;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::common::{believed_best, beta_schedule, project, zooming_radius};
+use super::common::{believed_best, beta_schedule, project, projectable, zooming_radius};
 use super::{
     Arm, ArmChanges, Context, Observation, Proposal, Strategy, StrategyError, list_changes,
 };
@@ -266,70 +266,21 @@ impl Cmtab {
         )
     }
 
-    /// Builds `Y_D`, filters it by strict projection, and creates the initial balls.
+    /// The initial zooming state for `ctx`: built once per [`SetupKey`] in this process and
+    /// copied from then on (see [`SETUPS`]).
     pub fn setup(&mut self, ctx: &Context) -> Result<(), StrategyError> {
-        let o = &self.options;
-        let m = ctx.n_tasks;
-        let dim = ctx.team.active_traits().len();
-        let d = o.coarse_intervals.max(1) as i64;
-        let tuples = coarse_tuples(m, d);
-        if tuples.is_empty() {
-            return Err(StrategyError::Infeasible(format!(
-                "CMTAB's coarse set is empty: {m} tasks cannot each get at least 1/{d} of a trait; raise coarse_intervals above {m}"
-            )));
-        }
-        let step = o.lattice_step;
-        let min_k = tuples.iter().flatten().copied().min().unwrap_or(1);
-        let max_k = tuples.iter().flatten().copied().max().unwrap_or(1);
-        let to_lattice = |v: f64| (v / step + 0.5).floor() as i32;
-        let lo = to_lattice(min_k as f64 / d as f64);
-        let hi = to_lattice(max_k as f64 / d as f64);
-        let one = to_lattice(1.0);
-        let coarse_size = tuples.len().pow(dim as u32);
-        let mut zooming = Zooming {
-            n_tasks: m,
-            dim,
-            lo,
-            hi,
-            one,
-            balls: Vec::new(),
-            coarse_size,
+        let slot = setup_slot(SetupKey::new(ctx, &self.options));
+        let mut built = slot.lock().unwrap_or_else(PoisonError::into_inner);
+        let zooming = match built.as_ref() {
+            Some(zooming) => zooming.clone(),
+            None => {
+                let zooming = build_zooming(ctx, &self.options)?;
+                *built = Some(zooming.clone());
+                zooming
+            }
         };
-        // Enumerate the product over traits of the admissible tuples (mixed radix, trait 0 slowest).
-        let mut index = vec![0usize; dim];
-        loop {
-            cancel::check()?;
-            let mut center = vec![0.0; m * dim];
-            for (u, &t) in index.iter().enumerate() {
-                for task in 0..m {
-                    center[task * dim + u] = tuples[t][task] as f64 / d as f64;
-                }
-            }
-            let target = DMatrix::from_row_slice(m, dim, &center);
-            if project(ctx, &target, CoverPolicy::Require)?.is_some() {
-                let radius = self.options.initial_radius;
-                let neighbourhood = Arc::new(neighbourhood(&center, radius, &zooming, step));
-                zooming.balls.push(Ball {
-                    center,
-                    radius,
-                    pulls: 0,
-                    neighbourhood,
-                });
-            }
-            let mut u = dim;
-            loop {
-                if u == 0 {
-                    self.zooming = Some(zooming);
-                    return Ok(());
-                }
-                u -= 1;
-                index[u] += 1;
-                if index[u] < tuples.len() {
-                    break;
-                }
-                index[u] = 0;
-            }
-        }
+        self.zooming = Some(zooming);
+        Ok(())
     }
 
     fn zoom_step(&mut self, ctx: &Context) -> Result<Option<Result<Proposal, ()>>, StrategyError> {
@@ -375,7 +326,7 @@ impl Cmtab {
             let hi = zooming.hi as f64 * step + 1e-12;
             if center.iter().all(|&c| c >= lo && c <= hi) {
                 let matrix = DMatrix::from_row_slice(zooming.n_tasks, zooming.dim, &center);
-                if project(ctx, &matrix, CoverPolicy::Require)?.is_some() {
+                if projectable(ctx, &matrix)? {
                     let neighbourhood = Arc::new(neighbourhood(&center, new_radius, zooming, step));
                     children.push(Ball {
                         center,
@@ -1003,6 +954,135 @@ fn ball_arm(b: &Ball) -> Arm {
     }
 }
 
+/// Builds `Y_D`, filters it by strict projection, and creates the initial balls: a function of
+/// [`SetupKey`]'s fields only.
+fn build_zooming(ctx: &Context, o: &CmtabOptions) -> Result<Zooming, StrategyError> {
+    let m = ctx.n_tasks;
+    let dim = ctx.team.active_traits().len();
+    let d = o.coarse_intervals.max(1) as i64;
+    let tuples = coarse_tuples(m, d);
+    if tuples.is_empty() {
+        return Err(StrategyError::Infeasible(format!(
+            "CMTAB's coarse set is empty: {m} tasks cannot each get at least 1/{d} of a trait; raise coarse_intervals above {m}"
+        )));
+    }
+    let step = o.lattice_step;
+    let min_k = tuples.iter().flatten().copied().min().unwrap_or(1);
+    let max_k = tuples.iter().flatten().copied().max().unwrap_or(1);
+    let to_lattice = |v: f64| (v / step + 0.5).floor() as i32;
+    let lo = to_lattice(min_k as f64 / d as f64);
+    let hi = to_lattice(max_k as f64 / d as f64);
+    let one = to_lattice(1.0);
+    let coarse_size = tuples.len().pow(dim as u32);
+    let mut zooming = Zooming {
+        n_tasks: m,
+        dim,
+        lo,
+        hi,
+        one,
+        balls: Vec::new(),
+        coarse_size,
+    };
+    // Enumerate the product over traits of the admissible tuples (mixed radix, trait 0 slowest).
+    let mut index = vec![0usize; dim];
+    loop {
+        cancel::check()?;
+        let mut center = vec![0.0; m * dim];
+        for (u, &t) in index.iter().enumerate() {
+            for task in 0..m {
+                center[task * dim + u] = tuples[t][task] as f64 / d as f64;
+            }
+        }
+        let target = DMatrix::from_row_slice(m, dim, &center);
+        if projectable(ctx, &target)? {
+            let radius = o.initial_radius;
+            let neighbourhood = Arc::new(neighbourhood(&center, radius, &zooming, step));
+            zooming.balls.push(Ball {
+                center,
+                radius,
+                pulls: 0,
+                neighbourhood,
+            });
+        }
+        let mut u = dim;
+        loop {
+            if u == 0 {
+                return Ok(zooming);
+            }
+            u -= 1;
+            index[u] += 1;
+            if index[u] < tuples.len() {
+                break;
+            }
+            index[u] = 0;
+        }
+    }
+}
+
+/// What the initial zooming state is built from: the tasks, the team's active traits and
+/// their totals, the robots available, and the three options the coarse set uses (floats by
+/// their bits, so equal keys build bit-identical states).
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct SetupKey {
+    n_tasks: usize,
+    coarse_intervals: u32,
+    lattice_step: u64,
+    initial_radius: u64,
+    traits: usize,
+    q: Vec<u64>,
+    totals: Vec<u64>,
+    available: Vec<u32>,
+}
+
+impl SetupKey {
+    fn new(ctx: &Context, o: &CmtabOptions) -> Self {
+        let q = ctx.team.active_q();
+        Self {
+            n_tasks: ctx.n_tasks,
+            coarse_intervals: o.coarse_intervals,
+            lattice_step: o.lattice_step.to_bits(),
+            initial_radius: o.initial_radius.to_bits(),
+            traits: q.ncols(),
+            q: q.iter().map(|v| v.to_bits()).collect(),
+            totals: ctx
+                .team
+                .active_totals()
+                .iter()
+                .map(|v| v.to_bits())
+                .collect(),
+            available: ctx.available.to_vec(),
+        }
+    }
+}
+
+/// A built initial state, or `None` while none has been built (or its build failed).
+type SetupSlot = Arc<Mutex<Option<Zooming>>>;
+
+/// Initial zooming states built in this process, oldest first, at most [`SETUPS_KEPT`]: the
+/// coarse set's projection filter is most of a CMTAB mission's first proposal (hundreds of
+/// coalition programs), and missions of one team (a fleet's, a sweep's) share it. A key's
+/// first builder holds its slot while it builds, so concurrent first proposals of one team
+/// build it once and the others wait for it (a failed or cancelled build stores nothing and
+/// the next one builds again). Derived and in memory only: never stored.
+static SETUPS: Mutex<Vec<(SetupKey, SetupSlot)>> = Mutex::new(Vec::new());
+
+/// Most keys [`SETUPS`] keeps.
+const SETUPS_KEPT: usize = 64;
+
+/// The slot of `key` in [`SETUPS`], made (and the oldest dropped past [`SETUPS_KEPT`]) if new.
+fn setup_slot(key: SetupKey) -> SetupSlot {
+    let mut setups = SETUPS.lock().unwrap_or_else(PoisonError::into_inner);
+    if let Some((_, slot)) = setups.iter().find(|(k, _)| *k == key) {
+        return Arc::clone(slot);
+    }
+    if setups.len() >= SETUPS_KEPT {
+        setups.remove(0);
+    }
+    let slot = SetupSlot::default();
+    setups.push((key, Arc::clone(&slot)));
+    slot
+}
+
 fn neighbourhood(center: &[f64], r: f64, zooming: &Zooming, step: f64) -> Vec<Vec<Vec<i32>>> {
     let (m, dim) = (zooming.n_tasks, zooming.dim);
     (0..m)
@@ -1157,6 +1237,69 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_teams_initial_state_is_built_once_and_equals_a_fresh_build() {
+        use crate::model::{MapConfig, TraitRewardMaps};
+        let problems = crate::sim::paper_problems(Some(&["paper-team-2".to_string()])).unwrap();
+        let team = &problems[0].team;
+        let dim = team.active_traits().len();
+        let maps = TraitRewardMaps::new(MapConfig::default(), 3, dim).unwrap();
+        fn ctx<'a>(
+            team: &'a crate::domain::Team,
+            maps: &'a TraitRewardMaps,
+            available: &'a [u32],
+        ) -> Context<'a> {
+            Context {
+                team,
+                available,
+                n_tasks: 3,
+                horizon: 100,
+                maps,
+                history: &[],
+            }
+        }
+        let counts = team.counts();
+        let ctx = |available| ctx(team, &maps, available);
+        let (mut first, mut second) = (
+            Cmtab::new(CmtabOptions::default()),
+            Cmtab::new(CmtabOptions::default()),
+        );
+        first.setup(&ctx(&counts)).unwrap();
+        second.setup(&ctx(&counts)).unwrap();
+        let fresh = build_zooming(&ctx(&counts), &CmtabOptions::default()).unwrap();
+        let (a, b) = (
+            first.zooming.as_ref().unwrap(),
+            second.zooming.as_ref().unwrap(),
+        );
+        assert_eq!(a, &fresh);
+        assert_eq!(b, &fresh);
+        assert!(!fresh.balls.is_empty());
+        // The second mission copied the first one's state: the neighbourhoods are the same
+        // allocations, not rebuilt ones.
+        assert!(
+            a.balls
+                .iter()
+                .zip(&b.balls)
+                .all(|(x, y)| Arc::ptr_eq(&x.neighbourhood, &y.neighbourhood))
+        );
+        assert!(
+            !a.balls
+                .iter()
+                .zip(&fresh.balls)
+                .any(|(x, y)| Arc::ptr_eq(&x.neighbourhood, &y.neighbourhood))
+        );
+        // Fewer robots available is another key, with its own (smaller or equal) filter.
+        let fewer: Vec<u32> = counts.iter().map(|&c| c / 2).collect();
+        let mut third = Cmtab::new(CmtabOptions::default());
+        third.setup(&ctx(&fewer)).unwrap();
+        let c = third.zooming.as_ref().unwrap();
+        assert_eq!(
+            c,
+            &build_zooming(&ctx(&fewer), &CmtabOptions::default()).unwrap()
+        );
+        assert!(c.balls.len() <= a.balls.len());
     }
 
     #[test]

@@ -9,8 +9,8 @@ use std::f64::consts::PI;
 use super::{Context, RandomAllocation, Strategy, StrategyError};
 use crate::domain::Allocation;
 use crate::solver::{
-    CoalitionProblem, CoverPolicy, SeparableMax, SolveOptions, SolverError, maximise_separable,
-    solve,
+    CoalitionProblem, CoverPolicy, SeparableMax, SolveOptions, SolverError, coverable,
+    maximise_separable, solve,
 };
 
 /// Robots moved at once by the transfer search.
@@ -56,11 +56,7 @@ pub fn project(
     target: &DMatrix<f64>,
     cover: CoverPolicy,
 ) -> Result<Option<Allocation>, StrategyError> {
-    let totals = ctx.team.active_totals();
-    let raw = DMatrix::from_fn(target.nrows(), target.ncols(), |m, k| {
-        target[(m, k)] * totals[k]
-    });
-    let problem = CoalitionProblem::new(ctx.team.active_q(), ctx.available.to_vec(), totals, raw)?;
+    let problem = projection_problem(ctx, target)?;
     let options = SolveOptions {
         cover,
         time_limit: None,
@@ -72,6 +68,30 @@ pub fn project(
         Err(SolverError::NoIncumbent) if matches!(cover, CoverPolicy::Require) => Ok(None),
         Err(err) => Err(err.into()),
     }
+}
+
+/// Whether [`project`] under [`CoverPolicy::Require`] would give an allocation (the same answer,
+/// from the search stopped at its first covering allocation: see [`coverable`]).
+pub fn projectable(ctx: &Context, target: &DMatrix<f64>) -> Result<bool, StrategyError> {
+    let problem = projection_problem(ctx, target)?;
+    Ok(coverable(&problem, Some(PROJECTION_NODE_LIMIT))?)
+}
+
+/// The coalition program of a normalised target over the robots in `ctx.available`.
+fn projection_problem(
+    ctx: &Context,
+    target: &DMatrix<f64>,
+) -> Result<CoalitionProblem, StrategyError> {
+    let totals = ctx.team.active_totals();
+    let raw = DMatrix::from_fn(target.nrows(), target.ncols(), |m, k| {
+        target[(m, k)] * totals[k]
+    });
+    Ok(CoalitionProblem::new(
+        ctx.team.active_q(),
+        ctx.available.to_vec(),
+        totals,
+        raw,
+    )?)
 }
 
 /// Starts of a transfer search within `ctx.available`: the idle allocation, `extra` (e.g. the
