@@ -11,6 +11,8 @@
 //! - [`gp`]: Gaussian-process regression; [`model`]: the per-task trait-reward maps built on it.
 //! - [`mission`]: the ask/tell engine of one mission; [`strategy`]: CMTAB and the baselines.
 //! - [`solver`]: the coalition integer program (target traits -> allocation).
+//! - [`env`]: the emergency-response scenario (fire fighting, debris removal, coverage) as
+//!   seeded robot simulations.
 //! - [`sim`]: benchmark problems, the experiment runner, reports.
 //! - [`store`]: SQLite persistence.
 //! - [`http`], [`startup`]: the daemon.
@@ -22,6 +24,7 @@ pub mod auth;
 pub mod cancel;
 pub mod cli;
 pub mod domain;
+pub mod env;
 pub mod gp;
 pub mod http;
 pub mod mission;
