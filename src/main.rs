@@ -32,6 +32,8 @@ enum Command {
     Demos(cli::demos::Args),
     /// Benchmark problem files.
     Problems(cli::problems::Args),
+    /// Simulated environments: price an allocation, draw an episode, or plan on a daemon.
+    Env(cli::env::Args),
 }
 
 fn main() -> ExitCode {
@@ -42,5 +44,6 @@ fn main() -> ExitCode {
         Command::Simulate(args) => cli::simulate::run(args),
         Command::Demos(args) => cli::demos::run(args),
         Command::Problems(args) => cli::problems::run(args),
+        Command::Env(args) => cli::env::run(args),
     }
 }

@@ -60,7 +60,7 @@ pub fn demos(options: &Args) -> anyhow::Result<()> {
         options.count,
         options.band,
         &mut ChaCha8Rng::seed_from_u64(options.seed),
-    );
+    )?;
     let text = if options.csv {
         reference_csv(&demos)?
     } else {

@@ -7,6 +7,7 @@ use std::time::Duration;
 
 pub mod allocate;
 pub mod demos;
+pub mod env;
 pub mod problems;
 pub mod serve;
 pub mod simulate;

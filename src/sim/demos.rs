@@ -2,10 +2,10 @@
 //! random allocations of the problem's team (each robot to a task or idle, uniformly), scored by
 //! the noise-free ground truth, kept when their total lies in a band of sub-optimal quality
 //! (`[mean + lo std, mean + hi std]` of the generated totals; the paper keeps `[1, 2]`), then
-//! given small noise (the problem's `noise_sd`).
+//! given small noise (the problem's `noise_sd`; for `emergency` problems the rewards of one
+//! episode).
 
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 
 use super::Problem;
 use crate::domain::DemonstrationSpec;
@@ -22,7 +22,7 @@ pub fn generate(
     count: usize,
     band: (f64, f64),
     rng: &mut ChaCha8Rng,
-) -> Vec<DemonstrationSpec> {
+) -> anyhow::Result<Vec<DemonstrationSpec>> {
     let draw = |rng: &mut ChaCha8Rng| problem.random_allocation(rng);
     // The band is set on a first sample of random allocations.
     let sample: Vec<f64> = (0..(count * DRAWS_PER_KEPT).max(200))
@@ -45,17 +45,7 @@ pub fn generate(
         if total < lo || total > hi {
             continue;
         }
-        let rewards = expected
-            .iter()
-            .zip(&problem.noise_sd)
-            .map(|(&f, &sd)| {
-                if sd > 0.0 {
-                    f + Normal::new(0.0, sd).expect("valid sd").sample(rng)
-                } else {
-                    f
-                }
-            })
-            .collect();
+        let rewards = problem.observe(&allocation, rng)?;
         out.push(DemonstrationSpec {
             traits: traits.clone(),
             species: species.clone(),
@@ -63,7 +53,7 @@ pub fn generate(
             rewards,
         });
     }
-    out
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -79,8 +69,8 @@ mod tests {
         let problem = super::super::load_problems(&path, Some(&["paper-team-2".to_string()]))
             .unwrap()
             .remove(0);
-        let a = generate(&problem, 30, (1.0, 2.0), &mut ChaCha8Rng::seed_from_u64(4));
-        let b = generate(&problem, 30, (1.0, 2.0), &mut ChaCha8Rng::seed_from_u64(4));
+        let a = generate(&problem, 30, (1.0, 2.0), &mut ChaCha8Rng::seed_from_u64(4)).unwrap();
+        let b = generate(&problem, 30, (1.0, 2.0), &mut ChaCha8Rng::seed_from_u64(4)).unwrap();
         assert_eq!(a, b);
         assert_eq!(a.len(), 30);
         for d in &a {

@@ -7,8 +7,11 @@
 //! of the *expected* total reward of the allocations tried, normalised by the optimum; the
 //! noisy running maximum of observed totals (what the paper's code plotted) is reported beside
 //! it; CMR (cumulative multi-task regret) is `sum_j (1 - r_total^(j) / r*)` on expected totals.
+//! The `emergency` problems ([`emergency`]) observe one seeded episode of the robot simulations
+//! per trial instead, their expected rewards being tabulated episode means.
 
 pub mod demos;
+pub mod emergency;
 pub mod generate;
 pub mod problem;
 pub mod report;

@@ -31,13 +31,22 @@
 //!   optima in trait space,
 //!   `f_m(y) = sum_k height_mk * exp(-1/2 sum_u (y_u - center_mku)^2 / var_mku)`.
 //!
+//! - `emergency` (`options`, `species`, `span`, `table`): the paper's emergency-response
+//!   scenario ([`crate::env`]); a trial's reward is one seeded episode of its three
+//!   simulations, the expected reward of task `m` is the episode mean `table.mean[m][x_m]` of
+//!   the task's species counts `x_m` (tabulated over the box `0 <= x <= span`; see
+//!   [`super::emergency`]). The problem's species must be the table's, and `noise_sd` is added
+//!   on top of the episode (0: the episode is the noise).
+//!
 //! A missing exhaustive optimum is computed exactly (see [`exact_optimum`]).
 
 use anyhow::{Context, bail, ensure};
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
+use super::emergency::EmergencyTruth;
 use crate::domain::{Allocation, Name, SpeciesSpec, Team, unique_names};
 use crate::solver::{best_allocation, box_rows, maxplus_cost};
 
@@ -73,6 +82,8 @@ pub enum GroundTruth {
         /// Per task and bump, the variance along each trait.
         var: Vec<Vec<Vec<f64>>>,
     },
+    /// The emergency-response scenario: episodes per trial, a table of their means.
+    Emergency(Box<EmergencyTruth>),
 }
 
 fn sigmoid(z: f64) -> f64 {
@@ -141,9 +152,11 @@ fn non_negative(v: f64) -> bool {
 }
 
 impl GroundTruth {
-    /// Expected (noise-free) reward of task `m` at raw aggregate `y`.
+    /// Expected (noise-free) reward of task `m` at raw aggregate `y` (for `emergency`, see
+    /// [`EmergencyTruth::aggregate_reward`]; [`GroundTruth::row_reward`] is exact for every kind).
     pub fn reward(&self, m: usize, y: &[f64]) -> f64 {
         match self {
+            GroundTruth::Emergency(truth) => truth.aggregate_reward(m, y),
             GroundTruth::GaussianBump { scale, mu, var } => {
                 let det: f64 = var[m].iter().product();
                 let q: f64 = y
@@ -192,10 +205,22 @@ impl GroundTruth {
         }
     }
 
+    /// Expected reward of task `m` for the species counts `row` of `team`.
+    pub fn row_reward(&self, m: usize, team: &Team, row: &[u32]) -> f64 {
+        match self {
+            GroundTruth::Emergency(truth) => truth
+                .row_reward(m, row)
+                .unwrap_or_else(|| truth.aggregate_reward(m, &team.aggregate_row(row))),
+            _ => self.reward(m, &team.aggregate_row(row)),
+        }
+    }
+
     /// The reward scale of task `m`: the peak of its bump (`gaussian-bump`), `scale_m`
-    /// (`threshold`, the supremum), or its highest bump's height (`multimodal`).
+    /// (`threshold`, the supremum), its highest bump's height (`multimodal`), or 1
+    /// (`emergency`, whose rewards are shares of a task done).
     pub fn reward_scale(&self, m: usize) -> f64 {
         match self {
+            GroundTruth::Emergency(_) => 1.0,
             GroundTruth::GaussianBump { scale, var, .. } => {
                 let det: f64 = var[m].iter().product();
                 scale / (2.0 * std::f64::consts::PI * det.sqrt())
@@ -211,11 +236,13 @@ impl GroundTruth {
             GroundTruth::GaussianBump { .. } => "gaussian-bump",
             GroundTruth::Threshold { .. } => "threshold",
             GroundTruth::Multimodal { .. } => "multimodal",
+            GroundTruth::Emergency(_) => "emergency",
         }
     }
 
     fn check(&self, n_tasks: usize, n_traits: usize) -> anyhow::Result<()> {
         match self {
+            GroundTruth::Emergency(truth) => truth.check(n_tasks, n_traits),
             GroundTruth::GaussianBump { scale, mu, var } => {
                 ensure!(
                     scale.is_finite() && *scale > 0.0,
@@ -402,6 +429,9 @@ impl Problem {
         spec.ground_truth
             .check(tasks.len(), team.n_traits())
             .with_context(ctx)?;
+        if let GroundTruth::Emergency(truth) = &spec.ground_truth {
+            truth.check_team(&team).with_context(ctx)?;
+        }
         ensure!(
             spec.noise_sd.len() == tasks.len()
                 && spec.noise_sd.iter().all(|s| s.is_finite() && *s >= 0.0),
@@ -443,6 +473,14 @@ impl Problem {
 
     /// Expected per-task rewards of an allocation.
     pub fn expected_rewards(&self, allocation: &Allocation) -> Vec<f64> {
+        if let GroundTruth::Emergency(_) = &self.truth {
+            return allocation
+                .rows()
+                .iter()
+                .enumerate()
+                .map(|(m, row)| self.truth.row_reward(m, &self.team, row))
+                .collect();
+        }
         let y = allocation.aggregate(&self.team);
         (0..self.n_tasks())
             .map(|m| {
@@ -450,6 +488,33 @@ impl Problem {
                 self.truth.reward(m, &row)
             })
             .collect()
+    }
+
+    /// The per-task rewards one trial of `allocation` observes: the expected rewards
+    /// (`emergency`: one episode, its seed drawn from `rng`) plus `Normal(0, noise_sd[m]^2)`
+    /// per task with a positive `noise_sd` (drawn from `rng` in task order).
+    pub fn observe(
+        &self,
+        allocation: &Allocation,
+        rng: &mut ChaCha8Rng,
+    ) -> anyhow::Result<Vec<f64>> {
+        let base = match &self.truth {
+            GroundTruth::Emergency(truth) => {
+                let seed: u64 = rng.random();
+                truth
+                    .episode(allocation.rows(), seed)
+                    .with_context(|| format!("problem {:?}: episode {seed}", self.name))?
+            }
+            _ => self.expected_rewards(allocation),
+        };
+        Ok(base
+            .iter()
+            .zip(&self.noise_sd)
+            .map(|(&f, &sd)| match Normal::new(0.0, sd) {
+                Ok(normal) if sd > 0.0 => f + normal.sample(rng),
+                _ => f,
+            })
+            .collect())
     }
 
     pub fn expected_total(&self, allocation: &Allocation) -> f64 {
@@ -552,7 +617,7 @@ pub fn exact_optimum(
     let reward: Vec<Vec<f64>> = (0..n_tasks)
         .map(|m| {
             rows.iter()
-                .map(|row| truth.reward(m, &team.aggregate_row(row)))
+                .map(|row| truth.row_reward(m, team, row))
                 .collect()
         })
         .collect();

@@ -11,7 +11,6 @@ use anyhow::Context as _;
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -109,26 +108,13 @@ pub fn run_one(
         mission_seed,
         strategy.clone(),
     )?;
-    let noisy = |expected: &[f64], noise_sd: &[f64], rng: &mut ChaCha8Rng| -> Vec<f64> {
-        expected
-            .iter()
-            .zip(noise_sd)
-            .map(|(&f, &sd)| {
-                if sd > 0.0 {
-                    f + Normal::new(0.0, sd).expect("valid sd").sample(rng)
-                } else {
-                    f
-                }
-            })
-            .collect()
-    };
     if demonstrations.0 > 0 {
         // The same demonstrations for every strategy of a round (their own stream).
         let mut demo_rng = ChaCha8Rng::seed_from_u64(mission_seed);
         demo_rng.set_stream(u64::MAX - 1);
         let source = config.demo_source.as_ref().unwrap_or(problem);
         let specs =
-            super::demos::generate(source, demonstrations.0, demonstrations.1, &mut demo_rng);
+            super::demos::generate(source, demonstrations.0, demonstrations.1, &mut demo_rng)?;
         let demos = specs
             .iter()
             .map(|d| {
@@ -146,11 +132,7 @@ pub fn run_one(
                 )
             })?;
             let allocation = suggestion.proposal.allocation;
-            let observed = noisy(
-                &source.expected_rewards(&allocation),
-                &source.noise_sd,
-                &mut noise_rng,
-            );
+            let observed = source.observe(&allocation, &mut noise_rng)?;
             mission.tell(allocation.rows().to_vec(), &observed)?;
         }
         mission
@@ -169,7 +151,7 @@ pub fn run_one(
         let propose_ms = t0.elapsed().as_secs_f64() * 1e3;
         let allocation = suggestion.proposal.allocation;
         let expected = problem.expected_rewards(&allocation);
-        let observed = noisy(&expected, &problem.noise_sd, &mut noise_rng);
+        let observed = problem.observe(&allocation, &mut noise_rng)?;
         let expected_total: f64 = expected.iter().sum();
         let observed_total: f64 = observed.iter().sum();
         best = best.max(expected_total);

@@ -5,6 +5,7 @@
 mod cli;
 mod dashboard;
 mod demonstrations;
+mod env;
 mod fuzz;
 mod health;
 mod helpers;

@@ -181,7 +181,7 @@ fn demonstrations_that_point_to_the_optimum_pull_the_first_suggestion_towards_it
     let traits = problem.team.trait_names();
     // Demonstrations: the optimum and poorer allocations, with their true rewards.
     let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(9);
-    let mut specs = cocoa::sim::demos::generate(problem, 40, (0.0, 2.0), &mut rng);
+    let mut specs = cocoa::sim::demos::generate(problem, 40, (0.0, 2.0), &mut rng).unwrap();
     specs.push(DemonstrationSpec {
         traits: traits.clone(),
         species: species.clone(),
@@ -343,6 +343,7 @@ fn cmtab_deploys_the_believed_best_once_after_demonstrations_or_a_team_change() 
     // Warm: the first proposal is the believed best, then zooming resumes.
     let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(2);
     let demos: Vec<Demonstration> = cocoa::sim::demos::generate(problem, 60, (1.0, 2.0), &mut rng)
+        .unwrap()
         .iter()
         .map(|d| Demonstration::from_spec(d, problem.team.traits(), 3).unwrap())
         .collect();
