@@ -6,6 +6,7 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 
+mod env;
 mod gp;
 mod http;
 mod scaling;
@@ -32,6 +33,9 @@ enum Target {
     /// The daemon over HTTP: suggest latency, throughput, polling dashboards, cancelled
     /// requests, storage.
     Http(HttpArgs),
+    /// One evaluation of the emergency-response scenario (three robot simulations) against a
+    /// clarabel QP every step; the coverage area exact against 1 cm pixels.
+    Env(Common),
 }
 
 /// The options of every benchmark.
@@ -88,6 +92,7 @@ fn run(target: Target) -> anyhow::Result<()> {
         Target::Gp(c) => (gp::run(c.seed, c.instances)?, c),
         Target::Strategy(c) => (strategy::run(c.seed, c.instances)?, c),
         Target::Scaling(c) => (scaling::run(c.seed, c.instances)?, c),
+        Target::Env(c) => (env::run(c.seed, c.instances)?, c),
         Target::Http(args) => {
             let options = http::Options {
                 instances: args.common.instances,

@@ -6,7 +6,9 @@
 //! `U(-pi, pi)`; species are placed in random order. Every step each robot's goal is the
 //! centroid of its Voronoi cell (sites: the robots' positions) clipped to the arena, reached by
 //! the P-controller with gain 0.8 and limit 0.1 m/s, the barrier certificate and the unicycle
-//! map of [`super::motion`] (the forward speed capped at the robot's speed trait).
+//! map of [`super::motion`] (the forward speed capped at the robot's speed trait). Robots that
+//! have all but stopped at a fixed point of the iteration ([`CONVERGED_SPEED`]) end the
+//! episode early: the rest of it would not move them.
 //!
 //! Reward (`n` robots, sensing radii `r_i`, arena area `A = 6.4`):
 //! - [`CoverageArea::Exact`]: `min(1, |(D_1 u ... u D_n) n arena| / A)` at the final positions,
@@ -37,6 +39,9 @@ pub const LATTICE_SPACING: f64 = 0.17;
 pub const LATTICE_ORIGIN: Point = Point::new(-1.4, -0.8);
 /// Rows of the start lattice.
 pub const LATTICE_ROWS: usize = 6;
+/// The episode ends early at a fixed point of Lloyd's iteration: every commanded speed below
+/// this, m/s (a test checks that running on changes no reward by more than 1e-6).
+pub const CONVERGED_SPEED: f64 = 1e-6;
 
 /// How the covered area is measured.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -77,13 +82,15 @@ pub fn reference_reward(radii: &[f64], last_radius: f64) -> f64 {
     (area / ARENA.area()).min(1.0)
 }
 
-/// Runs one episode; returns the reward (and fills `trace` when given).
+/// Runs one episode; returns the reward (and fills `trace` when given). It stops early once
+/// every commanded speed is below `converged_speed` (0: never).
 pub(crate) fn run(
     robots: &[Sensor],
     last_radius: f64,
     options: &Options,
     rng: &mut ChaCha8Rng,
     mut trace: Option<&mut TaskTrace>,
+    converged_speed: f64,
 ) -> Result<f64, EnvError> {
     let n = robots.len();
     let radii: Vec<f64> = robots.iter().map(|r| r.radius).collect();
@@ -120,6 +127,7 @@ pub(crate) fn run(
     let mut inputs = vec![Point::default(); n];
     let (mut cell, mut scratch) = (Vec::with_capacity(16), Vec::with_capacity(16));
     let mut barrier = Barrier::default();
+    let mut steps = options.steps;
     for step in 0..options.steps {
         for (i, pose) in poses.iter().enumerate() {
             sites[i] = pose.position();
@@ -131,6 +139,10 @@ pub(crate) fn run(
             inputs[i] = p_control(points[i], goal, GAIN, SPEED_LIMIT);
         }
         barrier.filter(&points, &mut inputs, options.avoidance)?;
+        if inputs.iter().all(|u| u.norm() < converged_speed) {
+            steps = step;
+            break;
+        }
         for (i, pose) in poses.iter_mut().enumerate() {
             pose.drive(inputs[i], robot(i).speed, &ARENA);
         }
@@ -151,7 +163,7 @@ pub(crate) fn run(
         CoverageArea::Reference => reference_reward(&radii, last_radius),
     };
     if let Some(t) = trace {
-        t.finish(options.steps, &poses, reward, barrier.stats);
+        t.finish(steps, &poses, reward, barrier.stats);
         t.discs = discs;
     }
     Ok(reward)
@@ -162,5 +174,56 @@ fn shuffle<T>(items: &mut [T], rng: &mut ChaCha8Rng) {
     for i in (1..items.len()).rev() {
         let j = rng.random_range(0..=i);
         items.swap(i, j);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn stopping_at_a_fixed_point_changes_no_reward() {
+        let paper = crate::env::PAPER_SPECIES;
+        let mut stopped_early = 0;
+        for (seed, row) in [[0u32, 0, 4, 1], [2, 1, 3, 0], [5, 4, 6, 3], [0, 0, 1, 1]]
+            .iter()
+            .enumerate()
+        {
+            let robots: Vec<Sensor> = row
+                .iter()
+                .enumerate()
+                .flat_map(|(s, &c)| std::iter::repeat_n(s, c as usize))
+                .map(|s| Sensor {
+                    species: s,
+                    speed: paper[s].1.speed,
+                    radius: paper[s].1.sensing_radius,
+                })
+                .collect();
+            let options = Options::default();
+            let play = |converged: f64| {
+                let mut rng = ChaCha8Rng::seed_from_u64(seed as u64);
+                let mut trace = TaskTrace::new(crate::env::Task::Coverage, 1000);
+                let reward = run(
+                    &robots,
+                    0.24,
+                    &options,
+                    &mut rng,
+                    Some(&mut trace),
+                    converged,
+                )
+                .unwrap();
+                (reward, trace.steps)
+            };
+            let (early, steps) = play(CONVERGED_SPEED);
+            let (full, all_steps) = play(0.0);
+            assert_eq!(all_steps, options.steps);
+            assert!((early - full).abs() < 1e-6, "{row:?}: {early} vs {full}");
+            stopped_early += usize::from(steps < all_steps);
+        }
+        assert!(
+            stopped_early >= 2,
+            "Lloyd's iteration settles within the episode"
+        );
     }
 }

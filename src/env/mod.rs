@@ -204,7 +204,7 @@ pub struct TaskTrace {
 }
 
 impl TaskTrace {
-    fn new(task: Task, every: usize) -> Self {
+    pub(crate) fn new(task: Task, every: usize) -> Self {
         TaskTrace {
             every: every.max(1),
             task,
@@ -447,7 +447,14 @@ impl Emergency {
                     .map(|t| t.sensing_radius)
                     .find(|&r| r > 0.0)
                     .unwrap_or(0.0);
-                coverage::run(&robots, last_radius, &self.options, &mut rng, trace)
+                coverage::run(
+                    &robots,
+                    last_radius,
+                    &self.options,
+                    &mut rng,
+                    trace,
+                    coverage::CONVERGED_SPEED,
+                )
             }
         }
     }
@@ -464,6 +471,13 @@ pub fn episode_seed(seed: u64, k: u64) -> u64 {
 /// Mean and standard error (sample standard deviation over `sqrt(n)`; 0 for one value).
 pub fn summarise(values: &[f64]) -> Estimate {
     let n = values.len().max(1) as f64;
+    if let Some(&first) = values.first().filter(|&&v| values.iter().all(|&w| w == v)) {
+        // Equal values: exactly that mean, no spread (not the sum's rounding).
+        return Estimate {
+            mean: first,
+            standard_error: 0.0,
+        };
+    }
     let mean = values.iter().sum::<f64>() / n;
     let standard_error = if values.len() > 1 {
         let var = values.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / (n - 1.0);

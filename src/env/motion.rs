@@ -23,7 +23,8 @@
 //! both give the same inputs to within clarabel's tolerance (a test checks 1e-4 m/s, and that Hildreth's answer is feasible and never costlier). The
 //! constraints are always feasible (spreading every robot away from the others fast enough
 //! satisfies them), so Hildreth's method converges; it stops once a sweep moves no input by
-//! more than 1e-12 m/s, or after [`MAX_SWEEPS`] sweeps.
+//! more than 1e-12 m/s, or after [`MAX_SWEEPS`] sweeps; each step starts from the previous
+//! step's multipliers (a warm start).
 //!
 //! Nothing here draws random numbers or allocates per step once its buffers have grown.
 
@@ -58,6 +59,10 @@ pub const MAX_LINEAR_SPEED: f64 = 0.2;
 pub const MAX_ANGULAR_SPEED: f64 = 2.0 * (0.016 / 0.11) * (0.2 / 0.016);
 /// Most sweeps of Hildreth's method in one step.
 pub const MAX_SWEEPS: usize = 5000;
+/// Hildreth's method stops after a sweep that moved no input by more than this, m/s.
+pub const SWEEP_TOLERANCE: f64 = 1e-12;
+/// Largest active set the exact finish solves directly.
+pub const MAX_POLISHED: usize = 12;
 
 /// How robots of one task avoid each other.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -123,6 +128,42 @@ impl Pose {
     }
 }
 
+/// Solves the `n x n` system `a x = b` (row-major `a`) by Gaussian elimination with partial
+/// pivoting, `x` into `b`; false when it is singular.
+fn solve_in_place(a: &mut [f64], b: &mut [f64], n: usize) -> bool {
+    for col in 0..n {
+        let pivot = (col..n)
+            .max_by(|&r, &s| a[r * n + col].abs().total_cmp(&a[s * n + col].abs()))
+            .unwrap_or(col);
+        if a[pivot * n + col].abs() < 1e-300 {
+            return false;
+        }
+        if pivot != col {
+            for c in 0..n {
+                a.swap(pivot * n + c, col * n + c);
+            }
+            b.swap(pivot, col);
+        }
+        for r in col + 1..n {
+            let f = a[r * n + col] / a[col * n + col];
+            if f != 0.0 {
+                for c in col..n {
+                    a[r * n + c] -= f * a[col * n + c];
+                }
+                b[r] -= f * b[col];
+            }
+        }
+    }
+    for r in (0..n).rev() {
+        let mut v = b[r];
+        for c in r + 1..n {
+            v -= a[r * n + c] * b[c];
+        }
+        b[r] = v / a[r * n + r];
+    }
+    b.iter().all(|v| v.is_finite())
+}
+
 /// The P-controller: `gain (goal - p)` scaled down to `|u| <= limit`.
 pub fn p_control(p: Point, goal: Point, gain: f64, limit: f64) -> Point {
     let u = (goal - p).scale(gain);
@@ -159,6 +200,12 @@ pub struct BarrierStats {
 pub struct Barrier {
     pairs: Vec<Pair>,
     lambda: Vec<f64>,
+    /// The inputs before the certificate, and the exact finish's work space.
+    nominal: Vec<Point>,
+    candidate: Vec<Point>,
+    active: Vec<usize>,
+    gram: Vec<f64>,
+    rhs: Vec<f64>,
     pub stats: BarrierStats,
 }
 
@@ -193,7 +240,11 @@ impl Barrier {
         }
         match method {
             Avoidance::None => Ok(()),
-            Avoidance::Barrier if safe => Ok(()),
+            Avoidance::Barrier if safe => {
+                // The optimum is `u` itself, with no multiplier.
+                self.lambda.clear();
+                Ok(())
+            }
             Avoidance::Barrier => {
                 self.stats.active_steps += 1;
                 self.hildreth(u);
@@ -209,10 +260,24 @@ impl Barrier {
     }
 
     /// Hildreth's method: `u' = u - sum_k lambda_k a_k`, one constraint at a time,
-    /// `lambda_k <- max(0, lambda_k + (a_k . u' - b_k) / |a_k|^2)`.
+    /// `lambda_k <- max(0, lambda_k + (a_k . u' - b_k) / |a_k|^2)`, from the previous step's
+    /// multipliers (the same pairs, in the same order, when the number of robots is the same):
+    /// any `lambda >= 0` is a valid start of the dual ascent, and consecutive steps' optima are
+    /// close, so few sweeps remain.
     fn hildreth(&mut self, u: &mut [Point]) {
-        self.lambda.clear();
-        self.lambda.resize(self.pairs.len(), 0.0);
+        self.nominal.clear();
+        self.nominal.extend_from_slice(u);
+        if self.lambda.len() == self.pairs.len() {
+            for (pair, &lambda) in self.pairs.iter().zip(&self.lambda) {
+                if lambda > 0.0 {
+                    u[pair.i] = u[pair.i] + pair.e.scale(2.0 * lambda);
+                    u[pair.j] = u[pair.j] - pair.e.scale(2.0 * lambda);
+                }
+            }
+        } else {
+            self.lambda.clear();
+            self.lambda.resize(self.pairs.len(), 0.0);
+        }
         for sweep in 1..=MAX_SWEEPS {
             let mut largest = 0.0f64;
             for (pair, lambda) in self.pairs.iter().zip(self.lambda.iter_mut()) {
@@ -233,13 +298,75 @@ impl Barrier {
                 }
             }
             self.stats.sweeps += 1;
-            if largest <= 1e-12 {
+            if largest <= SWEEP_TOLERANCE || self.polish(u) {
                 return;
             }
             if sweep == MAX_SWEEPS {
                 self.stats.capped += 1;
             }
         }
+    }
+
+    /// The exact finish: with `W` the constraints whose multipliers are positive, solve
+    /// `(A_W A_W^T) lambda_W = A_W u - b_W` (the projection onto their boundaries); if every
+    /// `lambda_W >= 0` and `u' = u - A_W^T lambda_W` satisfies every constraint, `u'` is the
+    /// QP's optimum (the KKT conditions hold) and replaces the sweeps' iterate.
+    fn polish(&mut self, u: &mut [Point]) -> bool {
+        self.active.clear();
+        self.active
+            .extend((0..self.pairs.len()).filter(|&k| self.lambda[k] > 0.0));
+        let w = self.active.len();
+        if w == 0 || w > MAX_POLISHED {
+            return false;
+        }
+        // Robot r's coefficient in a_k: -2 at i_k, 2 at j_k.
+        let coefficient = |k: &Pair, r: usize| -> f64 {
+            if r == k.i {
+                -2.0
+            } else if r == k.j {
+                2.0
+            } else {
+                0.0
+            }
+        };
+        self.gram.clear();
+        self.rhs.clear();
+        for &k in &self.active {
+            let pk = self.pairs[k];
+            for &l in &self.active {
+                let pl = self.pairs[l];
+                let shared = coefficient(&pk, pl.i) * coefficient(&pl, pl.i)
+                    + coefficient(&pk, pl.j) * coefficient(&pl, pl.j);
+                self.gram.push(shared * pk.e.dot(pl.e));
+            }
+            let (ui, uj) = (self.nominal[pk.i], self.nominal[pk.j]);
+            self.rhs.push(-2.0 * pk.e.dot(ui - uj) - pk.b);
+        }
+        if !solve_in_place(&mut self.gram, &mut self.rhs, w) || self.rhs.iter().any(|&l| l < 0.0) {
+            return false;
+        }
+        let candidate = &mut self.candidate;
+        candidate.clear();
+        candidate.extend_from_slice(&self.nominal);
+        for (&k, &lambda) in self.active.iter().zip(&self.rhs) {
+            let p = self.pairs[k];
+            candidate[p.i] = candidate[p.i] + p.e.scale(2.0 * lambda);
+            candidate[p.j] = candidate[p.j] - p.e.scale(2.0 * lambda);
+        }
+        let feasible = self.pairs.iter().all(|p| {
+            let lhs = -2.0 * p.e.dot(candidate[p.i] - candidate[p.j]);
+            lhs <= p.b + 1e-12 * (1.0 + p.b.abs())
+        });
+        if feasible {
+            u.copy_from_slice(candidate);
+            for lambda in &mut self.lambda {
+                *lambda = 0.0;
+            }
+            for (&k, &lambda) in self.active.iter().zip(&self.rhs) {
+                self.lambda[k] = lambda;
+            }
+        }
+        feasible
     }
 
     /// The same QP through clarabel: minimise `|u'|^2 - 2 u . u'` subject to `A u' <= b`.
