@@ -224,7 +224,7 @@ impl TaskTrace {
     }
 
     fn record(&mut self, step: usize, poses: &[Pose]) {
-        if step % self.every == 0 {
+        if step.is_multiple_of(self.every) {
             for (path, pose) in self.paths.iter_mut().zip(poses) {
                 path.push(pose.position());
             }
@@ -232,7 +232,7 @@ impl TaskTrace {
     }
 
     fn finish(&mut self, steps: usize, poses: &[Pose], reward: f64, barrier: BarrierStats) {
-        if steps % self.every != 0 {
+        if !steps.is_multiple_of(self.every) {
             for (path, pose) in self.paths.iter_mut().zip(poses) {
                 path.push(pose.position());
             }
