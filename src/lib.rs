@@ -11,7 +11,7 @@
 //! - [`gp`]: Gaussian-process regression; [`model`]: the per-task trait-reward maps built on it.
 //! - [`mission`]: the ask/tell engine of one mission; [`strategy`]: CMTAB and the baselines.
 //! - [`solver`]: the coalition integer program (target traits -> allocation).
-//! - [`env`]: the emergency-response scenario (fire fighting, debris removal, coverage) as
+//! - [`mod@env`]: the emergency-response scenario (fire fighting, debris removal, coverage) as
 //!   seeded robot simulations.
 //! - [`sim`]: benchmark problems, the experiment runner, reports.
 //! - [`store`]: SQLite persistence.

@@ -62,7 +62,7 @@ pub struct EmergencyArgs {
     #[arg(long)]
     pub name: Option<String>,
     /// Price one allocation instead: a JSON matrix, rows fire, debris, coverage, columns
-    /// species A-D, e.g. '[[4,0,0,1],[0,4,0,1],[0,0,4,1]]'.
+    /// species A-D, e.g. `'[[4,0,0,1],[0,4,0,1],[0,0,4,1]]'`.
     #[arg(long, value_name = "JSON")]
     pub evaluate: Option<String>,
     /// Episodes --evaluate averages.
@@ -84,7 +84,8 @@ pub struct EmergencyArgs {
     #[arg(long, default_value_t = STEPS, value_parser = at_least_one)]
     pub steps: usize,
     /// Draw one episode as SVG: of the --evaluate allocation, or of the best allocation a
-    /// planning run found (default: the hand-set [[4,0,0,1],[0,4,0,1],[0,0,4,1]] scaled to the team).
+    /// planning run found (default: the hand-set `[[4,0,0,1],[0,4,0,1],[0,0,4,1]]` scaled to the
+    /// team).
     #[arg(long, value_name = "FILE.svg")]
     pub trace: Option<PathBuf>,
     /// Hide the progress bar.
