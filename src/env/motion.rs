@@ -62,7 +62,7 @@ pub const MAX_SWEEPS: usize = 5000;
 /// Hildreth's method stops after a sweep that moved no input by more than this, m/s.
 pub const SWEEP_TOLERANCE: f64 = 1e-12;
 /// Largest active set the exact finish solves directly.
-pub const MAX_POLISHED: usize = 12;
+pub const MAX_POLISHED: usize = 64;
 
 /// How robots of one task avoid each other.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -131,11 +131,12 @@ impl Pose {
 /// Solves the `n x n` system `a x = b` (row-major `a`) by Gaussian elimination with partial
 /// pivoting, `x` into `b`; false when it is singular.
 fn solve_in_place(a: &mut [f64], b: &mut [f64], n: usize) -> bool {
+    let scale = a.iter().fold(f64::MIN_POSITIVE, |m, v| m.max(v.abs()));
     for col in 0..n {
         let pivot = (col..n)
             .max_by(|&r, &s| a[r * n + col].abs().total_cmp(&a[s * n + col].abs()))
             .unwrap_or(col);
-        if a[pivot * n + col].abs() < 1e-300 {
+        if a[pivot * n + col].abs() <= 1e-13 * scale {
             return false;
         }
         if pivot != col {
@@ -298,7 +299,8 @@ impl Barrier {
                 }
             }
             self.stats.sweeps += 1;
-            if largest <= SWEEP_TOLERANCE || self.polish(u) {
+            // The exact finish after sweeps 1, 2, 4, 8, ...
+            if largest <= SWEEP_TOLERANCE || (sweep.is_power_of_two() && self.polish(u)) {
                 return;
             }
             if sweep == MAX_SWEEPS {
@@ -307,18 +309,16 @@ impl Barrier {
         }
     }
 
-    /// The exact finish: with `W` the constraints whose multipliers are positive, solve
-    /// `(A_W A_W^T) lambda_W = A_W u - b_W` (the projection onto their boundaries); if every
-    /// `lambda_W >= 0` and `u' = u - A_W^T lambda_W` satisfies every constraint, `u'` is the
-    /// QP's optimum (the KKT conditions hold) and replaces the sweeps' iterate.
+    /// The exact finish, an active-set iteration from `W` = the constraints whose multipliers
+    /// are positive: solve `(A_W A_W^T) lambda_W = A_W u - b_W` (the projection onto their
+    /// boundaries); drop the most negative multiplier while there is one, else add the most
+    /// violated constraint while there is one. When neither is left, `u' = u - A_W^T lambda_W`
+    /// satisfies the KKT conditions, so it is the QP's optimum and replaces the sweeps'
+    /// iterate. False (the sweeps go on) when it does not settle, or a system is singular.
     fn polish(&mut self, u: &mut [Point]) -> bool {
         self.active.clear();
         self.active
             .extend((0..self.pairs.len()).filter(|&k| self.lambda[k] > 0.0));
-        let w = self.active.len();
-        if w == 0 || w > MAX_POLISHED {
-            return false;
-        }
         // Robot r's coefficient in a_k: -2 at i_k, 2 at j_k.
         let coefficient = |k: &Pair, r: usize| -> f64 {
             if r == k.i {
@@ -329,44 +329,72 @@ impl Barrier {
                 0.0
             }
         };
-        self.gram.clear();
-        self.rhs.clear();
-        for &k in &self.active {
-            let pk = self.pairs[k];
-            for &l in &self.active {
-                let pl = self.pairs[l];
-                let shared = coefficient(&pk, pl.i) * coefficient(&pl, pl.i)
-                    + coefficient(&pk, pl.j) * coefficient(&pl, pl.j);
-                self.gram.push(shared * pk.e.dot(pl.e));
+        for _ in 0..4 * self.pairs.len().max(4) {
+            let w = self.active.len();
+            if w > MAX_POLISHED {
+                return false;
             }
-            let (ui, uj) = (self.nominal[pk.i], self.nominal[pk.j]);
-            self.rhs.push(-2.0 * pk.e.dot(ui - uj) - pk.b);
-        }
-        if !solve_in_place(&mut self.gram, &mut self.rhs, w) || self.rhs.iter().any(|&l| l < 0.0) {
-            return false;
-        }
-        let candidate = &mut self.candidate;
-        candidate.clear();
-        candidate.extend_from_slice(&self.nominal);
-        for (&k, &lambda) in self.active.iter().zip(&self.rhs) {
-            let p = self.pairs[k];
-            candidate[p.i] = candidate[p.i] + p.e.scale(2.0 * lambda);
-            candidate[p.j] = candidate[p.j] - p.e.scale(2.0 * lambda);
-        }
-        let feasible = self.pairs.iter().all(|p| {
-            let lhs = -2.0 * p.e.dot(candidate[p.i] - candidate[p.j]);
-            lhs <= p.b + 1e-12 * (1.0 + p.b.abs())
-        });
-        if feasible {
-            u.copy_from_slice(candidate);
-            for lambda in &mut self.lambda {
-                *lambda = 0.0;
+            self.gram.clear();
+            self.rhs.clear();
+            for &k in &self.active {
+                let pk = self.pairs[k];
+                for &l in &self.active {
+                    let pl = self.pairs[l];
+                    let shared = coefficient(&pk, pl.i) * coefficient(&pl, pl.i)
+                        + coefficient(&pk, pl.j) * coefficient(&pl, pl.j);
+                    self.gram.push(shared * pk.e.dot(pl.e));
+                }
+                let (ui, uj) = (self.nominal[pk.i], self.nominal[pk.j]);
+                self.rhs.push(-2.0 * pk.e.dot(ui - uj) - pk.b);
             }
+            if !solve_in_place(&mut self.gram, &mut self.rhs, w) {
+                return false;
+            }
+            let negative = self
+                .rhs
+                .iter()
+                .enumerate()
+                .filter(|(_, l)| **l < 0.0)
+                .min_by(|a, b| a.1.total_cmp(b.1))
+                .map(|(at, _)| at);
+            if let Some(at) = negative {
+                self.active.remove(at);
+                continue;
+            }
+            let candidate = &mut self.candidate;
+            candidate.clear();
+            candidate.extend_from_slice(&self.nominal);
             for (&k, &lambda) in self.active.iter().zip(&self.rhs) {
-                self.lambda[k] = lambda;
+                let p = self.pairs[k];
+                candidate[p.i] = candidate[p.i] + p.e.scale(2.0 * lambda);
+                candidate[p.j] = candidate[p.j] - p.e.scale(2.0 * lambda);
+            }
+            let mut worst: Option<(usize, f64)> = None;
+            for (k, p) in self.pairs.iter().enumerate() {
+                let lhs = -2.0 * p.e.dot(candidate[p.i] - candidate[p.j]);
+                let excess = lhs - p.b - 1e-12 * (1.0 + p.b.abs());
+                if excess > 0.0
+                    && worst.is_none_or(|(_, e)| excess > e)
+                    && !self.active.contains(&k)
+                {
+                    worst = Some((k, excess));
+                }
+            }
+            match worst {
+                Some((k, _)) => self.active.push(k),
+                None => {
+                    u.copy_from_slice(candidate);
+                    for lambda in &mut self.lambda {
+                        *lambda = 0.0;
+                    }
+                    for (&k, &lambda) in self.active.iter().zip(&self.rhs) {
+                        self.lambda[k] = lambda;
+                    }
+                    return true;
+                }
             }
         }
-        feasible
+        false
     }
 
     /// The same QP through clarabel: minimise `|u'|^2 - 2 u . u'` subject to `A u' <= b`.
