@@ -521,4 +521,56 @@ mod tests {
             "{err}"
         );
     }
+
+    /// The committed problem file: valid, its optima the best of every allocation under its
+    /// table, and the reference's hand-set optimum what it is.
+    #[test]
+    fn the_committed_file_holds_and_shows_what_the_hand_set_optimum_gets_wrong() {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/emergency-problems.json");
+        let problems = super::super::load_problems(&path, None).unwrap();
+        assert_eq!(problems.len(), 3);
+        for problem in &problems {
+            let GroundTruth::Emergency(truth) = &problem.truth else {
+                panic!("an emergency truth");
+            };
+            assert_eq!(truth.options.coverage, CoverageArea::Reference);
+            // The optimum beats every single-task transfer of one robot from it.
+            let best = problem.optimum;
+            let rows = problem.optimum_allocation.rows().to_vec();
+            for from in 0..3 {
+                for to in 0..4 {
+                    for s in 0..4 {
+                        let mut moved = rows.clone();
+                        if moved[from][s] == 0 || from == to {
+                            continue;
+                        }
+                        moved[from][s] -= 1;
+                        if to < 3 {
+                            moved[to][s] += 1;
+                        }
+                        let x = Allocation::new(moved, &problem.team, 3).unwrap();
+                        assert!(problem.expected_total(&x) <= best + 1e-12);
+                    }
+                }
+            }
+            if let Some(published) = problem.published_optimum {
+                // 1.81 for both paper teams; for [3, 3, 3, 3] it is far above anything the
+                // team can reach, because it is [4, 4, 4, 3]'s copied.
+                assert_eq!(published, 1.81);
+                let k = problem.team.counts()[0];
+                let hand_set = vec![vec![k, 0, 0, 1], vec![0, k, 0, 1], vec![0, 0, k, 1]];
+                let x = Allocation::new(hand_set, &problem.team, 3).unwrap();
+                let real = problem.expected_total(&x);
+                assert!(
+                    real < best,
+                    "{}: the hand-set allocation is not the optimum",
+                    problem.name
+                );
+                if k == 3 {
+                    assert!(best < 0.85 * published, "{}: {best}", problem.name);
+                }
+            }
+        }
+    }
 }
