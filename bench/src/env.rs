@@ -28,22 +28,22 @@ fn median(values: &mut [f64]) -> f64 {
     }
 }
 
-/// Milliseconds per evaluation (each a new seed) and the mean total reward.
+/// Milliseconds per evaluation (each a new seed) and the total reward of each.
 fn time_evaluations(
     scenario: &Emergency,
     episodes: usize,
     seed: u64,
-) -> anyhow::Result<(Vec<f64>, f64)> {
+) -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
     let rows: Vec<Vec<u32>> = HAND_SET.iter().map(|r| r.to_vec()).collect();
     let mut times = Vec::with_capacity(episodes);
-    let mut total = 0.0;
+    let mut totals = Vec::with_capacity(episodes);
     for k in 0..episodes {
         let start = Instant::now();
         let rewards = scenario.episode(&rows, episode_seed(seed, k as u64))?;
         times.push(start.elapsed().as_secs_f64() * 1e3);
-        total += rewards.iter().sum::<f64>();
+        totals.push(rewards.iter().sum::<f64>());
     }
-    Ok((times, total / episodes as f64))
+    Ok((times, totals))
 }
 
 /// The covered area by 1 cm pixels (centre inside some disc).
@@ -95,6 +95,7 @@ pub fn run(seed: u64, instances: usize) -> anyhow::Result<Value> {
         "variant", "evals", "median ms", "mean ms", "mean total"
     );
     let mut medians = Vec::new();
+    let mut totals_of = Vec::new();
     for (label, avoidance, coverage, n) in [
         (
             "barrier (Hildreth), exact area",
@@ -127,7 +128,9 @@ pub fn run(seed: u64, instances: usize) -> anyhow::Result<Value> {
             ..Options::default()
         })
         .context("the paper's scenario")?;
-        let (mut times, mean_total) = time_evaluations(&scenario, n, seed)?;
+        let (mut times, totals) = time_evaluations(&scenario, n, seed)?;
+        let mean_total = totals.iter().sum::<f64>() / totals.len() as f64;
+        totals_of.push(totals);
         let mean = times.iter().sum::<f64>() / times.len() as f64;
         let med = median(&mut times);
         println!("{label:<34} {n:>8} {med:>10.3} {mean:>10.3} {mean_total:>12.4}");
@@ -140,6 +143,24 @@ pub fn run(seed: u64, instances: usize) -> anyhow::Result<Value> {
     let ratio = medians[3] / medians[0];
     println!("baseline / barrier (Hildreth), exact area: {ratio:.1}x (median per evaluation)");
     figures.insert("ratio_baseline_over_fast".into(), json!(ratio));
+    // The same episodes through both solvers: the QP's optimum is the same to clarabel's
+    // tolerance, so the totals agree up to where tiny differences change an arrival.
+    let same = &totals_of[0][..naive_instances.min(totals_of[0].len())];
+    let fast_mean = same.iter().sum::<f64>() / same.len() as f64;
+    let naive_mean = totals_of[3].iter().sum::<f64>() / totals_of[3].len() as f64;
+    let identical = same
+        .iter()
+        .zip(&totals_of[3])
+        .filter(|(a, b)| (*a - *b).abs() < 1e-9)
+        .count();
+    println!(
+        "the same {} episodes: mean total {fast_mean:.4} (Hildreth) vs {naive_mean:.4} (clarabel), {identical} with equal totals",
+        same.len()
+    );
+    figures.insert(
+        "same_episodes".into(),
+        json!({"episodes": same.len(), "mean_total_fast": fast_mean, "mean_total_clarabel": naive_mean, "equal_totals": identical}),
+    );
 
     // The coverage area alone: five C-like discs and a D disc at random places.
     let mut state = seed;
