@@ -266,8 +266,9 @@ impl Cmtab {
         )
     }
 
-    /// The initial zooming state for `ctx`: built once per [`SetupKey`] in this process and
-    /// copied from then on (see [`SETUPS`]).
+    /// The initial zooming state for `ctx`: built once per process for each team (its active
+    /// traits and totals, the robots available) and coarse-set options, and copied from then on
+    /// (the cache is bounded, in memory only, and shared by concurrent first proposals).
     pub fn setup(&mut self, ctx: &Context) -> Result<(), StrategyError> {
         let slot = setup_slot(SetupKey::new(ctx, &self.options));
         let mut built = slot.lock().unwrap_or_else(PoisonError::into_inner);
