@@ -17,14 +17,15 @@
 //! 5. Euler integration over `dt = 0.033 s`, the heading wrapped to `(-pi, pi]`, and the arena's
 //!    walls: a position that would leave the arena stays on its edge.
 //!
-//! The barrier QP is solved exactly by Hildreth's dual coordinate ascent (the projection onto
-//! an intersection of half-planes; `u` itself when it is already safe, which is most steps), or,
-//! as the straightforward baseline, by clarabel every step ([`Avoidance::BarrierClarabel`]);
-//! both give the same inputs to within clarabel's tolerance (a test checks 1e-4 m/s, and that Hildreth's answer is feasible and never costlier). The
-//! constraints are always feasible (spreading every robot away from the others fast enough
-//! satisfies them), so Hildreth's method converges; it stops once a sweep moves no input by
-//! more than 1e-12 m/s, or after [`MAX_SWEEPS`] sweeps; each step starts from the previous
-//! step's multipliers (a warm start).
+//! The barrier QP is solved exactly: `u` itself when it is already safe; otherwise by
+//! Hildreth's dual coordinate ascent (the projection onto an intersection of half-planes) from
+//! the previous step's multipliers (a warm start), finished after sweeps 1, 2, 4, 8, ... by an
+//! active-set solve whose KKT conditions are checked before it is taken; the sweeps alone stop
+//! once one moves no input by more than 1e-12 m/s, or after [`MAX_SWEEPS`]. The constraints are
+//! always feasible (spreading every robot away from the others fast enough satisfies them), so
+//! the ascent converges. The straightforward baseline solves the same QP by clarabel every step
+//! ([`Avoidance::BarrierClarabel`]); a test checks that both agree to 1e-4 m/s (clarabel's
+//! tolerance) and that Hildreth's answer is feasible and never costlier.
 //!
 //! Nothing here draws random numbers or allocates per step once its buffers have grown.
 
