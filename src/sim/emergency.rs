@@ -573,4 +573,55 @@ mod tests {
             }
         }
     }
+
+    /// A trial observes one episode, its seed drawn from the runner's stream; the runner plays
+    /// strategies on the problems and scores them by the table.
+    #[test]
+    fn trials_observe_seeded_episodes_and_the_runner_scores_them_by_the_table() {
+        use rand::{RngExt, SeedableRng};
+        let file = small_file();
+        let problems = super::super::select_problems(&file, None, "test").unwrap();
+        let problem = &problems[0];
+        let GroundTruth::Emergency(truth) = &problem.truth else {
+            panic!("an emergency truth");
+        };
+        let x = problem.optimum_allocation.clone();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let observed = problem.observe(&x, &mut rng).unwrap();
+        let mut again = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let seed: u64 = again.random();
+        assert_eq!(observed, truth.episode(x.rows(), seed).unwrap());
+        let config = crate::sim::RunConfig {
+            strategies: ["random", "allocation-ucb"]
+                .iter()
+                .map(|n| {
+                    (
+                        n.to_string(),
+                        crate::strategy::StrategySpec::by_name(n).unwrap(),
+                    )
+                })
+                .collect(),
+            rounds: 1,
+            iterations: 6,
+            seed: 2,
+            jobs: 1,
+            progress: false,
+            demonstrations: 0,
+            demo_band: (1.0, 2.0),
+            demo_source: None,
+            pretrain: None,
+        };
+        let results = crate::sim::run_experiment(&problems, &config).unwrap();
+        assert_eq!(results.len(), 4);
+        for run in &results {
+            let problem = problems.iter().find(|p| p.name == run.problem).unwrap();
+            for t in &run.trials {
+                let rows: Vec<Vec<u32>> = serde_json::from_str(&t.allocation).unwrap();
+                let x = Allocation::new(rows, &problem.team, 3).unwrap();
+                assert_eq!(t.expected_total, problem.expected_total(&x));
+                assert!(t.bur <= 1.0 + 1e-12 && t.bur >= 0.0);
+                assert!((0.0..=3.0).contains(&t.observed_total));
+            }
+        }
+    }
 }
