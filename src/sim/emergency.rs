@@ -530,6 +530,21 @@ mod tests {
             std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/emergency-problems.json");
         let problems = super::super::load_problems(&path, None).unwrap();
         assert_eq!(problems.len(), 3);
+        // The table is what the simulation gives now (a change to it needs a new table).
+        let GroundTruth::Emergency(truth) = &problems[0].truth else {
+            panic!("an emergency truth");
+        };
+        let scenario = truth.scenario().unwrap();
+        for (task, row) in [(Task::Fire, [1, 0, 0, 1]), (Task::Debris, [0, 2, 0, 0])] {
+            let estimate = scenario
+                .estimate(task, &row, truth.table.episodes, truth.table.seed)
+                .unwrap();
+            let stored = truth.row_reward(task.index(), &row).unwrap();
+            assert!(
+                (estimate.mean - stored).abs() < 1e-6,
+                "{row:?}: {estimate:?} vs {stored}"
+            );
+        }
         for problem in &problems {
             let GroundTruth::Emergency(truth) = &problem.truth else {
                 panic!("an emergency truth");
