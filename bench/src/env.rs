@@ -10,7 +10,7 @@ use std::time::Instant;
 use anyhow::Context;
 use serde_json::{Value, json};
 
-use cocoa::env::geometry::{ARENA, Disc, Point, union_area_in};
+use cocoa::env::geometry::{ARENA, Disc, Point, sampled_union_area, union_area_in};
 use cocoa::env::{Avoidance, CoverageArea, Emergency, Options, episode_seed};
 
 const HAND_SET: [[u32; 4]; 3] = [[4, 0, 0, 1], [0, 4, 0, 1], [0, 0, 4, 1]];
@@ -44,31 +44,6 @@ fn time_evaluations(
         totals.push(rewards.iter().sum::<f64>());
     }
     Ok((times, totals))
-}
-
-/// The covered area by 1 cm pixels (centre inside some disc).
-fn pixel_area(discs: &[Disc]) -> f64 {
-    let h = 0.01;
-    let (nx, ny) = (
-        (ARENA.width() / h).round() as usize,
-        (ARENA.height() / h).round() as usize,
-    );
-    let mut hits = 0usize;
-    for i in 0..nx {
-        for j in 0..ny {
-            let p = Point::new(
-                ARENA.x_min + (i as f64 + 0.5) * h,
-                ARENA.y_min + (j as f64 + 0.5) * h,
-            );
-            if discs
-                .iter()
-                .any(|d| (p - d.centre).norm2() <= d.radius * d.radius)
-            {
-                hits += 1;
-            }
-        }
-    }
-    hits as f64 * h * h
 }
 
 fn machine() -> Value {
@@ -186,7 +161,10 @@ pub fn run(seed: u64, instances: usize) -> anyhow::Result<Value> {
         .collect();
     let exact_us = start.elapsed().as_secs_f64() * 1e6 / configurations.len() as f64;
     let start = Instant::now();
-    let pixels: Vec<f64> = configurations.iter().map(|d| pixel_area(d)).collect();
+    let pixels: Vec<f64> = configurations
+        .iter()
+        .map(|d| sampled_union_area(d, &ARENA, 100))
+        .collect();
     let pixel_us = start.elapsed().as_secs_f64() * 1e6 / configurations.len() as f64;
     let worst = exact
         .iter()

@@ -354,6 +354,33 @@ fn segment_circle_params(p: Point, q: Point, d: &Disc, out: &mut Vec<f64>) {
     }
 }
 
+/// The area of the union of `discs` inside `rect` by midpoint sampling, `per_metre` cells per
+/// metre along each side: the straightforward method [`union_area_in`] is checked and timed
+/// against (its error shrinks with the cell, its cost grows with its square).
+pub fn sampled_union_area(discs: &[Disc], rect: &Rect, per_metre: usize) -> f64 {
+    let (nx, ny) = (
+        (rect.width() * per_metre as f64) as usize,
+        (rect.height() * per_metre as f64) as usize,
+    );
+    let (hx, hy) = (rect.width() / nx as f64, rect.height() / ny as f64);
+    let mut hits = 0usize;
+    for i in 0..nx {
+        for j in 0..ny {
+            let p = Point::new(
+                rect.x_min + (i as f64 + 0.5) * hx,
+                rect.y_min + (j as f64 + 0.5) * hy,
+            );
+            if discs
+                .iter()
+                .any(|d| (p - d.centre).norm2() <= d.radius * d.radius)
+            {
+                hits += 1;
+            }
+        }
+    }
+    hits as f64 * hx * hy
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -364,31 +391,6 @@ mod tests {
             centre: Point::new(x, y),
             radius: r,
         }
-    }
-
-    /// The covered area by midpoint sampling on a `k x k`-per-square-metre grid.
-    fn grid_area(discs: &[Disc], rect: &Rect, per_metre: usize) -> f64 {
-        let (nx, ny) = (
-            (rect.width() * per_metre as f64) as usize,
-            (rect.height() * per_metre as f64) as usize,
-        );
-        let (hx, hy) = (rect.width() / nx as f64, rect.height() / ny as f64);
-        let mut hits = 0usize;
-        for i in 0..nx {
-            for j in 0..ny {
-                let p = Point::new(
-                    rect.x_min + (i as f64 + 0.5) * hx,
-                    rect.y_min + (j as f64 + 0.5) * hy,
-                );
-                if discs
-                    .iter()
-                    .any(|d| (p - d.centre).norm2() <= d.radius * d.radius)
-                {
-                    hits += 1;
-                }
-            }
-        }
-        hits as f64 * hx * hy
     }
 
     #[test]
@@ -435,7 +437,7 @@ mod tests {
                 })
                 .collect();
             let exact = union_area_in(&discs, &ARENA);
-            let grid = grid_area(&discs, &ARENA, 400);
+            let grid = sampled_union_area(&discs, &ARENA, 400);
             // The grid's error is of the order of the perimeter times the cell size.
             assert!(
                 (exact - grid).abs() < 4e-3,

@@ -104,33 +104,28 @@ where
             fill.mix(0.25).filled(),
         )
     };
-    match trace.task {
-        Task::Fire => {
-            chart
-                .draw_series([
-                    region(&FIRE_REGION, RGBColor(230, 80, 30)),
-                    region(&WATER_REGION, RGBColor(40, 120, 220)),
-                ])
-                .map_err(draw_error)?;
-            label(&mut chart, &FIRE_REGION, "fire")?;
-            label(&mut chart, &WATER_REGION, "water")?;
-        }
-        Task::Debris => {
-            chart
-                .draw_series([
-                    region(&FIRE_REGION, RGBColor(140, 100, 60)),
-                    region(&WATER_REGION, RGBColor(120, 120, 120)),
-                ])
-                .map_err(draw_error)?;
-            label(&mut chart, &FIRE_REGION, "debris")?;
-            label(&mut chart, &WATER_REGION, "drop-off")?;
-        }
-        Task::Coverage => {}
-    }
-    if trace.task != Task::Coverage {
+    // Shuttling tasks: their two regions (goal and return points) and the start region.
+    let regions = match trace.task {
+        Task::Fire => Some([
+            ("fire", RGBColor(230, 80, 30)),
+            ("water", RGBColor(40, 120, 220)),
+        ]),
+        Task::Debris => Some([
+            ("debris", RGBColor(140, 100, 60)),
+            ("drop-off", RGBColor(120, 120, 120)),
+        ]),
+        Task::Coverage => None,
+    };
+    if let Some([(goal, goal_fill), (back, back_fill)]) = regions {
         chart
-            .draw_series([region(&START_REGION, RGBColor(200, 200, 200))])
+            .draw_series([
+                region(&FIRE_REGION, goal_fill),
+                region(&WATER_REGION, back_fill),
+                region(&START_REGION, RGBColor(200, 200, 200)),
+            ])
             .map_err(draw_error)?;
+        label(&mut chart, &FIRE_REGION, goal)?;
+        label(&mut chart, &WATER_REGION, back)?;
     }
     for (k, disc) in trace.discs.iter().enumerate() {
         let (x, y) = (disc.centre.x, disc.centre.y);

@@ -17,7 +17,7 @@ use anyhow::{Context, bail, ensure};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::problem::{GroundTruth, KnownOptimum, Problem, ProblemFile, ProblemSpec};
+use super::problem::{GroundTruth, KnownOptimum, Problem, ProblemFile, ProblemSpec, check_matrix};
 use crate::domain::{SpeciesSpec, Team};
 use crate::env::{Emergency, Estimate, Options, PAPER_SPECIES, SpeciesTraits, TASKS, TRAITS, Task};
 use crate::solver::box_rows;
@@ -156,35 +156,22 @@ impl EmergencyTruth {
             self.table.episodes > 0,
             "ground_truth.table.episodes: at least 1"
         );
-        for (field, table, ok) in [
-            (
-                "mean",
-                &self.table.mean,
-                (|v: f64| (0.0..=1.0).contains(&v)) as fn(f64) -> bool,
-            ),
-            ("standard_error", &self.table.standard_error, |v: f64| {
-                v.is_finite() && v >= 0.0
-            }),
-        ] {
-            ensure!(
-                table.len() == n_tasks,
-                "ground_truth.table.{field}: expected {n_tasks} rows (one per task), found {}",
-                table.len()
-            );
-            for (m, entries) in table.iter().enumerate() {
-                ensure!(
-                    entries.len() == rows,
-                    "ground_truth.table.{field}[{m}]: expected {rows} entries (one per row of the box), found {}",
-                    entries.len()
-                );
-                if let Some(k) = entries.iter().position(|&v| !ok(v)) {
-                    bail!(
-                        "ground_truth.table.{field}[{m}][{k}]: out of range ({})",
-                        entries[k]
-                    );
-                }
-            }
-        }
+        check_matrix(
+            "table.mean",
+            &self.table.mean,
+            n_tasks,
+            rows,
+            |v| (0.0..=1.0).contains(&v),
+            "in [0, 1]",
+        )?;
+        check_matrix(
+            "table.standard_error",
+            &self.table.standard_error,
+            n_tasks,
+            rows,
+            |v| v.is_finite() && v >= 0.0,
+            "finite and 0 or more",
+        )?;
         Ok(())
     }
 

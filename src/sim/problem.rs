@@ -92,7 +92,7 @@ fn sigmoid(z: f64) -> f64 {
 
 /// Checks that `rows` has `n_rows` rows of `n_cols` entries each satisfying `ok`; errors name
 /// `ground_truth.<field>[i]` and say what `ok` demands.
-fn check_matrix(
+pub(super) fn check_matrix(
     field: &str,
     rows: &[Vec<f64>],
     n_rows: usize,
