@@ -123,6 +123,12 @@ impl Cancel {
     }
 }
 
+/// The current thread's token, if any (to install it with [`Cancel::scope`] on the threads
+/// a job hands work to).
+pub fn current() -> Option<Cancel> {
+    CURRENT.with(|c| c.borrow().clone())
+}
+
 /// `Err` when the current thread's token (see [`Cancel::scope`]) is cancelled or past its
 /// deadline; always `Ok` outside a scope.
 pub fn check() -> Result<(), Cancelled> {

@@ -227,6 +227,22 @@ impl Mission {
     /// they are: the maps are rebuilt from the observations and demonstrations with the
     /// stored hyper-parameters and jitters (no fit), the strategy from its head and arms.
     pub fn restore(record: EngineRecord) -> Result<Self, MissionError> {
+        Ok(Self::restore_with_factors(record, Vec::new())?.0)
+    }
+
+    /// The factors of the maps' models ([`TraitRewardMaps::factors`]): derived state, kept only
+    /// to make a later [`Self::restore_with_factors`] of the same engine cheaper.
+    pub fn factors(&self) -> Vec<&[f64]> {
+        self.maps.factors()
+    }
+
+    /// [`Self::restore`] taking the factors this engine's maps had ([`Self::factors`]) instead
+    /// of factorising, each only when it checks out against its model (so a stale or damaged
+    /// factor costs time, never a different engine); also returns how many were taken.
+    pub fn restore_with_factors(
+        record: EngineRecord,
+        factors: Vec<Vec<f64>>,
+    ) -> Result<(Self, usize), MissionError> {
         let EngineRecord {
             config,
             team,
@@ -284,8 +300,15 @@ impl Mission {
                 .collect()
         };
         let cap = prior_points(n_tasks, map_config.refit.max_fit_points);
-        let maps =
-            TraitRewardMaps::restore(map_config, active.len(), &head.maps, &data, &demos, cap)?;
+        let (maps, taken) = TraitRewardMaps::restore_with_factors(
+            map_config,
+            active.len(),
+            &head.maps,
+            &data,
+            &demos,
+            cap,
+            factors,
+        )?;
         let counts = team.counts();
         let ctx = Context {
             team: &team,
@@ -296,7 +319,7 @@ impl Mission {
             history: &history,
         };
         let strategy = StrategyState::restore(&config.strategy, head.strategy, arms, &ctx)?;
-        Ok(Mission {
+        let mission = Mission {
             config,
             team,
             team_version,
@@ -306,7 +329,8 @@ impl Mission {
             proposals: head.proposals,
             updates: head.updates,
             demonstrations: Arc::new(demonstrations),
-        })
+        };
+        Ok((mission, taken))
     }
 
     /// An engine from the whole-engine state of the previous storage format (JSON of
@@ -743,6 +767,13 @@ mod tests {
                 );
                 let restored = Mission::restore(record(&m, &arms)).expect("restore");
                 assert_same(&restored, &m, &step);
+                // From the engine's own factors: every one taken, the same engine.
+                let factors: Vec<Vec<f64>> = m.factors().iter().map(|f| f.to_vec()).collect();
+                let count = factors.len();
+                let (warm, taken) =
+                    Mission::restore_with_factors(record(&m, &arms), factors).expect("warm");
+                assert_eq!(taken, count, "{step}: factors taken");
+                assert_same(&warm, &m, &step);
                 // The previous format's whole state converts to the same engine.
                 let legacy = serde_json::to_string(&m).expect("state");
                 let (converted, exact) = Mission::from_legacy_state(&legacy).expect("legacy");

@@ -382,14 +382,17 @@ impl GpHead {
     }
 
     /// The model of `(x, y)` on top of `prior` with these hyper-parameters and this jitter,
-    /// bit for bit the one the head was taken from.
+    /// bit for bit the one the head was taken from; with `factor` (that model's
+    /// [`GaussianProcess::factor`]), without factorising when it checks out. The flag says
+    /// whether the factor was taken.
     fn restore(
         &self,
         config: &GpConfig,
         x: &DMatrix<f64>,
         y: &[f64],
         prior: PriorMean,
-    ) -> Result<GaussianProcess, GpError> {
+        factor: Option<Vec<f64>>,
+    ) -> Result<(GaussianProcess, bool), GpError> {
         let config = match self.max_jitter {
             Some(max_jitter) => GpConfig {
                 max_jitter,
@@ -397,14 +400,22 @@ impl GpHead {
             },
             None => config.clone(),
         };
-        GaussianProcess::restore(
-            &config,
-            x,
-            y,
-            prior,
-            self.hyperparameters.clone(),
-            self.jitter,
-        )
+        let hyper = self.hyperparameters.clone();
+        match factor {
+            Some(factor) => GaussianProcess::restore_with_factor(
+                &config,
+                x,
+                y,
+                prior,
+                hyper,
+                self.jitter,
+                factor,
+            ),
+            None => Ok((
+                GaussianProcess::restore(&config, x, y, prior, hyper, self.jitter)?,
+                false,
+            )),
+        }
     }
 }
 
@@ -439,7 +450,40 @@ impl TraitRewardMaps {
         demos: &[(DMatrix<f64>, Vec<f64>)],
         prior_points: usize,
     ) -> Result<Self, GpError> {
+        Ok(Self::restore_with_factors(config, dim, head, data, demos, prior_points, Vec::new())?.0)
+    }
+
+    /// The factors of the maps' models ([`GaussianProcess::factor`]): the priors' first, then
+    /// the tasks', in order. Derived state, for [`Self::restore_with_factors`] only.
+    pub fn factors(&self) -> Vec<&[f64]> {
+        let priors = self.priors.iter().filter_map(|p| match p {
+            PriorMean::Gp(g) => Some(g.factor()),
+            _ => None,
+        });
+        priors.chain(self.gps.iter().map(|g| g.factor())).collect()
+    }
+
+    /// [`Self::restore`] with the factors the maps had ([`Self::factors`]), each taken when it
+    /// checks out against its model (see [`GaussianProcess::restore_with_factor`]), so that
+    /// restoring costs O(n^2) instead of O(n^3); factors of another shape are ignored. Also
+    /// returns how many factors were taken.
+    pub fn restore_with_factors(
+        config: MapConfig,
+        dim: usize,
+        head: &MapsHead,
+        data: &[(DMatrix<f64>, Vec<f64>)],
+        demos: &[(DMatrix<f64>, Vec<f64>)],
+        prior_points: usize,
+        factors: Vec<Vec<f64>>,
+    ) -> Result<(Self, usize), GpError> {
         let tasks = data.len();
+        let mut factors = if factors.len() == head.priors.len() + tasks {
+            factors.into_iter().map(Some).collect()
+        } else {
+            vec![None; head.priors.len() + tasks]
+        }
+        .into_iter();
+        let mut taken = 0;
         if head.tasks.len() != tasks
             || head.fitted_at.len() != tasks
             || !(head.priors.is_empty() || head.priors.len() == tasks)
@@ -455,7 +499,14 @@ impl TraitRewardMaps {
         for (p, (x, y)) in head.priors.iter().zip(demos) {
             crate::cancel::check()?;
             let (x, y) = subsample(x, y, prior_points);
-            let gp = p.restore(&config.gp, &x, &y, PriorMean::Zero)?;
+            let (gp, took) = p.restore(
+                &config.gp,
+                &x,
+                &y,
+                PriorMean::Zero,
+                factors.next().flatten(),
+            )?;
+            taken += usize::from(took);
             priors.push(PriorMean::Gp(Box::new(gp)));
         }
         let (x0, y0) = Self::initial_data(&config, dim);
@@ -465,15 +516,24 @@ impl TraitRewardMaps {
             let x_all = stack(&x0, x);
             let y_all: Vec<f64> = y0.iter().chain(y).copied().collect();
             let prior = priors.get(m).cloned().unwrap_or(PriorMean::Zero);
-            gps.push(head.tasks[m].restore(&config.gp, &x_all, &y_all, prior)?);
+            let (gp, took) = head.tasks[m].restore(
+                &config.gp,
+                &x_all,
+                &y_all,
+                prior,
+                factors.next().flatten(),
+            )?;
+            taken += usize::from(took);
+            gps.push(gp);
         }
-        Ok(TraitRewardMaps {
+        let maps = TraitRewardMaps {
             config,
             dim,
             gps,
             fitted_at: head.fitted_at.clone(),
             priors,
-        })
+        };
+        Ok((maps, taken))
     }
 }
 

@@ -21,7 +21,7 @@ use tokio::time::Instant;
 
 use crate::http::server::{Server, Transport};
 use crate::http::{AppState, AuthPolicy, HostPolicy, router};
-use crate::service::Limits;
+use crate::service::{FactorCache, Limits};
 use crate::store::Store;
 
 /// Default of [`Settings::header_timeout`].
@@ -64,6 +64,16 @@ pub struct Settings {
     pub no_auth: bool,
     /// `/metrics` needs no token (`--metrics-public`).
     pub metrics_public: bool,
+    /// Where loaded engines' factors are kept across a graceful restart
+    /// ([`FactorCache`]); `None` keeps none.
+    pub factor_cache: Option<PathBuf>,
+}
+
+/// The factor cache's default directory: beside the database, `<db>-factors`.
+pub fn default_factor_cache(db: &std::path::Path) -> PathBuf {
+    let mut name = db.as_os_str().to_owned();
+    name.push("-factors");
+    PathBuf::from(name)
 }
 
 impl Settings {
@@ -71,7 +81,6 @@ impl Settings {
     pub fn new(addr: SocketAddr, db: PathBuf) -> Self {
         Settings {
             addr,
-            db,
             header_timeout: DEFAULT_HEADER_TIMEOUT,
             body_timeout: DEFAULT_BODY_TIMEOUT,
             idle_timeout: DEFAULT_IDLE_TIMEOUT,
@@ -81,6 +90,8 @@ impl Settings {
             allowed_hosts: Vec::new(),
             no_auth: false,
             metrics_public: false,
+            factor_cache: Some(default_factor_cache(&db)),
+            db,
         }
     }
 }
@@ -103,6 +114,7 @@ pub struct Application {
     limits: Limits,
     hosts: HostPolicy,
     auth: AuthPolicy,
+    factor_cache: Option<FactorCache>,
 }
 
 impl Application {
@@ -161,6 +173,7 @@ impl Application {
                 loopback,
                 metrics_public: settings.metrics_public,
             },
+            factor_cache: settings.factor_cache.clone().map(FactorCache::new),
         })
     }
 
@@ -183,11 +196,15 @@ impl Application {
             limits,
             hosts,
             auth,
+            factor_cache,
         } = self;
         let state = AppState::with_limits(store.clone(), limits)
             .with_hosts(hosts)
             .with_auth(auth);
         let missions = state.missions.clone();
+        if let Some(cache) = factor_cache {
+            missions.use_factor_cache(cache);
+        }
         let app = router(state);
         let server = Server::new(app, transport);
         let stop = server.serve(listener, shutdown).await;
@@ -220,6 +237,18 @@ impl Application {
         }
         let close_by =
             (deadline - EXIT_MARGIN.min(close_share / 2)).max(Instant::now() + close_share / 2);
+        // The factors of the engines held go to the factor cache in half of what is left
+        // before the store must close: a hint for the next start, never needed.
+        let save_by = Instant::now() + close_by.saturating_duration_since(Instant::now()) / 2;
+        let saved = missions.save_factors(save_by.into_std()).await;
+        if saved.missions > 0 {
+            tracing::info!(
+                missions = saved.missions,
+                bytes = saved.bytes,
+                elapsed_ms = started.elapsed().as_millis() as u64,
+                "engine factors saved for the next start"
+            );
+        }
         match tokio::time::timeout_at(close_by, store.close()).await {
             Ok(()) => tracing::info!(
                 elapsed_ms = started.elapsed().as_millis() as u64,

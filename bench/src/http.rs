@@ -67,6 +67,7 @@ pub(crate) mod daemon;
 mod dashboards;
 mod page;
 mod storage;
+mod wal;
 
 /// The parts of the benchmark.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

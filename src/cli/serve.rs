@@ -9,7 +9,9 @@ use clap::ValueEnum;
 use tracing_subscriber::EnvFilter;
 
 use super::{at_least_one, positive_seconds, seconds};
-use crate::startup::{Application, DEFAULT_MAX_CONNECTIONS, EXIT_MARGIN, Settings};
+use crate::startup::{
+    Application, DEFAULT_MAX_CONNECTIONS, EXIT_MARGIN, Settings, default_factor_cache,
+};
 
 /// The flags of `cocoa serve`.
 #[derive(clap::Args)]
@@ -82,13 +84,21 @@ struct SettingsArgs {
     /// Serve /metrics without a token (it needs a read token otherwise).
     #[arg(long, env = "COCOA_METRICS_PUBLIC")]
     metrics_public: bool,
+    /// Directory where a graceful stop leaves the GP factors of the engines in memory, so
+    /// that the first request to a large mission after the restart need not recompute them
+    /// (a cache checked against the database, never a source of truth) [default: the
+    /// database's path with `-factors` appended].
+    #[arg(long, env = "COCOA_FACTOR_CACHE", value_name = "DIR")]
+    factor_cache: Option<PathBuf>,
+    /// Keep no factor cache.
+    #[arg(long, env = "COCOA_NO_FACTOR_CACHE", conflicts_with = "factor_cache")]
+    no_factor_cache: bool,
 }
 
 impl From<SettingsArgs> for Settings {
     fn from(a: SettingsArgs) -> Self {
         Settings {
             addr: a.addr,
-            db: a.db,
             header_timeout: a.header_timeout,
             body_timeout: a.body_timeout,
             idle_timeout: a.idle_timeout,
@@ -98,6 +108,11 @@ impl From<SettingsArgs> for Settings {
             allowed_hosts: a.allowed_hosts,
             no_auth: a.no_auth,
             metrics_public: a.metrics_public,
+            factor_cache: (!a.no_factor_cache).then(|| {
+                a.factor_cache
+                    .unwrap_or_else(|| default_factor_cache(&a.db))
+            }),
+            db: a.db,
         }
     }
 }

@@ -259,6 +259,53 @@ impl PackedCholesky {
         }
     }
 
+    /// A factor computed earlier (the packed rows of [`Self::packed`]), taken only if it is
+    /// one of `A`: `row_start(n)` finite entries, every diagonal entry exactly what the
+    /// factorisation computes from its row and `diagonal(i) = A_ii`, and every entry of the
+    /// rows `check` exactly what it computes from `a_row(i)` (row `i` of `A`, `i + 1` entries).
+    /// The checks cost O(n^2) against the O(n^3) of [`Self::factor`]; any change to the data of
+    /// an observation `k` changes the last row from column `k` on, so checking it (with a
+    /// checksum of the bytes against damage) tells a stale factor from the right one.
+    pub(crate) fn adopt(
+        data: Vec<f64>,
+        n: usize,
+        check: &[usize],
+        diagonal: impl Fn(usize) -> f64,
+        a_row: impl Fn(usize) -> Vec<f64>,
+    ) -> Option<Self> {
+        if data.len() != row_start(n) || data.iter().any(|v| !v.is_finite()) {
+            return None;
+        }
+        let factor = PackedCholesky { n, data };
+        for i in 0..n {
+            let row = factor.row(i);
+            let d = diagonal(i) - dot(&row[..i], &row[..i]);
+            if !(d > 0.0 && d.is_finite()) || d.sqrt().to_bits() != row[i].to_bits() {
+                return None;
+            }
+        }
+        for &i in check.iter().filter(|&&i| i < n) {
+            let a = a_row(i);
+            if a.len() != i + 1 {
+                return None;
+            }
+            let row = factor.row(i);
+            for j in 0..i {
+                let lj = factor.row(j);
+                let v = (a[j] - dot(&row[..j], &lj[..j])) / lj[j];
+                if v.to_bits() != row[j].to_bits() {
+                    return None;
+                }
+            }
+        }
+        Some(factor)
+    }
+
+    /// The packed rows (row `i` holds `L_i0..L_ii`), for [`Self::adopt`].
+    pub(crate) fn packed(&self) -> &[f64] {
+        &self.data
+    }
+
     /// Order of the factor.
     pub(crate) fn n(&self) -> usize {
         self.n

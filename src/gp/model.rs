@@ -38,6 +38,9 @@ const GEMM_MIN_POINTS: usize = 32;
 /// ... when the model has at least this many observations.
 const GEMM_MIN_TRAIN: usize = 64;
 
+/// Points per chunk of a large GEMM-path batch (chunks run in parallel).
+const GEMM_CHUNK: usize = 256;
+
 /// Prior mean `m(x)` of the GP; the GP itself models the residuals `y - m(x)`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum PriorMean {
@@ -78,8 +81,10 @@ impl PriorMean {
 }
 
 /// How the factorisation chooses its diagonal jitter.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 enum Jitter {
+    /// This jitter, with the factor already computed (see [`GaussianProcess::restore_with_factor`]).
+    Factored(f64, PackedCholesky),
     /// Try none first, then growing levels up to the configured cap.
     Search,
     /// Use exactly this value (restoring a persisted model).
@@ -434,6 +439,54 @@ impl GaussianProcess {
         Self::checked_build(config, x, y, prior, hyper, Jitter::Exactly(jitter))
     }
 
+    /// [`Self::restore`] reusing `factor`, the packed factor ([`Self::factor`]) of a model equal
+    /// to the one restored: skips the O(n^3) factorisation and gives the same model bit for
+    /// bit. The factor is taken only if it passes the O(n^2) checks against this model's
+    /// training matrix (every diagonal entry and three rows recomputed with the factorisation's
+    /// own operations); otherwise the model is factorised as `restore` does. The flag says
+    /// whether `factor` was taken.
+    #[allow(clippy::too_many_arguments)]
+    pub fn restore_with_factor(
+        config: &GpConfig,
+        x: &DMatrix<f64>,
+        y: &[f64],
+        prior: PriorMean,
+        hyper: Hyperparameters,
+        jitter: f64,
+        factor: Vec<f64>,
+    ) -> Result<(Self, bool), GpError> {
+        let dim = x.ncols();
+        let n = x.nrows();
+        let adopted =
+            if hyper.validate(config.kernel, dim).is_ok() && jitter.is_finite() && jitter >= 0.0 {
+                let flat = flatten(x, "inputs")?;
+                let kernel = Kernel::new(&hyper, dim);
+                let diagonal = kernel.diagonal(config.alpha, jitter);
+                let a_row = |i: usize| {
+                    let mut row = Vec::with_capacity(i + 1);
+                    let point = &flat[i * dim..(i + 1) * dim];
+                    gram_row(&kernel, &flat, dim, i, point, diagonal, &mut row);
+                    row
+                };
+                let check = [n.saturating_sub(1), n / 2, n / 4];
+                PackedCholesky::adopt(factor, n, &check, |_| diagonal, a_row)
+            } else {
+                None
+            };
+        let used = adopted.is_some();
+        let rule = match adopted {
+            Some(chol) => Jitter::Factored(jitter, chol),
+            None => Jitter::Exactly(jitter),
+        };
+        Ok((Self::checked_build(config, x, y, prior, hyper, rule)?, used))
+    }
+
+    /// The packed lower factor of the training matrix (row `i` holds `L_i0..L_ii`): derived
+    /// state, for [`Self::restore_with_factor`] only.
+    pub fn factor(&self) -> &[f64] {
+        self.chol.packed()
+    }
+
     /// Validates the inputs, then builds the model with the given jitter rule.
     fn checked_build(
         config: &GpConfig,
@@ -506,6 +559,7 @@ impl GaussianProcess {
         let n = y.len();
         let kernel = Kernel::new(&hyper, dim);
         let (chol, jitter) = match jitter {
+            Jitter::Factored(j, chol) => (chol, j),
             Jitter::Exactly(j) => {
                 if !(j.is_finite() && j >= 0.0) {
                     return Err(GpError::InvalidHyperparameters(format!(
@@ -766,7 +820,46 @@ impl GaussianProcess {
         Ok((mean, std))
     }
 
+    /// The GEMM path over chunks of at most [`GEMM_CHUNK`] points of the batch, of nearly equal
+    /// sizes, on the rayon pool when there are several (each chunk under the caller's
+    /// cancellation token). A point's result depends only on its own row of the cross-kernel
+    /// matrix, and the GEMM sums each entry in the same order for any number of rows above a
+    /// few, so chunking changes no bit (`chunked_batches_equal_one_batch_bitwise`).
     fn posterior_gemm(
+        &self,
+        points: &[f64],
+        count: usize,
+        noise: Option<bool>,
+    ) -> Result<(Vec<f64>, Option<Vec<f64>>), Cancelled> {
+        if count <= GEMM_CHUNK {
+            return self.posterior_gemm_chunk(points, count, noise);
+        }
+        use rayon::prelude::*;
+        let token = cancel::current();
+        // Chunks of nearly equal size (at least half of GEMM_CHUNK): no small remainder.
+        let per_chunk = count.div_ceil(count.div_ceil(GEMM_CHUNK));
+        let chunks: Vec<_> = points
+            .par_chunks(per_chunk * self.dim)
+            .map(|chunk| {
+                let run = || self.posterior_gemm_chunk(chunk, chunk.len() / self.dim, noise);
+                match &token {
+                    Some(token) => token.scope(run),
+                    None => run(),
+                }
+            })
+            .collect::<Result<_, _>>()?;
+        let mut mean = Vec::with_capacity(count);
+        let mut std = noise.map(|_| Vec::with_capacity(count));
+        for (m, s) in chunks {
+            mean.extend(m);
+            if let (Some(all), Some(s)) = (std.as_mut(), s) {
+                all.extend(s);
+            }
+        }
+        Ok((mean, std))
+    }
+
+    fn posterior_gemm_chunk(
         &self,
         points: &[f64],
         count: usize,
@@ -1030,6 +1123,102 @@ mod tests {
         // Equal models, same query: same bits, also on the GEMM path.
         let again = gp.clone();
         assert_eq!(again.predict(&pts, true), gp.predict(&pts, true));
+    }
+
+    #[test]
+    fn a_restored_factor_gives_the_same_model_and_a_stale_one_is_refused() {
+        let (x, y) = synthetic(120, 3, 31);
+        let config = GpConfig::default();
+        let gp = GaussianProcess::with_hyperparameters(&config, &x, &y, PriorMean::Zero, hyper(3))
+            .unwrap();
+        let restore = |factor: Vec<f64>, x: &DMatrix<f64>, y: &[f64]| {
+            GaussianProcess::restore_with_factor(
+                &config,
+                x,
+                y,
+                PriorMean::Zero,
+                gp.hyperparameters().clone(),
+                gp.jitter(),
+                factor,
+            )
+            .unwrap()
+        };
+        let plain = |x: &DMatrix<f64>, y: &[f64]| {
+            GaussianProcess::restore(
+                &config,
+                x,
+                y,
+                PriorMean::Zero,
+                gp.hyperparameters().clone(),
+                gp.jitter(),
+            )
+            .unwrap()
+        };
+        let (again, taken) = restore(gp.factor().to_vec(), &x, &y);
+        assert!(taken);
+        assert_eq!(again, gp);
+        // One observation moved: the old factor is refused and the model factorised afresh.
+        let mut moved = x.clone();
+        moved[(40, 1)] += 0.01;
+        let (fresh, taken) = restore(gp.factor().to_vec(), &moved, &y);
+        assert!(!taken);
+        assert_eq!(fresh, plain(&moved, &y));
+        // Targets do not enter the factor: new targets keep it and change the weights.
+        let y2: Vec<f64> = y.iter().map(|v| v + 1.0).collect();
+        let (shifted, taken) = restore(gp.factor().to_vec(), &x, &y2);
+        assert!(taken);
+        assert_eq!(shifted, plain(&x, &y2));
+        // Damaged or misshapen factors are refused.
+        let mut damaged = gp.factor().to_vec();
+        damaged[row_start(7) + 7] *= 1.0 + 1e-15;
+        assert!(!restore(damaged, &x, &y).1);
+        let mut short = gp.factor().to_vec();
+        short.pop();
+        assert!(!restore(short, &x, &y).1);
+        let mut nan = gp.factor().to_vec();
+        nan[3] = f64::NAN;
+        assert!(!restore(nan, &x, &y).1);
+        // A different jitter is a different matrix.
+        let (other, taken) = GaussianProcess::restore_with_factor(
+            &config,
+            &x,
+            &y,
+            PriorMean::Zero,
+            gp.hyperparameters().clone(),
+            1e-6,
+            gp.factor().to_vec(),
+        )
+        .unwrap();
+        assert!(!taken);
+        assert_eq!(other.jitter(), 1e-6);
+    }
+
+    #[test]
+    fn chunked_batches_equal_one_batch_bitwise() {
+        for (n, dim) in [(70, 3), (150, 4)] {
+            let (x, y) = synthetic(n, dim, 21);
+            let gp = GaussianProcess::with_hyperparameters(
+                &GpConfig::default(),
+                &x,
+                &y,
+                PriorMean::Zero,
+                hyper(dim),
+            )
+            .unwrap();
+            // Around one chunk, just over it, several, and the size of a paper team's box.
+            for count in [GEMM_CHUNK - 1, GEMM_CHUNK, GEMM_CHUNK + 1, 513, 808, 1120] {
+                let pts = grid(count, dim, 22);
+                let flat = flatten(&pts, "points").unwrap();
+                for noise in [None, Some(false), Some(true)] {
+                    let whole = gp.posterior_gemm_chunk(&flat, count, noise).unwrap();
+                    let chunked = gp.posterior(&flat, count, noise).unwrap();
+                    assert_eq!(
+                        chunked, whole,
+                        "{n} observations, {count} points, {noise:?}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

@@ -132,6 +132,24 @@ impl Cells {
         self.cells.lock().expect("cells lock").remove(&id);
     }
 
+    /// The engines held now, by mission.
+    pub(super) fn loaded(&self) -> Vec<(i64, Arc<Mission>)> {
+        let cells: Vec<(i64, Arc<Cell>)> = self
+            .cells
+            .lock()
+            .expect("cells lock")
+            .iter()
+            .map(|(id, c)| (*id, c.clone()))
+            .collect();
+        cells
+            .into_iter()
+            .filter_map(|(id, c)| {
+                let snapshot = c.snapshot.read().expect("snapshot lock");
+                snapshot.as_ref().map(|s| (id, s.engine.clone()))
+            })
+            .collect()
+    }
+
     /// Cells held now (one per mission with a cached engine or a write in flight).
     #[cfg(test)]
     pub(super) fn len(&self) -> usize {

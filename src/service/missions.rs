@@ -138,6 +138,9 @@ impl Missions {
             return Err(not_found(id));
         }
         self.cells.remove(id);
+        if let Some(cache) = self.factor_cache.get() {
+            cache.forget(id);
+        }
         drop(guard);
         Ok(())
     }

@@ -16,6 +16,7 @@
 mod cells;
 mod demonstrations;
 mod error;
+mod factor_cache;
 mod jobs;
 mod missions;
 mod reads;
@@ -34,6 +35,7 @@ use cells::{Cells, Reads, Snapshot};
 use jobs::Jobs;
 
 pub use error::ServiceError;
+pub use factor_cache::{FactorCache, Saved};
 pub use jobs::Limits;
 pub use missions::{CreateMission, MissionDetail, MissionListing};
 pub use reads::{BestBelieved, ModelReport, ModelRequest, TaskPosterior};
@@ -58,6 +60,8 @@ pub struct Missions {
     read_jobs: Jobs,
     /// Model reads computed (not answered from a cache).
     model_computations: Arc<std::sync::atomic::AtomicU64>,
+    /// Where loaded engines' factors are kept across a graceful restart, if anywhere.
+    factor_cache: std::sync::OnceLock<FactorCache>,
 }
 
 /// An open write to one mission: its record as read under the writer lock, the lock, and the
@@ -104,6 +108,29 @@ impl Missions {
             jobs: Jobs::new(cores, root.clone(), limits.engine_timeout),
             read_jobs: Jobs::new(cores.saturating_sub(1).max(1), root, limits.engine_timeout),
             model_computations: Arc::default(),
+            factor_cache: std::sync::OnceLock::new(),
+        }
+    }
+
+    /// Keeps loaded engines' factors in `cache` across graceful restarts (see
+    /// [`FactorCache`]); set once, before serving.
+    pub fn use_factor_cache(&self, cache: FactorCache) {
+        let _ = self.factor_cache.set(cache);
+    }
+
+    /// Writes the factors of the engines held now to the factor cache (if one is set), largest
+    /// first, until `deadline`: the last step of a graceful shutdown, after the engine jobs
+    /// are cancelled and the connections drained.
+    pub async fn save_factors(&self, deadline: std::time::Instant) -> Saved {
+        let Some(cache) = self.factor_cache.get().cloned() else {
+            return Saved::default();
+        };
+        let engines = self.cells.loaded();
+        let job =
+            tokio::task::spawn_blocking(move || factor_cache::save_all(&cache, engines, deadline));
+        match tokio::time::timeout_at(deadline.into(), job).await {
+            Ok(Ok(saved)) => saved,
+            _ => Saved::default(),
         }
     }
 
@@ -173,14 +200,27 @@ impl Missions {
             return Ok(snapshot);
         }
         let stored = self.store.engine(id).await?.ok_or_else(|| not_found(id))?;
+        let cache = self.factor_cache.get().cloned();
         let engine = self
             .jobs
             .run(move || {
+                let factors = cache
+                    .and_then(|c| c.take(id, &stored.record))
+                    .unwrap_or_default();
                 // A record that does not rebuild is the database's fault, never the client's.
-                Mission::restore(stored.record).map_err(|e| match e.cancelled() {
-                    Some(c) => ServiceError::Cancelled(c),
-                    None => ServiceError::Engine(e),
-                })
+                let (engine, taken) = Mission::restore_with_factors(stored.record, factors)
+                    .map_err(|e| match e.cancelled() {
+                        Some(c) => ServiceError::Cancelled(c),
+                        None => ServiceError::Engine(e),
+                    })?;
+                if taken > 0 {
+                    tracing::debug!(
+                        mission = id,
+                        factors = taken,
+                        "engine rebuilt with cached factors"
+                    );
+                }
+                Ok(engine)
             })
             .await?;
         Ok(self.cells.keep_loaded(id, engine))

@@ -373,3 +373,76 @@ async fn model_reads_are_checked_against_the_snapshot() {
     ));
     assert_eq!(missions.model_computations(), 0);
 }
+
+#[tokio::test]
+async fn a_graceful_stop_leaves_factors_that_the_next_load_takes_and_deletes() {
+    let (missions, dir) = service("factors").await;
+    let cache = FactorCache::new(dir.path().join("cocoa.db-factors")).of_any_size();
+    missions.use_factor_cache(cache.clone());
+    let id = missions.create(mission()).await.expect("create").mission.id;
+    for _ in 0..12 {
+        cycle(&missions, id).await;
+    }
+    let far = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    let saved = missions.save_factors(far).await;
+    assert_eq!(saved.missions, 1, "{saved:?}");
+    let file = cache.dir().join(format!("mission-{id}.factors"));
+    assert!(file.is_file());
+    let held = missions.engine(id).await.expect("engine");
+
+    // A daemon started afresh on the same database takes the file (and deletes it) and has the
+    // same engine: the same factors, head and predictions, bit for bit.
+    let restarted = Missions::new(missions.store().clone(), None);
+    restarted.use_factor_cache(cache.clone());
+    let stored = missions
+        .store()
+        .engine(id)
+        .await
+        .expect("read")
+        .expect("mission");
+    assert!(
+        cache.take(id, &stored.record).is_some(),
+        "the file matches the stored engine"
+    );
+    assert!(!file.exists(), "a file is read once");
+    missions.save_factors(far).await;
+    let loaded = restarted.engine(id).await.expect("engine");
+    assert!(!file.exists());
+    assert_eq!(loaded.head(), held.head());
+    assert_eq!(loaded.factors(), held.factors());
+    let probe = held.history()[0].allocation.clone();
+    let bits = |m: &Mission| -> Vec<(u64, u64)> {
+        m.predict_allocation(&probe)
+            .expect("predict")
+            .iter()
+            .map(|(a, b)| (a.to_bits(), b.to_bits()))
+            .collect()
+    };
+    assert_eq!(bits(&loaded), bits(&held));
+
+    // A file written before the mission moved on is stale: ignored, and deleted.
+    missions.save_factors(far).await;
+    cycle(&missions, id).await;
+    let stored = missions
+        .store()
+        .engine(id)
+        .await
+        .expect("read")
+        .expect("mission");
+    assert!(cache.take(id, &stored.record).is_none());
+    assert!(!file.exists());
+
+    // A damaged file is ignored too.
+    missions.save_factors(far).await;
+    let mut bytes = std::fs::read(&file).expect("file");
+    let middle = bytes.len() / 2;
+    bytes[middle] ^= 1;
+    std::fs::write(&file, &bytes).expect("write");
+    assert!(cache.take(id, &stored.record).is_none());
+
+    // Deleting the mission deletes its file.
+    missions.save_factors(far).await;
+    assert!(file.exists());
+    missions.delete(id).await.expect("delete");
+    assert!(!file.exists());
+}

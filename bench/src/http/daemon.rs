@@ -44,6 +44,16 @@ pub(super) struct Daemon {
 impl Daemon {
     /// Starts `binary serve` on `db` (created on first start) and waits until it answers.
     pub(super) async fn start(binary: &Path, db: &Path) -> anyhow::Result<Daemon> {
+        Self::start_logging(binary, db, "info").await
+    }
+
+    /// [`Daemon::start`] with the daemon's log filter (`COCOA_LOG`); it must keep the
+    /// `cocoa::cli::serve` line that says where the daemon listens.
+    pub(super) async fn start_logging(
+        binary: &Path,
+        db: &Path,
+        log_filter: &str,
+    ) -> anyhow::Result<Daemon> {
         ensure!(
             binary.is_file(),
             "no daemon binary at {} (build it with `cargo build --release --bin cocoa`, or give --daemon)",
@@ -69,7 +79,7 @@ impl Daemon {
                 command.env_remove(name);
             }
         }
-        command.env("COCOA_LOG", "info");
+        command.env("COCOA_LOG", log_filter);
         let mut child = command
             .spawn()
             .with_context(|| format!("cannot start {}", binary.display()))?;
@@ -178,11 +188,10 @@ fn describe(status: std::io::Result<std::process::ExitStatus>) -> String {
 }
 
 /// What `/proc/<pid>/io` counts for a process: bytes it caused to be written to storage
-/// (`write_bytes`) and bytes it passed to write calls (`wchar`).
+/// (`write_bytes`, in blocks of the files written).
 #[derive(Debug, Clone, Copy, Default)]
 pub(super) struct Io {
     pub(super) write_bytes: u64,
-    pub(super) wchar: u64,
 }
 
 impl Io {
@@ -197,7 +206,6 @@ impl Io {
         };
         Ok(Io {
             write_bytes: field("write_bytes")?,
-            wchar: field("wchar")?,
         })
     }
 
@@ -205,7 +213,6 @@ impl Io {
     pub(super) fn since(self, before: Io) -> Io {
         Io {
             write_bytes: self.write_bytes.saturating_sub(before.write_bytes),
-            wchar: self.wchar.saturating_sub(before.wchar),
         }
     }
 }

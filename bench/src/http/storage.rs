@@ -6,21 +6,31 @@
 //! default) with the ground truth's expected rewards. Over the [`WINDOW`] cycles ending at each
 //! mark (a fifteenth, a third and all of the trials: 100, 500 and 1,500 by default) the daemon
 //! process's `/proc/<pid>/io` is read just before and just after each ask and each observation:
-//! `write_bytes`, the bytes it caused to be written to storage, and `wchar`, the bytes it passed
-//! to write calls; and `/metrics` before and after each ask (outside the `/proc` readings): the
+//! `write_bytes`, the bytes it caused to be written to storage; and `/metrics` before and after each ask (outside the `/proc` readings): the
 //! ask route's handler time (`cocoa_http_request_duration_seconds_sum`) minus the engine's
 //! suggest time (`cocoa_suggest_duration_seconds_sum`, its count checked to grow by one) is the
 //! handler's time outside the engine. Only this client talks to the daemon, so each difference
 //! is that request's.
 //!
-//! After the last cycle the daemon is stopped (SIGTERM, its graceful shutdown) and started
-//! again on the same file; once it answers `/healthz`, the first ask is timed (client side),
-//! with its engine time from `/metrics`.
+//! Beside `write_bytes`, the bytes SQLite itself wrote are read from the database's WAL (see
+//! [`super::wal`]): the frames appended to the log and the pages checkpoints copied into the
+//! database file — SQLite's page writes. `write_bytes` counts 4 KB blocks of the files: a WAL
+//! frame is 4,120 bytes, so three frames touch four blocks. The daemon runs with [`QUIET_LOG`]
+//! (no per-request log line).
+//!
+//! After the last cycle the daemon is stopped (SIGTERM, its graceful shutdown, which leaves
+//! the engines' factors in its factor cache) and started again on the same file; once it
+//! answers `/healthz`, the first ask is timed (client side), with its engine time from
+//! `/metrics`.
 
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::daemon::Io;
+use super::wal::{Wal, WalState};
 use super::*;
+
+/// The daemon's log filter: warnings, and the line that says where it listens.
+const QUIET_LOG: &str = "warn,cocoa::cli::serve=info";
 
 /// The strategies measured, each on a mission of its own.
 const STRATEGIES: [&str; 2] = ["allocation-ucb", "cmtab"];
@@ -41,10 +51,37 @@ fn marks(trials: usize) -> Vec<usize> {
     marks
 }
 
+/// What one request wrote: 4 KB blocks as the kernel counts them, and SQLite's own writes.
+#[derive(Debug, Clone, Copy)]
+struct Written {
+    write_bytes: u64,
+    sqlite: u64,
+}
+
+/// The daemon's I/O counters and its database's WAL, read around a request.
+struct Probe {
+    pid: u32,
+    wal: Wal,
+}
+
+impl Probe {
+    fn read(&self) -> anyhow::Result<(Io, WalState)> {
+        Ok((Io::of(self.pid)?, self.wal.state()?))
+    }
+
+    fn since(&self, (io, wal): (Io, WalState)) -> anyhow::Result<Written> {
+        let (io_now, wal_now) = self.read()?;
+        Ok(Written {
+            write_bytes: io_now.since(io).write_bytes,
+            sqlite: self.wal.written(wal, wal_now)?,
+        })
+    }
+}
+
 /// One measured cycle.
 struct Sample {
-    ask: Io,
-    observe: Io,
+    ask: Written,
+    observe: Written,
     /// Ask handler time minus engine suggest time, seconds.
     outside_engine: f64,
     ask_client: f64,
@@ -63,7 +100,7 @@ struct Restart {
     ask_client: f64,
     suggest_engine: f64,
     outside_engine: f64,
-    ask: Io,
+    ask: Written,
 }
 
 pub(super) struct Mission {
@@ -72,6 +109,8 @@ pub(super) struct Mission {
     marks: Vec<Mark>,
     restart: Restart,
     database_bytes: u64,
+    /// What the last graceful stop left in the factor cache.
+    factor_cache_bytes: u64,
 }
 
 pub(super) struct PartE {
@@ -83,14 +122,14 @@ pub(super) struct PartE {
 async fn measured_ask(
     client: &mut Client,
     metrics: &mut Client,
-    pid: u32,
+    probe: &Probe,
     id: i64,
     number: i64,
-) -> anyhow::Result<(Value, Io, Reading, Reading, f64)> {
+) -> anyhow::Result<(Value, Written, Reading, Reading, f64)> {
     let (before, _) = read_metrics(metrics).await?;
-    let io = Io::of(pid)?;
+    let start = probe.read()?;
     let (trial, t_ask) = ask_trial(client, id, number).await?;
-    let written = Io::of(pid)?.since(io);
+    let written = probe.since(start)?;
     let (after, _) = read_metrics(metrics).await?;
     ensure!(
         after.suggest_count - before.suggest_count == 1.0,
@@ -113,8 +152,11 @@ async fn mission(
     trials: usize,
 ) -> anyhow::Result<Mission> {
     let marks = marks(trials);
-    let daemon = Daemon::start(binary, db).await?;
-    let pid = daemon.pid();
+    let daemon = Daemon::start_logging(binary, db, QUIET_LOG).await?;
+    let probe = Probe {
+        pid: daemon.pid(),
+        wal: Wal::of(db),
+    };
     let mut client = Client::new(daemon.addr);
     let mut metrics = Client::new(daemon.addr);
     let bar = ProgressBar::new(trials as u64);
@@ -147,10 +189,10 @@ async fn mission(
             {
                 Some(mark) => {
                     let (trial, ask, before, after, ask_client) =
-                        measured_ask(&mut client, &mut metrics, pid, id, number).await?;
-                    let io = Io::of(pid)?;
+                        measured_ask(&mut client, &mut metrics, &probe, id, number).await?;
+                    let start = probe.read()?;
                     observe_trial(&mut client, problem, id, &trial).await?;
-                    let observe = Io::of(pid)?.since(io);
+                    let observe = probe.since(start)?;
                     mark.samples.push(Sample {
                         ask,
                         observe,
@@ -172,15 +214,22 @@ async fn mission(
     let (id, seconds, measured) = driven?;
     stopped?;
 
-    let daemon = Daemon::start(binary, db).await?;
+    let daemon = Daemon::start_logging(binary, db, QUIET_LOG).await?;
     let ready_seconds = daemon.ready_seconds;
-    let pid = daemon.pid();
+    let probe = Probe {
+        pid: daemon.pid(),
+        wal: Wal::of(db),
+    };
     let mut client = Client::new(daemon.addr);
     let mut metrics = Client::new(daemon.addr);
-    let first = measured_ask(&mut client, &mut metrics, pid, id, trials as i64 + 1).await;
+    let first = measured_ask(&mut client, &mut metrics, &probe, id, trials as i64 + 1).await;
     let stopped = daemon.stop().await;
     let (_, ask, before, after, ask_client) = first?;
     stopped?;
+    // The daemon's default factor cache, beside the database.
+    let mut factor_cache = db.as_os_str().to_owned();
+    factor_cache.push("-factors");
+    let factor_cache = PathBuf::from(factor_cache);
     Ok(Mission {
         strategy,
         seconds,
@@ -192,7 +241,9 @@ async fn mission(
             outside_engine: outside_engine(&before, &after),
             ask,
         },
-        database_bytes: file_sizes(db.parent().context("the database has a directory")?),
+        database_bytes: file_sizes(db.parent().context("the database has a directory")?)
+            - file_sizes(&factor_cache),
+        factor_cache_bytes: file_sizes(&factor_cache),
     })
 }
 
@@ -251,8 +302,8 @@ fn mark_json(m: &Mark) -> Value {
         "cycles": [first, m.trials],
         "ask_write_bytes_mean": mean(m.samples.iter().map(|s| s.ask.write_bytes)),
         "observe_write_bytes_mean": mean(m.samples.iter().map(|s| s.observe.write_bytes)),
-        "ask_wchar_mean": mean(m.samples.iter().map(|s| s.ask.wchar)),
-        "observe_wchar_mean": mean(m.samples.iter().map(|s| s.observe.wchar)),
+        "ask_sqlite_bytes_mean": mean(m.samples.iter().map(|s| s.ask.sqlite)),
+        "observe_sqlite_bytes_mean": mean(m.samples.iter().map(|s| s.observe.sqlite)),
         "ask_outside_engine": stats(&outside),
         "ask_client": stats(&ask_client),
     })
@@ -269,6 +320,9 @@ pub(super) fn part_e_json(e: &PartE) -> Value {
             let growth = |key: &str| ms_or_nan(&last, key) / ms_or_nan(&first, key);
             let worst = ms_or_nan(&last, "ask_write_bytes_mean")
                 .max(ms_or_nan(&last, "observe_write_bytes_mean"));
+            let worst_sqlite =
+                ms_or_nan(&last, "ask_sqlite_bytes_mean")
+                    .max(ms_or_nan(&last, "observe_sqlite_bytes_mean"));
             let first_ask_ms = m.restart.ask_client * 1e3;
             let outside_p50 = ms(&last["ask_outside_engine"], "p50_ms");
             json!({
@@ -285,11 +339,13 @@ pub(super) fn part_e_json(e: &PartE) -> Value {
                     "first_ask_suggest_engine_ms": m.restart.suggest_engine * 1e3,
                     "first_ask_outside_engine_ms": m.restart.outside_engine * 1e3,
                     "first_ask_write_bytes": m.restart.ask.write_bytes,
-                    "first_ask_wchar": m.restart.ask.wchar,
+                    "first_ask_sqlite_bytes": m.restart.ask.sqlite,
                 },
                 "database_bytes": m.database_bytes,
+                "factor_cache_bytes": m.factor_cache_bytes,
                 "within_target": {
                     "write_bytes_per_request": worst <= TARGET_BYTES_PER_REQUEST,
+                    "sqlite_bytes_per_request": worst_sqlite <= TARGET_BYTES_PER_REQUEST,
                     "first_ask_after_restart": first_ask_ms <= TARGET_FIRST_ASK.as_secs_f64() * 1e3,
                     "ask_outside_engine_p50": outside_p50 <= TARGET_OUTSIDE_ENGINE_P50.as_secs_f64() * 1e3,
                 },
@@ -338,8 +394,8 @@ pub(super) fn print_part_e(e: &Value) {
             "trials",
             "ask write KB",
             "obs write KB",
-            "ask wchar KB",
-            "obs wchar KB",
+            "ask SQLite KB",
+            "obs SQLite KB",
             "outside p50",
             "ask p50"
         );
@@ -349,8 +405,8 @@ pub(super) fn print_part_e(e: &Value) {
                 mark["trials"],
                 kb(mark, "ask_write_bytes_mean"),
                 kb(mark, "observe_write_bytes_mean"),
-                kb(mark, "ask_wchar_mean"),
-                kb(mark, "observe_wchar_mean"),
+                kb(mark, "ask_sqlite_bytes_mean"),
+                kb(mark, "observe_sqlite_bytes_mean"),
                 ms(&mark["ask_outside_engine"], "p50_ms"),
                 ms(&mark["ask_client"], "p50_ms"),
             );
@@ -358,10 +414,11 @@ pub(super) fn print_part_e(e: &Value) {
         let growth = &m["write_bytes_last_over_first_mark"];
         let ok = &m["within_target"];
         println!(
-            "  write bytes per request, last mark / first: ask {:.2}x, observe {:.2}x; <= {:.0} KB at the last mark: {}",
+            "  write bytes per request, last mark / first: ask {:.2}x, observe {:.2}x; <= {:.0} KB at the last mark: by SQLite's writes {}, by 4 KB blocks {}",
             ms_or_nan(growth, "ask"),
             ms_or_nan(growth, "observe"),
             TARGET_BYTES_PER_REQUEST / 1024.0,
+            verdict(&ok["sqlite_bytes_per_request"]),
             verdict(&ok["write_bytes_per_request"]),
         );
         let r = &m["restart"];
@@ -376,9 +433,10 @@ pub(super) fn print_part_e(e: &Value) {
             verdict(&ok["first_ask_after_restart"]),
         );
         println!(
-            "  ask outside the engine, p50 at the last mark: {}; database {:.1} MB",
+            "  ask outside the engine, p50 at the last mark: {}; database {:.1} MB, factor cache {:.1} MB",
             verdict(&ok["ask_outside_engine_p50"]),
             ms_or_nan(m, "database_bytes") / 1e6,
+            ms_or_nan(m, "factor_cache_bytes") / 1e6,
         );
     }
 }
