@@ -374,6 +374,11 @@ async fn model_reads_are_checked_against_the_snapshot() {
     assert_eq!(missions.model_computations(), 0);
 }
 
+async fn stored_engine(missions: &Missions, id: i64) -> crate::store::StoredEngine {
+    let stored = missions.store().engine(id).await.expect("read");
+    stored.expect("mission")
+}
+
 #[tokio::test]
 async fn a_graceful_stop_leaves_factors_that_the_next_load_takes_and_deletes() {
     let (missions, dir) = service("factors").await;
@@ -394,12 +399,7 @@ async fn a_graceful_stop_leaves_factors_that_the_next_load_takes_and_deletes() {
     // same engine: the same factors, head and predictions, bit for bit.
     let restarted = Missions::new(missions.store().clone(), None);
     restarted.use_factor_cache(cache.clone());
-    let stored = missions
-        .store()
-        .engine(id)
-        .await
-        .expect("read")
-        .expect("mission");
+    let stored = stored_engine(&missions, id).await;
     assert!(
         cache.take(id, &stored.record).is_some(),
         "the file matches the stored engine"
@@ -423,12 +423,7 @@ async fn a_graceful_stop_leaves_factors_that_the_next_load_takes_and_deletes() {
     // A file written before the mission moved on is stale: ignored, and deleted.
     missions.save_factors(far).await;
     cycle(&missions, id).await;
-    let stored = missions
-        .store()
-        .engine(id)
-        .await
-        .expect("read")
-        .expect("mission");
+    let stored = stored_engine(&missions, id).await;
     assert!(cache.take(id, &stored.record).is_none());
     assert!(!file.exists());
 

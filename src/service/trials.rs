@@ -8,8 +8,8 @@ use std::time::Instant;
 
 use super::cells::Reads;
 use super::{Missions, ServiceError, not_found};
-use crate::domain::{Allocation, Predicted, TrialSource, TrialStatus};
-use crate::store::{NewTrial, TrialFilter, TrialRecord};
+use crate::domain::{Allocation, Predicted, Team, TrialSource, TrialStatus};
+use crate::store::{MissionRecord, NewTrial, TrialFilter, TrialRecord};
 
 /// What a mission's trials are shown with: its task and trait names, and the species names of
 /// each team version.
@@ -18,6 +18,26 @@ pub struct Labels {
     pub tasks: Vec<String>,
     pub traits: Vec<String>,
     pub species: BTreeMap<u32, Vec<String>>,
+}
+
+impl Labels {
+    fn of(mission: &MissionRecord, species: BTreeMap<u32, Vec<String>>) -> Self {
+        Labels {
+            tasks: mission.spec.tasks.iter().map(|t| t.to_string()).collect(),
+            traits: mission.spec.traits.iter().map(|t| t.to_string()).collect(),
+            species,
+        }
+    }
+
+    /// The labels of `mission` with only its current team's species (version `version`): all a
+    /// view of a trial of that team needs, without reading the team versions back.
+    fn of_current_team(mission: &MissionRecord, version: u32, team: &Team) -> Self {
+        Self::of(mission, BTreeMap::from([(version, species_names(team))]))
+    }
+}
+
+fn species_names(team: &Team) -> Vec<String> {
+    team.species().iter().map(|s| s.name.to_string()).collect()
 }
 
 /// A value with the labels it is shown with.
@@ -43,21 +63,9 @@ impl Missions {
             .teams(id)
             .await?
             .into_iter()
-            .map(|t| {
-                let names = t
-                    .team
-                    .species()
-                    .iter()
-                    .map(|s| s.name.to_string())
-                    .collect();
-                (t.version, names)
-            })
+            .map(|t| (t.version, species_names(&t.team)))
             .collect();
-        Ok(Labels {
-            tasks: mission.spec.tasks.iter().map(|t| t.to_string()).collect(),
-            traits: mission.spec.traits.iter().map(|t| t.to_string()).collect(),
-            species,
-        })
+        Ok(Labels::of(&mission, species))
     }
 
     /// `value` with the labels of mission `id` (read after it, so that every team version it
@@ -110,20 +118,32 @@ impl Missions {
     /// The next coalition: a new pending trial, or the oldest pending one when `max_pending`
     /// trials are already in flight. Returns the trial and whether it is new.
     pub async fn ask(&self, id: i64) -> Result<(Labelled<TrialRecord>, bool), ServiceError> {
-        let (trial, created) = {
-            let guard = self.write(id).await?;
-            let pending = self.pending(id).await?;
-            if pending.len() >= guard.mission.spec.max_pending as usize {
-                (pending[0].clone(), false)
-            } else {
-                (self.suggest(id, &pending).await?, true)
-            }
-        };
-        Ok((self.labelled(id, trial).await?, created))
+        let guard = self.write(id).await?;
+        let pending = self.pending(id).await?;
+        if pending.len() >= guard.mission.spec.max_pending as usize {
+            drop(guard);
+            return Ok((self.labelled(id, pending[0].clone()).await?, false));
+        }
+        let (trial, labels) = self.suggest(id, &guard.mission, &pending).await?;
+        drop(guard);
+        Ok((
+            Labelled {
+                labels,
+                value: trial,
+            },
+            true,
+        ))
     }
 
-    /// A new suggestion beside the `pending` trials, stored (under the writer lock).
-    async fn suggest(&self, id: i64, pending: &[TrialRecord]) -> Result<TrialRecord, ServiceError> {
+    /// A new suggestion beside the `pending` trials, stored (under the writer lock), with the
+    /// labels it is shown with: the mission's, and its team's (the current one, which a new
+    /// trial is of).
+    async fn suggest(
+        &self,
+        id: i64,
+        mission: &MissionRecord,
+        pending: &[TrialRecord],
+    ) -> Result<(TrialRecord, Labels), ServiceError> {
         let engine = self.engine(id).await?;
         let reserved = reserved(pending);
         let available: Vec<u32> = engine
@@ -173,10 +193,15 @@ impl Missions {
                 &changed.write(),
             )
             .await?;
+        let labels = Labels::of_current_team(
+            mission,
+            changed.engine.team_version(),
+            changed.engine.team(),
+        );
         // A suggestion borrows the maps and the team (`Mission::ask_within` takes them as
         // shared references in its context): reads computed before it still hold.
         self.publish(id, changed.engine, Reads::Unchanged);
-        Ok(trial)
+        Ok((trial, labels))
     }
 
     /// Records the rewards of a pending trial. Posting the same rewards for a completed trial is

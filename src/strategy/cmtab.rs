@@ -164,7 +164,9 @@ impl Ball {
 enum Phase {
     Zoom,
     Final {
-        candidates: Vec<Allocation>,
+        /// Shared between copies of the state (built once, never changed: a copy per ask would
+        /// cost thousands of allocations).
+        candidates: Arc<Vec<Allocation>>,
         /// What the candidates were built from (absent in states written before it was kept).
         #[serde(default)]
         basis: Option<FinalBasis>,
@@ -469,7 +471,7 @@ impl Cmtab {
     }
 
     fn enter_final_phase(&mut self, ctx: &Context) -> Result<(), StrategyError> {
-        let candidates = self.final_candidates(ctx)?;
+        let candidates = Arc::new(self.final_candidates(ctx)?);
         self.phase = Phase::Final {
             candidates,
             basis: Some(FinalBasis {
@@ -597,7 +599,7 @@ impl Cmtab {
                 available: &basis.available,
                 ..*ctx
             };
-            let candidates = cmtab.final_candidates(&then)?;
+            let candidates = Arc::new(cmtab.final_candidates(&then)?);
             cmtab.phase = Phase::Final {
                 candidates,
                 basis: Some(basis),
@@ -622,7 +624,7 @@ impl Cmtab {
                 history: &ctx.history[..history_len],
                 ..*ctx
             };
-            if &self.final_candidates(&then)? == candidates {
+            if self.final_candidates(&then)? == **candidates {
                 let basis = FinalBasis {
                     history_len,
                     available: ctx.available.to_vec(),
@@ -720,7 +722,7 @@ impl Cmtab {
         // Distinct rows per task, predicted once each.
         let mut ids: Vec<HashMap<Vec<u32>, usize>> = vec![HashMap::new(); m];
         let mut inputs: Vec<Vec<Vec<f64>>> = vec![Vec::new(); m];
-        for allocation in candidates {
+        for allocation in candidates.iter() {
             for (task, row) in allocation.rows().iter().enumerate() {
                 if !ids[task].contains_key(row) {
                     ids[task].insert(row.clone(), inputs[task].len());
