@@ -13,7 +13,6 @@
 //! are cut, then the store is closed (which checkpoints the WAL) in what remains.
 
 use std::net::SocketAddr;
-use std::path::PathBuf;
 use std::time::Duration;
 
 use tokio::net::TcpListener;
@@ -22,7 +21,7 @@ use tokio::time::Instant;
 use crate::http::server::{Server, Transport};
 use crate::http::{AppState, AuthPolicy, HostPolicy, router};
 use crate::service::Limits;
-use crate::store::Store;
+use crate::store::{Db, DbOptions, Store};
 
 /// Default of [`Settings::header_timeout`].
 pub const DEFAULT_HEADER_TIMEOUT: Duration = Duration::from_secs(10);
@@ -37,6 +36,10 @@ pub const DEFAULT_SUGGEST_TIMEOUT: Duration = Duration::from_secs(30);
 /// Default of [`Settings::shutdown_grace`].
 pub const DEFAULT_SHUTDOWN_GRACE: Duration = Duration::from_secs(10);
 
+/// What a write may hold its mission's database lock beyond twice the suggest timeout (see
+/// [`DbOptions::write_hold`]).
+pub const WRITE_HOLD_MARGIN: Duration = Duration::from_secs(30);
+
 /// Part of the shutdown grace left for the process to exit once the store is closed.
 pub const EXIT_MARGIN: Duration = Duration::from_millis(250);
 
@@ -44,7 +47,11 @@ pub const EXIT_MARGIN: Duration = Duration::from_millis(250);
 #[derive(Debug, Clone)]
 pub struct Settings {
     pub addr: SocketAddr,
-    pub db: PathBuf,
+    /// The database: a SQLite file, or a PostgreSQL server several daemons may share.
+    pub db: Db,
+    /// Connection-pool limits and timeouts ([`DbOptions::write_hold`] is derived from
+    /// [`Settings::suggest_timeout`] at start-up).
+    pub db_options: DbOptions,
     /// Longest a request's head may take to arrive (from the connection's opening, or from the
     /// first byte of a later request on a kept-alive connection).
     pub header_timeout: Duration,
@@ -68,10 +75,11 @@ pub struct Settings {
 
 impl Settings {
     /// Settings with every limit at its default.
-    pub fn new(addr: SocketAddr, db: PathBuf) -> Self {
+    pub fn new(addr: SocketAddr, db: impl Into<Db>) -> Self {
         Settings {
             addr,
-            db,
+            db: db.into(),
+            db_options: DbOptions::default(),
             header_timeout: DEFAULT_HEADER_TIMEOUT,
             body_timeout: DEFAULT_BODY_TIMEOUT,
             idle_timeout: DEFAULT_IDLE_TIMEOUT,
@@ -90,7 +98,7 @@ impl Default for Settings {
     fn default() -> Self {
         Settings::new(
             SocketAddr::from(([127, 0, 0, 1], 8080)),
-            PathBuf::from("cocoa.db"),
+            std::path::PathBuf::from("cocoa.db"),
         )
     }
 }
@@ -119,7 +127,13 @@ impl Application {
         ] {
             anyhow::ensure!(!d.is_zero(), "{name} must be positive");
         }
-        let store = Store::open(&settings.db).await?;
+        let db_options = DbOptions {
+            // A write holds its mission's lock while the engine is rebuilt and computes, each
+            // at most the suggest timeout.
+            write_hold: settings.suggest_timeout * 2 + WRITE_HOLD_MARGIN,
+            ..settings.db_options.clone()
+        };
+        let store = Store::connect(&settings.db, &db_options).await?;
         let loopback = settings.addr.ip().is_loopback();
         let tokens = store.any_active_token().await?;
         if settings.no_auth {
@@ -136,7 +150,7 @@ impl Application {
             anyhow::bail!(
                 "refusing to serve {} without authentication: the database holds no token. Create one first:\n  cocoa token create --name admin --scope admin --db {}\nand send it as `Authorization: Bearer <secret>`; or listen on a loopback address, or pass --no-auth to serve without authentication",
                 settings.addr,
-                settings.db.display()
+                settings.db
             );
         }
         let listener = TcpListener::bind(settings.addr)

@@ -1,7 +1,6 @@
 //! `cocoa serve`: the HTTP daemon, its flags converted into [`Settings`].
 
 use std::net::SocketAddr;
-use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -9,7 +8,14 @@ use clap::ValueEnum;
 use tracing_subscriber::EnvFilter;
 
 use super::{at_least_one, positive_seconds, seconds};
+
+/// A count of 1 or more that fits 32 bits.
+fn at_least_one_u32(text: &str) -> Result<u32, String> {
+    let n = at_least_one(text)?;
+    u32::try_from(n).map_err(|_| format!("{text:?}: at most {}", u32::MAX))
+}
 use crate::startup::{Application, DEFAULT_MAX_CONNECTIONS, EXIT_MARGIN, Settings};
+use crate::store::{Db, DbOptions};
 
 /// The flags of `cocoa serve`.
 #[derive(clap::Args)]
@@ -33,9 +39,32 @@ struct SettingsArgs {
     /// Address to listen on.
     #[arg(long, env = "COCOA_ADDR", default_value = "127.0.0.1:8080")]
     addr: SocketAddr,
-    /// SQLite database file (created with its schema on first start).
-    #[arg(long, env = "COCOA_DB", default_value = "cocoa.db")]
-    db: PathBuf,
+    /// The database: a SQLite file (a path or `sqlite:PATH`, created with its schema on first
+    /// start), or a PostgreSQL server, `postgres://USER[:PASSWORD]@HOST[:PORT]/DATABASE` (the
+    /// database must exist; its schema is applied). Several daemons may serve one PostgreSQL
+    /// database, each any mission.
+    #[arg(
+        long,
+        env = "COCOA_DB",
+        default_value = "cocoa.db",
+        value_name = "PATH|URL"
+    )]
+    db: Db,
+    /// Connections of the database pool. PostgreSQL (default 16): a write in flight holds one
+    /// from its mission's lock to its commit, so give at least the writes served at once plus
+    /// a few for reads, and keep the daemons' sum below the server's `max_connections`.
+    /// SQLite (default 4): read-only connections beside the one writer.
+    #[arg(long, env = "COCOA_DB_MAX_CONNECTIONS", value_name = "N", value_parser = at_least_one_u32)]
+    db_max_connections: Option<u32>,
+    /// Seconds a request waits for a database connection (on PostgreSQL, also for the server
+    /// to come back) before it is answered 503 with Retry-After. Default: 5 on PostgreSQL, 30
+    /// on SQLite.
+    #[arg(long, env = "COCOA_DB_ACQUIRE_TIMEOUT", value_name = "SECONDS", value_parser = positive_seconds)]
+    db_acquire_timeout: Option<Duration>,
+    /// PostgreSQL: seconds a write waits for a mission another write holds (from any daemon)
+    /// before it is answered 503 with Retry-After.
+    #[arg(long, env = "COCOA_DB_LOCK_TIMEOUT", value_name = "SECONDS", default_value = "60", value_parser = positive_seconds)]
+    db_lock_timeout: Duration,
     /// Seconds a client has to send a request's headers, counted from the connection's
     /// opening (first request) or from the first byte of a later request on a kept-alive
     /// connection; a client still sending them then is disconnected (slowloris guard).
@@ -89,6 +118,12 @@ impl From<SettingsArgs> for Settings {
         Settings {
             addr: a.addr,
             db: a.db,
+            db_options: DbOptions {
+                max_connections: a.db_max_connections,
+                acquire_timeout: a.db_acquire_timeout,
+                lock_timeout: a.db_lock_timeout,
+                ..DbOptions::default()
+            },
             header_timeout: a.header_timeout,
             body_timeout: a.body_timeout,
             idle_timeout: a.idle_timeout,
@@ -132,7 +167,7 @@ fn serve(settings: Settings) -> anyhow::Result<()> {
         .build()?;
     let result = runtime.block_on(async move {
         let app = Application::build(&settings).await?;
-        tracing::info!(addr = %app.local_addr()?, db = %settings.db.display(), "cocoa listening");
+        tracing::info!(addr = %app.local_addr()?, db = %settings.db, "cocoa listening");
         app.run_until_stopped().await
     });
     // Engine jobs were cancelled and stop within milliseconds; do not wait on a straggler

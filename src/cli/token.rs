@@ -1,13 +1,12 @@
 //! `cocoa token`: create, list and revoke API tokens on the database file itself, so that the
 //! first token exists before the daemon starts (and in a container, before it serves).
 
-use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
 
 use crate::auth::{Scope, Tokens};
-use crate::store::Store;
+use crate::store::{Db, DbOptions, Store};
 
 use super::finish;
 
@@ -16,9 +15,15 @@ use super::finish;
 pub struct Args {
     #[command(subcommand)]
     command: Command,
-    /// SQLite database file.
-    #[arg(long, env = "COCOA_DB", default_value = "cocoa.db", global = true)]
-    db: PathBuf,
+    /// The database: a SQLite file, or a `postgres://` URL (as for `cocoa serve`).
+    #[arg(
+        long,
+        env = "COCOA_DB",
+        default_value = "cocoa.db",
+        global = true,
+        value_name = "PATH|URL"
+    )]
+    db: Db,
 }
 
 #[derive(clap::Subcommand)]
@@ -48,14 +53,14 @@ pub fn run(args: Args) -> ExitCode {
 
 /// Runs one token command on the database at `db`; returns what to print on stdout (for
 /// `create`, the secret alone on one line).
-pub fn tokens(db: &Path, command: Command) -> anyhow::Result<String> {
+pub fn tokens(db: &Db, command: Command) -> anyhow::Result<String> {
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
     runtime.block_on(async {
-        let store = Store::open(db)
+        let store = Store::connect(db, &DbOptions::default())
             .await
-            .with_context(|| format!("opening {}", db.display()))?;
+            .with_context(|| format!("opening {db}"))?;
         let tokens = Tokens::new(store.clone());
         let out = match command {
             Command::Create {

@@ -1,5 +1,12 @@
-//! Engine cells: per mission, the writer lock and the engine as last committed, with the cache
-//! of reads computed from it; and the count of writes in flight, which reads yield to.
+//! Engine cells: per mission, the writer lock and the engine as last committed (with the
+//! mission revision it is at), with the cache of reads computed from it; and the count of
+//! writes in flight, which reads yield to.
+//!
+//! The writer lock serialises this process's writes to a mission, so that they queue here
+//! rather than for the database; on a database several daemons share, the database's lock on
+//! the mission ([`crate::store::MissionWrite`]) serialises them across daemons, and an engine
+//! held here is used only at the revision the database says the mission is at (another daemon
+//! may have moved it on; it is then rebuilt from the record).
 //!
 //! A cell exists only for a mission the database holds: a write finds the mission before it
 //! makes one ([`Missions::write`](super::Missions)), and drops it again if the mission was
@@ -14,11 +21,13 @@ use crate::mission::Mission;
 /// Longest a read-side job waits for the writes in flight to finish before it starts.
 pub(super) const READ_YIELD: std::time::Duration = std::time::Duration::from_millis(50);
 
-/// The engine as last committed, with the cache of reads computed from it.
+/// The engine as last committed, the mission revision it is at, with the cache of reads
+/// computed from it.
 #[derive(Clone)]
 pub(super) struct Snapshot {
     pub(super) engine: Arc<Mission>,
     pub(super) reads: Arc<ReadCache>,
+    pub(super) revision: i64,
 }
 
 pub(super) struct Cell {
@@ -92,21 +101,27 @@ impl Cells {
             .clone()
     }
 
-    /// Keeps `engine` (loaded from the database) unless a write published one meanwhile;
-    /// returns the snapshot kept.
-    pub(super) fn keep_loaded(&self, id: i64, engine: Mission) -> Snapshot {
+    /// Keeps `engine` (loaded from the database at `revision`) unless the cell holds one at a
+    /// later revision (a write published it meanwhile); returns the snapshot kept.
+    pub(super) fn keep_loaded(&self, id: i64, engine: Arc<Mission>, revision: i64) -> Snapshot {
         let cell = self.get_or_make(id);
         let mut guard = cell.snapshot.write().expect("snapshot lock");
-        guard
-            .get_or_insert_with(|| Snapshot {
-                engine: Arc::new(engine),
-                reads: Arc::default(),
-            })
-            .clone()
+        match guard.as_ref() {
+            Some(held) if held.revision >= revision => held.clone(),
+            _ => {
+                let snapshot = Snapshot {
+                    engine,
+                    reads: Arc::default(),
+                    revision,
+                };
+                *guard = Some(snapshot.clone());
+                snapshot
+            }
+        }
     }
 
-    /// Publishes the engine a write committed.
-    pub(super) fn publish(&self, id: i64, engine: Mission, reads: Reads) {
+    /// Publishes the engine a write committed at `revision`.
+    pub(super) fn publish(&self, id: i64, engine: Mission, reads: Reads, revision: i64) {
         let cell = self.get_or_make(id);
         let mut guard = cell.snapshot.write().expect("snapshot lock");
         let reads = match (reads, guard.as_ref()) {
@@ -116,7 +131,19 @@ impl Cells {
         *guard = Some(Snapshot {
             engine: Arc::new(engine),
             reads,
+            revision,
         });
+    }
+
+    /// A write that left the engine as it was moved the mission from revision `from` to `to`:
+    /// the engine held at `from` is the one at `to`.
+    pub(super) fn advance(&self, id: i64, from: i64, to: i64) {
+        if let Some(cell) = self.get(id) {
+            let mut guard = cell.snapshot.write().expect("snapshot lock");
+            if let Some(held) = guard.as_mut().filter(|s| s.revision == from) {
+                held.revision = to;
+            }
+        }
     }
 
     /// Drops the cell of a mission that is gone, unless another request still holds it.

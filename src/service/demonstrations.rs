@@ -30,7 +30,7 @@ impl Missions {
         id: i64,
         specs: Vec<DemonstrationSpec>,
     ) -> Result<Uploaded, ServiceError> {
-        let _guard = self.write(id).await?;
+        let mut guard = self.write(id).await?;
         if specs.len() > limits::MAX_DEMONSTRATIONS_PER_UPLOAD {
             return Err(ServiceError::TooLarge(format!(
                 "demonstrations: {} in one upload; at most {} (upload them in parts)",
@@ -38,7 +38,7 @@ impl Missions {
                 limits::MAX_DEMONSTRATIONS_PER_UPLOAD
             )));
         }
-        let engine = self.engine(id).await?;
+        let engine = self.engine_for(&mut guard).await?;
         let mut parsed = Vec::with_capacity(specs.len());
         for (i, spec) in specs.iter().enumerate() {
             let demo = Demonstration::from_spec(spec, engine.team().traits(), engine.n_tasks())
@@ -51,9 +51,9 @@ impl Missions {
             let body = serde_json::to_string(spec).expect("plain data serialises");
             parsed.push((body, demo));
         }
-        let stored: HashSet<String> = self
+        let stored: HashSet<String> = guard
             .store
-            .demonstrations(id)
+            .demonstrations()
             .await?
             .into_iter()
             .map(|d| serde_json::to_string(&d.spec).expect("plain data serialises"))
@@ -86,10 +86,11 @@ impl Missions {
         let changed = self
             .change(engine, move |engine| engine.add_demonstrations(demos))
             .await?;
-        self.store
-            .insert_demonstrations(id, &bodies, &changed.write())
+        let revision = guard
+            .store
+            .insert_demonstrations(&bodies, &changed.write())
             .await?;
-        self.publish(id, changed.engine, Reads::Changed);
+        self.publish(id, changed.engine, Reads::Changed, revision);
         Ok(Uploaded {
             added: bodies.len(),
             duplicates,
@@ -103,8 +104,8 @@ impl Missions {
         id: i64,
         demo: Option<i64>,
     ) -> Result<u64, ServiceError> {
-        let _guard = self.write(id).await?;
-        let rows = self.store.demonstrations(id).await?;
+        let mut guard = self.write(id).await?;
+        let rows = guard.store.demonstrations().await?;
         if let Some(d) = demo
             && !rows.iter().any(|r| r.id == d)
         {
@@ -112,7 +113,7 @@ impl Missions {
                 "demonstration {d} of mission {id}"
             )));
         }
-        let engine = self.engine(id).await?;
+        let engine = self.engine_for(&mut guard).await?;
         let remaining =
             rows.iter()
                 .filter(|r| demo.is_some_and(|d| d != r.id))
@@ -131,11 +132,11 @@ impl Missions {
                 engine.replace_demonstrations(remaining)
             })
             .await?;
-        let deleted = self
+        let (deleted, revision) = guard
             .store
-            .delete_demonstrations(id, demo, &changed.write())
+            .delete_demonstrations(demo, &changed.write())
             .await?;
-        self.publish(id, changed.engine, Reads::Changed);
+        self.publish(id, changed.engine, Reads::Changed, revision);
         Ok(deleted)
     }
 }

@@ -134,11 +134,13 @@ impl Missions {
 
     pub async fn delete(&self, id: i64) -> Result<(), ServiceError> {
         let guard = self.write(id).await?;
-        if !self.store.delete_mission(id).await? {
+        // The write is consumed by the delete; the locks are held until the cell is gone.
+        let deleted = guard.store.delete_mission().await?;
+        if !deleted {
             return Err(not_found(id));
         }
         self.cells.remove(id);
-        drop(guard);
+        drop(guard._writer);
         Ok(())
     }
 
@@ -148,27 +150,30 @@ impl Missions {
         id: i64,
         species: Vec<SpeciesSpec>,
     ) -> Result<MissionDetail, ServiceError> {
-        let guard = self.write(id).await?;
-        if !self.pending(id).await?.is_empty() {
+        let mut guard = self.write(id).await?;
+        if !guard.store.pending().await?.is_empty() {
             return Err(ServiceError::Conflict(
                 "trials are pending: observe or abandon them before changing the team".into(),
             ));
         }
-        let engine = self.engine(id).await?;
+        let engine = self.engine_for(&mut guard).await?;
         let team = Team::new(engine.team().traits(), &species)?;
         if &team == engine.team() {
             // The same team again: nothing changes (no new version, no new revision).
-            return self.detail(guard.mission).await;
+            let mission = guard.mission().clone();
+            drop(guard);
+            return self.detail(mission).await;
         }
         let new_team = team.clone();
         let changed = self
             .change(engine, move |engine| engine.set_team(new_team))
             .await?;
-        self.store
-            .set_team(id, changed.engine.team_version(), &team, &changed.write())
+        let revision = guard
+            .store
+            .set_team(changed.engine.team_version(), &team, &changed.write())
             .await?;
-        self.publish(id, changed.engine, Reads::Changed);
-        drop(guard);
+        self.publish(id, changed.engine, Reads::Changed, revision);
+        drop(guard._writer);
         self.mission(id).await
     }
 }

@@ -1,9 +1,11 @@
 //! The application layer of the daemon: the database as the source of truth, one writer per
 //! mission, the engine computed off the async executor, view-ready records out.
 //!
-//! Every write to a mission takes that mission's writer lock (`cells`), computes on a copy of
-//! the engine in a blocking job (`jobs`), stores the record and the engine's head and changed
-//! arms in one transaction, and only then publishes the new engine as the mission's snapshot.
+//! Every write to a mission takes that mission's writer lock (`cells`) and opens a write to it
+//! in the store (which, on a database several daemons share, holds the mission's lock in the
+//! database until it commits), computes on a copy of the engine at the mission's revision in a
+//! blocking job (`jobs`), stores the record and the engine's head and changed arms in one
+//! transaction, and only then publishes the new engine as the mission's snapshot.
 //! Reads use the snapshot (or the database) and never take a writer lock; model reads have a
 //! pool and a cache of their own (`reads`). A crash at any point leaves the last committed
 //! state, from which the next suggestion is the one the uninterrupted process would have made.
@@ -26,8 +28,8 @@ mod tests;
 
 use std::sync::Arc;
 
-use crate::mission::{EngineHead, Mission, MissionError};
-use crate::store::{EngineWrite, MissionRecord, Store};
+use crate::mission::{EngineHead, EngineRecord, Mission, MissionError};
+use crate::store::{EngineWrite, MissionRecord, MissionWrite, Store};
 use crate::strategy::ArmChanges;
 
 use cells::{Cells, Reads, Snapshot};
@@ -60,12 +62,20 @@ pub struct Missions {
     model_computations: Arc<std::sync::atomic::AtomicU64>,
 }
 
-/// An open write to one mission: its record as read under the writer lock, the lock, and the
-/// in-flight count.
+/// An open write to one mission: the store's write (its record as read under the locks, and on
+/// a shared database the database's lock), this process's writer lock, and the in-flight count.
+/// A store write consumes `store`; the locks are held until the guard goes, after the new
+/// engine is published.
 struct WriteGuard<'a> {
-    mission: MissionRecord,
+    store: MissionWrite,
     _writer: tokio::sync::OwnedMutexGuard<()>,
     _writing: cells::Writing<'a>,
+}
+
+impl WriteGuard<'_> {
+    fn mission(&self) -> &MissionRecord {
+        self.store.mission()
+    }
 }
 
 /// An engine changed by a write, with what the write stores of it.
@@ -137,8 +147,9 @@ impl Missions {
     }
 
     /// Opens a write to an existing mission: counts it as in flight, takes the mission's writer
-    /// lock and reads (under the lock) the mission's record. A mission this process has no cell
-    /// for is looked up first, so that a missing one never gets a cell.
+    /// lock and opens the store's write (which reads the mission's record, on a shared database
+    /// under the database's lock on it). A mission this process has no cell for is looked up
+    /// first, so that a missing one never gets a cell.
     async fn write(&self, id: i64) -> Result<WriteGuard<'_>, ServiceError> {
         let writing = self.cells.writing();
         let cell = match self.cells.get(id) {
@@ -149,9 +160,9 @@ impl Missions {
             }
         };
         let writer = cell.writer.clone().lock_owned().await;
-        match self.store.mission(id).await {
-            Ok(Some(mission)) => Ok(WriteGuard {
-                mission,
+        match self.store.lock_mission(id).await {
+            Ok(Some(store)) => Ok(WriteGuard {
+                store,
                 _writer: writer,
                 _writing: writing,
             }),
@@ -163,27 +174,53 @@ impl Missions {
         }
     }
 
-    /// The engine as last committed (from memory, else rebuilt from the database).
-    async fn engine(&self, id: i64) -> Result<Arc<Mission>, ServiceError> {
-        Ok(self.snapshot(id).await?.engine)
+    /// The engine at the revision the write found the mission at: the one held in memory if it
+    /// is at that revision, else rebuilt from the record as the write reads it (another daemon
+    /// moved the mission on, or this one has not loaded it yet).
+    async fn engine_for(&self, guard: &mut WriteGuard<'_>) -> Result<Arc<Mission>, ServiceError> {
+        let (id, revision) = (guard.mission().id, guard.mission().revision);
+        if let Some(snapshot) = self.cells.snapshot(id)
+            && snapshot.revision == revision
+        {
+            return Ok(snapshot.engine);
+        }
+        let stored = guard.store.engine().await?;
+        let engine = Arc::new(self.restore(stored.record).await?);
+        self.cells.keep_loaded(id, engine.clone(), stored.revision);
+        Ok(engine)
     }
 
+    /// The engine as last committed with its read cache: the one held in memory (on a shared
+    /// database, only if it is at the mission's revision), else rebuilt from the database.
     async fn snapshot(&self, id: i64) -> Result<Snapshot, ServiceError> {
         if let Some(snapshot) = self.cells.snapshot(id) {
-            return Ok(snapshot);
+            if !self.store.shared() {
+                return Ok(snapshot);
+            }
+            match self.store.revision(id).await? {
+                Some(revision) if revision == snapshot.revision => return Ok(snapshot),
+                Some(_) => {}
+                None => return Err(not_found(id)),
+            }
         }
         let stored = self.store.engine(id).await?.ok_or_else(|| not_found(id))?;
-        let engine = self
-            .jobs
+        let engine = self.restore(stored.record).await?;
+        Ok(self
+            .cells
+            .keep_loaded(id, Arc::new(engine), stored.revision))
+    }
+
+    /// Rebuilds an engine from its record, off the executor.
+    async fn restore(&self, record: EngineRecord) -> Result<Mission, ServiceError> {
+        self.jobs
             .run(move || {
                 // A record that does not rebuild is the database's fault, never the client's.
-                Mission::restore(stored.record).map_err(|e| match e.cancelled() {
+                Mission::restore(record).map_err(|e| match e.cancelled() {
                     Some(c) => ServiceError::Cancelled(c),
                     None => ServiceError::Engine(e),
                 })
             })
-            .await?;
-        Ok(self.cells.keep_loaded(id, engine))
+            .await
     }
 
     /// Applies `change` to a copy of the engine, off the executor; returns the changed engine,
@@ -208,7 +245,7 @@ impl Missions {
             .await
     }
 
-    fn publish(&self, id: i64, engine: Mission, reads: Reads) {
-        self.cells.publish(id, engine, reads);
+    fn publish(&self, id: i64, engine: Mission, reads: Reads, revision: i64) {
+        self.cells.publish(id, engine, reads, revision);
     }
 }

@@ -104,7 +104,7 @@ impl Missions {
         id: i64,
         request: ModelRequest,
     ) -> Result<Arc<ModelReport>, ServiceError> {
-        let Snapshot { engine, reads } = self.snapshot(id).await?;
+        let Snapshot { engine, reads, .. } = self.snapshot(id).await?;
         let team = engine.team();
         let active = team.active_traits().to_vec();
         let width = if request.normalised {

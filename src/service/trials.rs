@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::time::Instant;
 
 use super::cells::Reads;
-use super::{Missions, ServiceError, not_found};
+use super::{Missions, ServiceError, WriteGuard, not_found};
 use crate::domain::{Allocation, Predicted, TrialSource, TrialStatus};
 use crate::store::{NewTrial, TrialFilter, TrialRecord};
 
@@ -103,28 +103,29 @@ impl Missions {
         .await
     }
 
-    pub(super) async fn pending(&self, id: i64) -> Result<Vec<TrialRecord>, ServiceError> {
-        Ok(self.store.pending(id).await?)
-    }
-
     /// The next coalition: a new pending trial, or the oldest pending one when `max_pending`
     /// trials are already in flight. Returns the trial and whether it is new.
     pub async fn ask(&self, id: i64) -> Result<(Labelled<TrialRecord>, bool), ServiceError> {
         let (trial, created) = {
-            let guard = self.write(id).await?;
-            let pending = self.pending(id).await?;
-            if pending.len() >= guard.mission.spec.max_pending as usize {
+            let mut guard = self.write(id).await?;
+            let pending = guard.store.pending().await?;
+            if pending.len() >= guard.mission().spec.max_pending as usize {
                 (pending[0].clone(), false)
             } else {
-                (self.suggest(id, &pending).await?, true)
+                (self.suggest(guard, &pending).await?, true)
             }
         };
         Ok((self.labelled(id, trial).await?, created))
     }
 
-    /// A new suggestion beside the `pending` trials, stored (under the writer lock).
-    async fn suggest(&self, id: i64, pending: &[TrialRecord]) -> Result<TrialRecord, ServiceError> {
-        let engine = self.engine(id).await?;
+    /// A new suggestion beside the `pending` trials, stored (under the write's locks).
+    async fn suggest(
+        &self,
+        mut guard: WriteGuard<'_>,
+        pending: &[TrialRecord],
+    ) -> Result<TrialRecord, ServiceError> {
+        let id = guard.mission().id;
+        let engine = self.engine_for(&mut guard).await?;
         let reserved = reserved(pending);
         let available: Vec<u32> = engine
             .team()
@@ -155,10 +156,9 @@ impl Missions {
             .iter()
             .map(|&(mean, std)| Predicted { mean, std })
             .collect();
-        let trial = self
+        let trial = guard
             .store
             .insert_trial(
-                id,
                 &NewTrial {
                     status: TrialStatus::Pending,
                     source: TrialSource::Suggested,
@@ -175,7 +175,7 @@ impl Missions {
             .await?;
         // A suggestion borrows the maps and the team (`Mission::ask_within` takes them as
         // shared references in its context): reads computed before it still hold.
-        self.publish(id, changed.engine, Reads::Unchanged);
+        self.publish(id, changed.engine, Reads::Unchanged, trial.revision);
         Ok(trial)
     }
 
@@ -188,10 +188,11 @@ impl Missions {
         rewards: Vec<f64>,
     ) -> Result<(Labelled<TrialRecord>, bool), ServiceError> {
         let (trial, created) = {
-            let _guard = self.write(id).await?;
-            let trial = self.trial_of(id, number).await?;
-            let engine = self.engine(id).await?;
-            check_rewards(&rewards, engine.n_tasks())?;
+            let mut guard = self.write(id).await?;
+            let trial = guard.store.trial(number).await?.ok_or_else(|| {
+                ServiceError::not_found(format!("trial {number} of mission {id}"))
+            })?;
+            check_rewards(&rewards, guard.mission().spec.tasks.len())?;
             match trial.status {
                 TrialStatus::Completed => {
                     let previous = trial.rewards.clone().unwrap_or_default();
@@ -208,16 +209,17 @@ impl Missions {
                     )));
                 }
                 TrialStatus::Pending => {
+                    let engine = self.engine_for(&mut guard).await?;
                     let rows = trial.allocation.rows().to_vec();
                     let r = rewards.clone();
                     let changed = self
                         .change(engine, move |engine| engine.tell(rows, &r).map(|_| ()))
                         .await?;
-                    let trial = self
+                    let trial = guard
                         .store
-                        .complete_trial(id, number, &rewards, &changed.write())
+                        .complete_trial(number, &rewards, &changed.write())
                         .await?;
-                    self.publish(id, changed.engine, Reads::Changed);
+                    self.publish(id, changed.engine, Reads::Changed, trial.revision);
                     (trial, true)
                 }
             }
@@ -232,10 +234,18 @@ impl Missions {
         number: i64,
     ) -> Result<Labelled<TrialRecord>, ServiceError> {
         let trial = {
-            let _guard = self.write(id).await?;
-            let trial = self.trial_of(id, number).await?;
+            let mut guard = self.write(id).await?;
+            let trial = guard.store.trial(number).await?.ok_or_else(|| {
+                ServiceError::not_found(format!("trial {number} of mission {id}"))
+            })?;
             match trial.status {
-                TrialStatus::Pending => self.store.abandon_trial(id, number).await?,
+                TrialStatus::Pending => {
+                    let from = guard.mission().revision;
+                    let trial = guard.store.abandon_trial(number).await?;
+                    // The engine is unchanged: the one held at the old revision is at the new.
+                    self.cells.advance(id, from, trial.revision);
+                    trial
+                }
                 TrialStatus::Abandoned => trial,
                 TrialStatus::Completed => {
                     return Err(ServiceError::Conflict(format!(
@@ -255,12 +265,12 @@ impl Missions {
         rewards: Vec<f64>,
     ) -> Result<Labelled<TrialRecord>, ServiceError> {
         let trial = {
-            let _guard = self.write(id).await?;
-            let engine = self.engine(id).await?;
+            let mut guard = self.write(id).await?;
+            let engine = self.engine_for(&mut guard).await?;
             check_rewards(&rewards, engine.n_tasks())?;
             let checked = Allocation::new(allocation, engine.team(), engine.n_tasks())?;
             // Robots reserved by pending trials are busy: an external trial must fit beside them.
-            let pending = self.pending(id).await?;
+            let pending = guard.store.pending().await?;
             if !pending.is_empty() {
                 let mut used = checked.used();
                 for (u, r) in used.iter_mut().zip(reserved(&pending)) {
@@ -289,10 +299,9 @@ impl Missions {
                 })
                 .await?;
             let (predicted, aggregate) = &changed.out;
-            let trial = self
+            let trial = guard
                 .store
                 .insert_trial(
-                    id,
                     &NewTrial {
                         status: TrialStatus::Completed,
                         source: TrialSource::External,
@@ -307,7 +316,7 @@ impl Missions {
                     &changed.write(),
                 )
                 .await?;
-            self.publish(id, changed.engine, Reads::Changed);
+            self.publish(id, changed.engine, Reads::Changed, trial.revision);
             trial
         };
         self.labelled(id, trial).await

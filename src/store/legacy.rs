@@ -8,17 +8,22 @@
 //! transaction per mission. A mission that fails the check keeps its state, answers 500
 //! ([`StoreError::Unconverted`]) and is named in the log; the others are served.
 
-use super::missions::write_arms;
-use super::{Store, StoreError};
+use super::missions::{engine_in, write_arms};
+use super::{Conn, Pools, Store, StoreError};
 use crate::domain::Allocation;
 use crate::mission::Mission;
 use crate::strategy::ArmChanges;
 
 impl Store {
+    /// Converts every mission of the previous format (SQLite only: no PostgreSQL database was
+    /// ever written in it).
     pub(super) async fn convert_legacy(&self) -> Result<(), StoreError> {
+        let Pools::Sqlite { pool, .. } = &self.pools else {
+            return Ok(());
+        };
         let pending: Vec<(i64,)> =
             sqlx::query_as("SELECT mission_id FROM legacy_states ORDER BY mission_id")
-                .fetch_all(&self.pool)
+                .fetch_all(pool)
                 .await?;
         for (id,) in pending {
             match self.convert(id).await {
@@ -40,10 +45,13 @@ impl Store {
     /// Converts one mission; the flag says whether its engine was settled exactly (see
     /// [`Mission::from_legacy_state`]).
     async fn convert(&self, id: i64) -> Result<bool, Box<dyn std::error::Error + Send + Sync>> {
+        let Pools::Sqlite { pool, writer } = &self.pools else {
+            return Err("only SQLite databases hold missions of the previous format".into());
+        };
         let (state,): (String,) =
             sqlx::query_as("SELECT state FROM legacy_states WHERE mission_id = $1")
                 .bind(id)
-                .fetch_one(&self.pool)
+                .fetch_one(pool)
                 .await?;
         let (engine, exact) =
             tokio::task::spawn_blocking(move || Mission::from_legacy_state(&state)).await??;
@@ -52,20 +60,19 @@ impl Store {
             clear: true,
             upsert: engine.arms(),
         };
-        let mut tx = self.writer.begin().await?;
+        let mut tx = writer.begin().await?;
         sqlx::query("UPDATE missions SET head = $2 WHERE id = $1")
             .bind(id)
             .bind(serde_json::to_string(&head)?)
             .execute(&mut *tx)
             .await?;
-        write_arms(&mut tx, id, &arms).await?;
+        write_arms(Conn::Sqlite(&mut tx), id, &arms).await?;
         sqlx::query("DELETE FROM legacy_states WHERE mission_id = $1")
             .bind(id)
             .execute(&mut *tx)
             .await?;
         // Checked on the transaction's own view before it commits.
-        let stored = self
-            .engine_in(&mut tx, id)
+        let stored = engine_in(Conn::Sqlite(&mut tx), id)
             .await?
             .ok_or("the mission is gone")?;
         let restored =

@@ -1,16 +1,18 @@
 //! Missions, their record (trials and observations, team versions, demonstrations) and their
 //! engines' heads and arms. Every write that changes an engine stores its head and the arms
-//! that changed in the transaction of the record it goes with ([`EngineWrite`]).
+//! that changed in the transaction of the record it goes with ([`EngineWrite`]); every write to
+//! an existing mission goes through a [`MissionWrite`], which on PostgreSQL holds the mission's
+//! row lock from the read of its record to the commit.
 
-use sqlx::{Sqlite, Transaction};
+use sqlx::{Postgres, Transaction};
 
 use super::records::{
     DemonstrationRow, MISSION_COLUMNS, MissionRow, TRIAL_COLUMNS, TeamRow, TrialRow, allocation,
     decode,
 };
 use super::{
-    DemonstrationRecord, MissionRecord, MissionSpec, NOW, Store, StoreError, TeamRecord,
-    TrialRecord, dynamic,
+    Conn, DemonstrationRecord, Dialect, MissionRecord, MissionSpec, Pools, Reader, Store,
+    StoreError, TeamRecord, TrialRecord, Tx, dynamic,
 };
 use crate::domain::{Demonstration, Predicted, Team, TrialSource, TrialStatus};
 use crate::mission::{EngineHead, EngineRecord};
@@ -76,43 +78,387 @@ fn json<T: serde::Serialize>(value: &T) -> String {
     serde_json::to_string(value).expect("plain data serialises")
 }
 
+impl Conn<'_> {
+    /// The same connection, borrowed again (for one more helper call).
+    pub(super) fn re(&mut self) -> Conn<'_> {
+        match self {
+            Conn::Sqlite(c) => Conn::Sqlite(c),
+            Conn::Postgres(c) => Conn::Postgres(c),
+        }
+    }
+}
+
+/// An open write to one existing mission: its record as read for the write and, on
+/// PostgreSQL, the transaction that holds the mission's row lock since that read, so that no
+/// other write (of this daemon or another) changes the mission before this one commits or is
+/// dropped (then rolled back: nothing is stored). On SQLite the daemon's own per-mission lock
+/// serialises writes (one process owns the file), and each write opens its transaction on the
+/// writer connection when it stores.
+///
+/// Reads made through it see the mission as the write found it; one of the writing methods
+/// (which consume it) stores and commits.
+pub struct MissionWrite {
+    store: Store,
+    mission: MissionRecord,
+    locked: Option<Transaction<'static, Postgres>>,
+}
+
+/// Where a read under a [`MissionWrite`] runs.
+enum Via<'a> {
+    Locked(&'a mut sqlx::PgConnection),
+    Pool(Reader),
+}
+
+impl Via<'_> {
+    fn conn(&mut self) -> Conn<'_> {
+        match self {
+            Via::Locked(c) => Conn::Postgres(c),
+            Via::Pool(reader) => reader.conn(),
+        }
+    }
+}
+
+impl MissionWrite {
+    /// The mission as the write found it (under the lock).
+    pub fn mission(&self) -> &MissionRecord {
+        &self.mission
+    }
+
+    fn id(&self) -> i64 {
+        self.mission.id
+    }
+
+    async fn via(&mut self) -> Result<Via<'_>, StoreError> {
+        Ok(match &mut self.locked {
+            Some(tx) => Via::Locked(tx),
+            None => Via::Pool(self.store.reader().await?),
+        })
+    }
+
+    /// The transaction the write stores in.
+    async fn into_tx(self) -> Result<Tx, StoreError> {
+        match self.locked {
+            Some(tx) => Ok(Tx::Postgres(tx)),
+            None => self.store.write_tx().await,
+        }
+    }
+
+    /// The mission's pending trials, in number order.
+    pub async fn pending(&mut self) -> Result<Vec<TrialRecord>, StoreError> {
+        let id = self.id();
+        let mut via = self.via().await?;
+        pending_in(via.conn(), id).await
+    }
+
+    pub async fn trial(&mut self, number: i64) -> Result<Option<TrialRecord>, StoreError> {
+        let id = self.id();
+        let mut via = self.via().await?;
+        trial_in(via.conn(), id, number).await
+    }
+
+    pub async fn demonstrations(&mut self) -> Result<Vec<DemonstrationRecord>, StoreError> {
+        let id = self.id();
+        let mut via = self.via().await?;
+        demonstration_rows(via.conn(), id)
+            .await?
+            .into_iter()
+            .map(|d| d.record(id))
+            .collect()
+    }
+
+    /// Everything the mission's engine is rebuilt from, as the write found it.
+    pub async fn engine(&mut self) -> Result<StoredEngine, StoreError> {
+        let id = self.id();
+        let engine = match &mut self.locked {
+            Some(tx) => engine_in(Conn::Postgres(tx), id).await?,
+            None => self.store.engine(id).await?,
+        };
+        engine.ok_or_else(|| StoreError::corrupt(format!("mission {id}"), Gone))
+    }
+
+    /// Inserts a trial (numbered next) and stores the engine, in one transaction.
+    pub async fn insert_trial(
+        self,
+        trial: &NewTrial<'_>,
+        engine: &EngineWrite<'_>,
+    ) -> Result<TrialRecord, StoreError> {
+        let id = self.id();
+        let mut tx = self.into_tx().await?;
+        let revision = bump(tx.conn(), id, Some(engine)).await?;
+        let number = next_number(tx.conn(), id).await?;
+        let total = trial.rewards.map(|r| r.iter().sum::<f64>());
+        on!(tx.conn(), |c, d| {
+            let now = d.now();
+            let completed = if trial.rewards.is_some() { now } else { "NULL" };
+            sqlx::query(dynamic(format!(
+                "INSERT INTO trials (key, mission_id, number, status, source, team_version, allocation, aggregate, prediction, target, reason, rewards, total, revision, created_at, completed_at)
+                 VALUES ($14, $1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, {now}, {completed})"
+            )))
+            .bind(id)
+            .bind(number)
+            .bind(trial.status.as_str())
+            .bind(trial.source.as_str())
+            .bind(i64::from(trial.team_version))
+            .bind(json(&trial.allocation))
+            .bind(json(&trial.aggregate))
+            .bind(json(&trial.prediction))
+            .bind(trial.target.map(|t| json(&t)))
+            .bind(trial.reason)
+            .bind(trial.rewards.map(|r| json(&r)))
+            .bind(total)
+            .bind(revision)
+            .bind(key(id, number))
+            .execute(&mut *c)
+            .await?;
+        });
+        match trial.rewards {
+            Some(rewards) => record_completion(tx.conn(), id, rewards).await?,
+            None => hold(tx.conn(), id, number).await?,
+        }
+        let trial = trial_in(tx.conn(), id, number)
+            .await?
+            .ok_or_else(|| StoreError::corrupt(format!("trial {number} of mission {id}"), Gone))?;
+        tx.commit().await?;
+        Ok(trial)
+    }
+
+    /// Completes a pending trial with its rewards and stores the engine.
+    pub async fn complete_trial(
+        self,
+        number: i64,
+        rewards: &[f64],
+        engine: &EngineWrite<'_>,
+    ) -> Result<TrialRecord, StoreError> {
+        let id = self.id();
+        let mut tx = self.into_tx().await?;
+        let revision = bump(tx.conn(), id, Some(engine)).await?;
+        let total: f64 = rewards.iter().sum();
+        on!(tx.conn(), |c, d| {
+            sqlx::query(dynamic(format!(
+                "UPDATE trials SET status = 'completed', rewards = $2, total = $3, revision = $4, completed_at = {}
+                 WHERE key = $1 AND status = 'pending'",
+                d.now()
+            )))
+            .bind(key(id, number))
+            .bind(json(&rewards))
+            .bind(total)
+            .bind(revision)
+            .execute(&mut *c)
+            .await?;
+        });
+        record_completion(tx.conn(), id, rewards).await?;
+        release(tx.conn(), id, number).await?;
+        let trial = trial_in(tx.conn(), id, number)
+            .await?
+            .ok_or_else(|| StoreError::corrupt(format!("trial {number} of mission {id}"), Gone))?;
+        tx.commit().await?;
+        Ok(trial)
+    }
+
+    /// Marks a pending trial abandoned (its robots are released; the engine is unchanged).
+    pub async fn abandon_trial(self, number: i64) -> Result<TrialRecord, StoreError> {
+        let id = self.id();
+        let mut tx = self.into_tx().await?;
+        let revision = bump(tx.conn(), id, None).await?;
+        on!(tx.conn(), |c, d| {
+            sqlx::query(dynamic(format!(
+                "UPDATE trials SET status = 'abandoned', revision = $2, completed_at = {}
+                 WHERE key = $1 AND status = 'pending'",
+                d.now()
+            )))
+            .bind(key(id, number))
+            .bind(revision)
+            .execute(&mut *c)
+            .await?;
+        });
+        release(tx.conn(), id, number).await?;
+        let trial = trial_in(tx.conn(), id, number)
+            .await?
+            .ok_or_else(|| StoreError::corrupt(format!("trial {number} of mission {id}"), Gone))?;
+        tx.commit().await?;
+        Ok(trial)
+    }
+
+    /// Records a new team version and the engine rebuilt for it; returns the new revision.
+    pub async fn set_team(
+        self,
+        version: u32,
+        team: &Team,
+        engine: &EngineWrite<'_>,
+    ) -> Result<i64, StoreError> {
+        let id = self.id();
+        let mut tx = self.into_tx().await?;
+        let revision = bump(tx.conn(), id, Some(engine)).await?;
+        let next = next_number(tx.conn(), id).await?;
+        on!(tx.conn(), |c, d| {
+            sqlx::query(dynamic(format!(
+                "INSERT INTO teams (mission_id, version, team, first_trial, created_at) VALUES ($1, $2, $3, $4, {})",
+                d.now()
+            )))
+            .bind(id)
+            .bind(i64::from(version))
+            .bind(json(team))
+            .bind(next)
+            .execute(&mut *c)
+            .await?;
+            sqlx::query("UPDATE missions SET team_version = $2 WHERE id = $1")
+                .bind(id)
+                .bind(i64::from(version))
+                .execute(&mut *c)
+                .await?;
+        });
+        tx.commit().await?;
+        Ok(revision)
+    }
+
+    /// Inserts demonstrations (canonical bodies, already known to be new) and the engine
+    /// built on them, in one transaction; returns the new revision.
+    pub async fn insert_demonstrations(
+        self,
+        bodies: &[String],
+        engine: &EngineWrite<'_>,
+    ) -> Result<i64, StoreError> {
+        let id = self.id();
+        let mut tx = self.into_tx().await?;
+        let revision = bump(tx.conn(), id, Some(engine)).await?;
+        on!(tx.conn(), |c, d| {
+            for body in bodies {
+                sqlx::query(dynamic(format!(
+                    "INSERT INTO demonstrations (mission_id, body, created_at) VALUES ($1, $2, {})",
+                    d.now()
+                )))
+                .bind(id)
+                .bind(body)
+                .execute(&mut *c)
+                .await?;
+            }
+        });
+        tx.commit().await?;
+        Ok(revision)
+    }
+
+    /// Deletes one demonstration (or all with `None`) and stores the rebuilt engine; returns
+    /// how many were deleted and the new revision.
+    pub async fn delete_demonstrations(
+        self,
+        demo: Option<i64>,
+        engine: &EngineWrite<'_>,
+    ) -> Result<(u64, i64), StoreError> {
+        let id = self.id();
+        let mut tx = self.into_tx().await?;
+        let revision = bump(tx.conn(), id, Some(engine)).await?;
+        let deleted = on!(tx.conn(), |c, d| {
+            sqlx::query(
+                "DELETE FROM demonstrations WHERE mission_id = $1 AND ($2 IS NULL OR id = $2)",
+            )
+            .bind(id)
+            .bind(demo)
+            .execute(&mut *c)
+            .await?
+            .rows_affected()
+        });
+        tx.commit().await?;
+        Ok((deleted, revision))
+    }
+
+    /// Deletes the mission and everything it owns; false if it was gone already.
+    pub async fn delete_mission(self) -> Result<bool, StoreError> {
+        let id = self.id();
+        let mut tx = self.into_tx().await?;
+        let (lo, hi) = keys(id);
+        let done = on!(tx.conn(), |c, d| {
+            let done = sqlx::query("DELETE FROM missions WHERE id = $1")
+                .bind(id)
+                .execute(&mut *c)
+                .await?;
+            sqlx::query("DELETE FROM trials WHERE key BETWEEN $1 AND $2")
+                .bind(lo)
+                .bind(hi)
+                .execute(&mut *c)
+                .await?;
+            done.rows_affected()
+        });
+        tx.commit().await?;
+        Ok(done > 0)
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+#[error("a row written in this transaction is missing")]
+struct Gone;
+
 impl Store {
     /// Inserts a mission, its first team version and its engine; returns the new id.
     pub async fn insert_mission(&self, m: &NewMission<'_>) -> Result<i64, StoreError> {
-        let mut tx = self.writer.begin().await?;
-        let id: (i64,) = sqlx::query_as(dynamic(format!(
-            "INSERT INTO missions (name, strategy, horizon, max_pending, seed, spec, head, revision, team_version, created_at, updated_at)
-             VALUES ($1, $2, $3, $4, $5, $6, $7, 1, 0, {NOW}, {NOW}) RETURNING id"
-        )))
-        .bind(m.name)
-        .bind(m.spec.strategy.name())
-        .bind(m.spec.horizon as i64)
-        .bind(i64::from(m.spec.max_pending))
-        .bind(m.spec.seed.to_string())
-        .bind(json(m.spec))
-        .bind(json(m.engine.head))
-        .fetch_one(&mut *tx)
-        .await?;
-        sqlx::query(dynamic(format!(
-            "INSERT INTO teams (mission_id, version, team, first_trial, created_at) VALUES ($1, 0, $2, 1, {NOW})"
-        )))
-        .bind(id.0)
-        .bind(json(m.team))
-        .execute(&mut *tx)
-        .await?;
-        write_arms(&mut tx, id.0, m.engine.arms).await?;
+        let mut tx = self.write_tx().await?;
+        let id = on!(tx.conn(), |c, d| {
+            let now = d.now();
+            let id: (i64,) = sqlx::query_as(dynamic(format!(
+                "INSERT INTO missions (name, strategy, horizon, max_pending, seed, spec, head, revision, team_version, created_at, updated_at)
+                 VALUES ($1, $2, $3, $4, $5, $6, $7, 1, 0, {now}, {now}) RETURNING id"
+            )))
+            .bind(m.name)
+            .bind(m.spec.strategy.name())
+            .bind(m.spec.horizon as i64)
+            .bind(i64::from(m.spec.max_pending))
+            .bind(m.spec.seed.to_string())
+            .bind(json(m.spec))
+            .bind(json(m.engine.head))
+            .fetch_one(&mut *c)
+            .await?;
+            sqlx::query(dynamic(format!(
+                "INSERT INTO teams (mission_id, version, team, first_trial, created_at) VALUES ($1, 0, $2, 1, {now})"
+            )))
+            .bind(id.0)
+            .bind(json(m.team))
+            .execute(&mut *c)
+            .await?;
+            id.0
+        });
+        write_arms(tx.conn(), id, m.engine.arms).await?;
         tx.commit().await?;
-        Ok(id.0)
+        Ok(id)
+    }
+
+    /// Opens a write to mission `id` (see [`MissionWrite`]); `None` if there is no such mission.
+    /// On PostgreSQL this waits (at most the lock timeout) for a write in flight to the mission.
+    pub async fn lock_mission(&self, id: i64) -> Result<Option<MissionWrite>, StoreError> {
+        let (mission, locked) = match &self.pools {
+            Pools::Sqlite { .. } => (self.mission(id).await?, None),
+            Pools::Postgres { pool } => {
+                let mut tx = pool.begin().await?;
+                let row: Option<MissionRow> = sqlx::query_as(dynamic(format!(
+                    "SELECT {MISSION_COLUMNS} FROM missions WHERE id = $1 FOR UPDATE"
+                )))
+                .bind(id)
+                .fetch_optional(&mut *tx)
+                .await?;
+                (row.map(MissionRecord::try_from).transpose()?, Some(tx))
+            }
+        };
+        Ok(mission.map(|mission| MissionWrite {
+            store: self.clone(),
+            mission,
+            locked,
+        }))
     }
 
     pub async fn mission(&self, id: i64) -> Result<Option<MissionRecord>, StoreError> {
-        let row: Option<MissionRow> = sqlx::query_as(dynamic(format!(
-            "SELECT {MISSION_COLUMNS} FROM missions WHERE id = $1"
-        )))
-        .bind(id)
-        .fetch_optional(&self.pool)
-        .await?;
-        row.map(MissionRecord::try_from).transpose()
+        let mut reader = self.reader().await?;
+        mission_in(reader.conn(), id).await
+    }
+
+    /// The revision a mission is at (`None` if there is no such mission): what an engine held
+    /// in memory is checked against.
+    pub async fn revision(&self, id: i64) -> Result<Option<i64>, StoreError> {
+        let mut reader = self.reader().await?;
+        let row: Option<(i64,)> = on!(reader.conn(), |c, d| {
+            sqlx::query_as("SELECT revision FROM missions WHERE id = $1")
+                .bind(id)
+                .fetch_optional(&mut *c)
+                .await?
+        });
+        Ok(row.map(|r| r.0))
     }
 
     /// Missions with an id above `after`, in id order, at most `limit`; with `granted_to`,
@@ -123,14 +469,15 @@ impl Store {
         limit: i64,
         granted_to: Option<i64>,
     ) -> Result<Vec<MissionRecord>, StoreError> {
-        let rows: Vec<MissionRow> = match granted_to {
+        let mut reader = self.reader().await?;
+        let rows: Vec<MissionRow> = on!(reader.conn(), |c, d| match granted_to {
             None => {
                 sqlx::query_as(dynamic(format!(
                     "SELECT {MISSION_COLUMNS} FROM missions WHERE id > $1 ORDER BY id LIMIT $2"
                 )))
                 .bind(after)
                 .bind(limit)
-                .fetch_all(&self.pool)
+                .fetch_all(&mut *c)
                 .await?
             }
             Some(token) => {
@@ -141,136 +488,26 @@ impl Store {
                 .bind(after)
                 .bind(limit)
                 .bind(token)
-                .fetch_all(&self.pool)
+                .fetch_all(&mut *c)
                 .await?
             }
-        };
+        });
         rows.into_iter().map(MissionRecord::try_from).collect()
     }
 
-    /// Deletes a mission and everything it owns; false if there was none.
-    pub async fn delete_mission(&self, id: i64) -> Result<bool, StoreError> {
-        let mut tx = self.writer.begin().await?;
-        let done = sqlx::query("DELETE FROM missions WHERE id = $1")
-            .bind(id)
-            .execute(&mut *tx)
-            .await?;
-        let (lo, hi) = keys(id);
-        sqlx::query("DELETE FROM trials WHERE key BETWEEN $1 AND $2")
-            .bind(lo)
-            .bind(hi)
-            .execute(&mut *tx)
-            .await?;
-        tx.commit().await?;
-        Ok(done.rows_affected() > 0)
-    }
-
     /// Everything the engine of a mission is rebuilt from (see
-    /// [`crate::mission::Mission::restore`]), read in one transaction.
+    /// [`crate::mission::Mission::restore`]), read in one transaction (one state of the
+    /// database).
     pub async fn engine(&self, id: i64) -> Result<Option<StoredEngine>, StoreError> {
-        let mut tx = self.pool.begin().await?;
-        let engine = self.engine_in(&mut tx, id).await?;
+        let mut tx = self.read_tx().await?;
+        let engine = engine_in(tx.conn(), id).await?;
         tx.commit().await?;
         Ok(engine)
     }
 
-    /// [`Store::engine`] on a connection (or transaction) of the caller's.
-    pub(super) async fn engine_in(
-        &self,
-        tx: &mut sqlx::SqliteConnection,
-        id: i64,
-    ) -> Result<Option<StoredEngine>, StoreError> {
-        let Some(mission) = sqlx::query_as::<_, MissionRow>(dynamic(format!(
-            "SELECT {MISSION_COLUMNS} FROM missions WHERE id = $1"
-        )))
-        .bind(id)
-        .fetch_optional(&mut *tx)
-        .await?
-        else {
-            return Ok(None);
-        };
-        let mission = MissionRecord::try_from(mission)?;
-        let head: (Option<String>,) = sqlx::query_as("SELECT head FROM missions WHERE id = $1")
-            .bind(id)
-            .fetch_one(&mut *tx)
-            .await?;
-        let Some(head) = head.0 else {
-            return Err(StoreError::Unconverted(id));
-        };
-        let head: EngineHead = decode(|| format!("engine head of mission {id}"), &head)?;
-        let team = latest_team(tx, id).await?;
-        let history: Vec<(String, String, String, i64)> = sqlx::query_as(
-            "SELECT allocation, aggregate, rewards, team_version FROM trials
-             WHERE mission_id = $1 AND status = 'completed' ORDER BY revision",
-        )
-        .bind(id)
-        .fetch_all(&mut *tx)
-        .await?;
-        let history = history
-            .into_iter()
-            .enumerate()
-            .map(|(i, (rows, aggregate, rewards, version))| {
-                let what = || format!("observation {i} of mission {id}");
-                Ok(Observation {
-                    allocation: allocation(what, decode(what, &rows)?)?,
-                    aggregate: decode(what, &aggregate)?,
-                    rewards: decode(what, &rewards)?,
-                    team_version: u32::try_from(version)
-                        .map_err(|e| StoreError::corrupt(what(), e))?,
-                })
-            })
-            .collect::<Result<Vec<_>, StoreError>>()?;
-        let demonstrations = demonstration_rows(tx, id)
-            .await?
-            .into_iter()
-            .map(|d| {
-                let record = d.record(id)?;
-                Demonstration::from_spec(&record.spec, team.team.traits(), mission.spec.tasks.len())
-                    .map_err(|e| {
-                        StoreError::corrupt(
-                            format!("demonstration {} of mission {id}", record.id),
-                            e,
-                        )
-                    })
-            })
-            .collect::<Result<Vec<_>, StoreError>>()?;
-        let arms: Vec<(i64, String)> =
-            sqlx::query_as("SELECT key, arm FROM arms WHERE mission_id = $1 ORDER BY key")
-                .bind(id)
-                .fetch_all(&mut *tx)
-                .await?;
-        let arms = arms
-            .into_iter()
-            .map(|(key, arm)| {
-                let arm: Arm = decode(|| format!("arm {key} of mission {id}"), &arm)?;
-                Ok((key, arm))
-            })
-            .collect::<Result<Vec<_>, StoreError>>()?;
-        Ok(Some(StoredEngine {
-            record: EngineRecord {
-                config: mission.spec.config(),
-                team: team.team,
-                team_version: mission.team_version,
-                history,
-                demonstrations,
-                head,
-                arms,
-            },
-            revision: mission.revision,
-        }))
-    }
-
     pub async fn trial(&self, id: i64, number: i64) -> Result<Option<TrialRecord>, StoreError> {
-        if !(1..=i64::from(u32::MAX)).contains(&number) {
-            return Ok(None);
-        }
-        let row: Option<TrialRow> = sqlx::query_as(dynamic(format!(
-            "SELECT {TRIAL_COLUMNS} FROM trials WHERE key = $1"
-        )))
-        .bind(key(id, number))
-        .fetch_optional(&self.pool)
-        .await?;
-        row.map(TrialRecord::try_from).transpose()
+        let mut reader = self.reader().await?;
+        trial_in(reader.conn(), id, number).await
     }
 
     pub async fn trials(
@@ -282,357 +519,332 @@ impl Store {
         let after = filter
             .after
             .map(|n| key(id, n.clamp(0, i64::from(u32::MAX))));
-        let rows: Vec<TrialRow> = sqlx::query_as(dynamic(format!(
-            "SELECT {TRIAL_COLUMNS} FROM trials WHERE key BETWEEN $1 AND $6
-               AND ($2 IS NULL OR status = $2)
-               AND ($3 IS NULL OR key > $3)
-               AND ($4 IS NULL OR revision > $4)
-             ORDER BY key LIMIT $5"
-        )))
-        .bind(lo)
-        .bind(filter.status.map(TrialStatus::as_str))
-        .bind(after)
-        .bind(filter.since_revision)
-        .bind(filter.limit)
-        .bind(hi)
-        .fetch_all(&self.pool)
-        .await?;
+        let mut reader = self.reader().await?;
+        let rows: Vec<TrialRow> = on!(reader.conn(), |c, d| {
+            sqlx::query_as(dynamic(format!(
+                "SELECT {TRIAL_COLUMNS} FROM trials WHERE key BETWEEN $1 AND $6
+                   AND ($2 IS NULL OR status = $2)
+                   AND ($3 IS NULL OR key > $3)
+                   AND ($4 IS NULL OR revision > $4)
+                 ORDER BY key LIMIT $5"
+            )))
+            .bind(lo)
+            .bind(filter.status.map(TrialStatus::as_str))
+            .bind(after)
+            .bind(filter.since_revision)
+            .bind(filter.limit)
+            .bind(hi)
+            .fetch_all(&mut *c)
+            .await?
+        });
         rows.into_iter().map(TrialRecord::try_from).collect()
     }
 
     pub async fn teams(&self, id: i64) -> Result<Vec<TeamRecord>, StoreError> {
-        let rows: Vec<TeamRow> = sqlx::query_as(
-            "SELECT version, team, first_trial, created_at FROM teams WHERE mission_id = $1 ORDER BY version",
-        )
-        .bind(id)
-        .fetch_all(&self.pool)
-        .await?;
+        let mut reader = self.reader().await?;
+        let rows: Vec<TeamRow> = on!(reader.conn(), |c, d| {
+            sqlx::query_as(
+                "SELECT version, team, first_trial, created_at FROM teams WHERE mission_id = $1 ORDER BY version",
+            )
+            .bind(id)
+            .fetch_all(&mut *c)
+            .await?
+        });
         rows.into_iter().map(|r| r.record(id)).collect()
-    }
-
-    /// Inserts a trial (numbered next) and stores the engine, in one transaction.
-    pub async fn insert_trial(
-        &self,
-        id: i64,
-        trial: &NewTrial<'_>,
-        engine: &EngineWrite<'_>,
-    ) -> Result<TrialRecord, StoreError> {
-        let mut tx = self.writer.begin().await?;
-        let revision = bump(&mut tx, id, Some(engine)).await?;
-        let number = (next_number(&mut tx, id).await?,);
-        let total = trial.rewards.map(|r| r.iter().sum::<f64>());
-        let completed = if trial.rewards.is_some() { NOW } else { "NULL" };
-        sqlx::query(dynamic(format!(
-            "INSERT INTO trials (key, mission_id, number, status, source, team_version, allocation, aggregate, prediction, target, reason, rewards, total, revision, created_at, completed_at)
-             VALUES ($14, $1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, {NOW}, {completed})"
-        )))
-        .bind(id)
-        .bind(number.0)
-        .bind(trial.status.as_str())
-        .bind(trial.source.as_str())
-        .bind(i64::from(trial.team_version))
-        .bind(json(&trial.allocation))
-        .bind(json(&trial.aggregate))
-        .bind(json(&trial.prediction))
-        .bind(trial.target.map(|t| json(&t)))
-        .bind(trial.reason)
-        .bind(trial.rewards.map(|r| json(&r)))
-        .bind(total)
-        .bind(revision)
-        .bind(key(id, number.0))
-        .execute(&mut *tx)
-        .await?;
-        match trial.rewards {
-            Some(rewards) => record_completion(&mut tx, id, rewards).await?,
-            None => {
-                sqlx::query(
-                    "UPDATE missions SET pending = json_insert(pending, '$[#]', $2) WHERE id = $1",
-                )
-                .bind(id)
-                .bind(number.0)
-                .execute(&mut *tx)
-                .await?;
-            }
-        }
-        let trial = trial_in(&mut tx, id, number.0).await?;
-        tx.commit().await?;
-        Ok(trial)
-    }
-
-    /// Completes a pending trial with its rewards and stores the engine.
-    pub async fn complete_trial(
-        &self,
-        id: i64,
-        number: i64,
-        rewards: &[f64],
-        engine: &EngineWrite<'_>,
-    ) -> Result<TrialRecord, StoreError> {
-        let mut tx = self.writer.begin().await?;
-        let revision = bump(&mut tx, id, Some(engine)).await?;
-        let total: f64 = rewards.iter().sum();
-        sqlx::query(dynamic(format!(
-            "UPDATE trials SET status = 'completed', rewards = $2, total = $3, revision = $4, completed_at = {NOW}
-             WHERE key = $1 AND status = 'pending'"
-        )))
-        .bind(key(id, number))
-        .bind(json(&rewards))
-        .bind(total)
-        .bind(revision)
-        .execute(&mut *tx)
-        .await?;
-        record_completion(&mut tx, id, rewards).await?;
-        release(&mut tx, id, number).await?;
-        let trial = trial_in(&mut tx, id, number).await?;
-        tx.commit().await?;
-        Ok(trial)
-    }
-
-    /// Marks a pending trial abandoned (its robots are released; the engine is unchanged).
-    pub async fn abandon_trial(&self, id: i64, number: i64) -> Result<TrialRecord, StoreError> {
-        let mut tx = self.writer.begin().await?;
-        let revision = bump(&mut tx, id, None).await?;
-        sqlx::query(dynamic(format!(
-            "UPDATE trials SET status = 'abandoned', revision = $2, completed_at = {NOW}
-             WHERE key = $1 AND status = 'pending'"
-        )))
-        .bind(key(id, number))
-        .bind(revision)
-        .execute(&mut *tx)
-        .await?;
-        release(&mut tx, id, number).await?;
-        let trial = trial_in(&mut tx, id, number).await?;
-        tx.commit().await?;
-        Ok(trial)
     }
 
     /// The pending trials of a mission, in number order (its row lists them).
     pub async fn pending(&self, id: i64) -> Result<Vec<TrialRecord>, StoreError> {
-        let rows: Vec<TrialRow> = sqlx::query_as(dynamic(format!(
-            "SELECT {TRIAL_COLUMNS} FROM trials WHERE key IN
-               (SELECT $2 + value FROM json_each((SELECT pending FROM missions WHERE id = $1)))
-             ORDER BY key"
-        )))
-        .bind(id)
-        .bind(key(id, 0))
-        .fetch_all(&self.pool)
-        .await?;
-        rows.into_iter().map(TrialRecord::try_from).collect()
-    }
-
-    /// Records a new team version and the engine rebuilt for it.
-    pub async fn set_team(
-        &self,
-        id: i64,
-        version: u32,
-        team: &Team,
-        engine: &EngineWrite<'_>,
-    ) -> Result<(), StoreError> {
-        let mut tx = self.writer.begin().await?;
-        bump(&mut tx, id, Some(engine)).await?;
-        let next = (next_number(&mut tx, id).await?,);
-        sqlx::query(dynamic(format!(
-            "INSERT INTO teams (mission_id, version, team, first_trial, created_at) VALUES ($1, $2, $3, $4, {NOW})"
-        )))
-        .bind(id)
-        .bind(i64::from(version))
-        .bind(json(team))
-        .bind(next.0)
-        .execute(&mut *tx)
-        .await?;
-        sqlx::query("UPDATE missions SET team_version = $2 WHERE id = $1")
-            .bind(id)
-            .bind(i64::from(version))
-            .execute(&mut *tx)
-            .await?;
-        tx.commit().await?;
-        Ok(())
+        let mut reader = self.reader().await?;
+        pending_in(reader.conn(), id).await
     }
 
     pub async fn demonstrations(&self, id: i64) -> Result<Vec<DemonstrationRecord>, StoreError> {
-        let mut conn = self.pool.acquire().await?;
-        demonstration_rows(&mut conn, id)
+        let mut reader = self.reader().await?;
+        demonstration_rows(reader.conn(), id)
             .await?
             .into_iter()
             .map(|d| d.record(id))
             .collect()
     }
+}
 
-    /// Inserts demonstrations (canonical bodies, already known to be new) and the engine
-    /// built on them, in one transaction.
-    pub async fn insert_demonstrations(
-        &self,
-        id: i64,
-        bodies: &[String],
-        engine: &EngineWrite<'_>,
-    ) -> Result<(), StoreError> {
-        let mut tx = self.writer.begin().await?;
-        bump(&mut tx, id, Some(engine)).await?;
-        for body in bodies {
-            sqlx::query(dynamic(format!(
-                "INSERT INTO demonstrations (mission_id, body, created_at) VALUES ($1, $2, {NOW})"
-            )))
+async fn mission_in(conn: Conn<'_>, id: i64) -> Result<Option<MissionRecord>, StoreError> {
+    let row: Option<MissionRow> = on!(conn, |c, d| {
+        sqlx::query_as(dynamic(format!(
+            "SELECT {MISSION_COLUMNS} FROM missions WHERE id = $1"
+        )))
+        .bind(id)
+        .fetch_optional(&mut *c)
+        .await?
+    });
+    row.map(MissionRecord::try_from).transpose()
+}
+
+/// [`Store::engine`] on a connection (or transaction) of the caller's.
+pub(super) async fn engine_in(
+    mut conn: Conn<'_>,
+    id: i64,
+) -> Result<Option<StoredEngine>, StoreError> {
+    let Some(mission) = mission_in(conn.re(), id).await? else {
+        return Ok(None);
+    };
+    let head: (Option<String>,) = on!(conn.re(), |c, d| {
+        sqlx::query_as("SELECT head FROM missions WHERE id = $1")
             .bind(id)
-            .bind(body)
-            .execute(&mut *tx)
-            .await?;
-        }
-        tx.commit().await?;
-        Ok(())
-    }
-
-    /// Deletes one demonstration (or all with `None`) and stores the rebuilt engine.
-    pub async fn delete_demonstrations(
-        &self,
-        id: i64,
-        demo: Option<i64>,
-        engine: &EngineWrite<'_>,
-    ) -> Result<u64, StoreError> {
-        let mut tx = self.writer.begin().await?;
-        bump(&mut tx, id, Some(engine)).await?;
-        let done = sqlx::query(
-            "DELETE FROM demonstrations WHERE mission_id = $1 AND ($2 IS NULL OR id = $2)",
+            .fetch_one(&mut *c)
+            .await?
+    });
+    let Some(head) = head.0 else {
+        return Err(StoreError::Unconverted(id));
+    };
+    let head: EngineHead = decode(|| format!("engine head of mission {id}"), &head)?;
+    let team = latest_team(conn.re(), id).await?;
+    let history: Vec<(String, String, String, i64)> = on!(conn.re(), |c, d| {
+        sqlx::query_as(
+            "SELECT allocation, aggregate, rewards, team_version FROM trials
+             WHERE mission_id = $1 AND status = 'completed' ORDER BY revision",
         )
         .bind(id)
-        .bind(demo)
-        .execute(&mut *tx)
-        .await?;
-        tx.commit().await?;
-        Ok(done.rows_affected())
+        .fetch_all(&mut *c)
+        .await?
+    });
+    let history = history
+        .into_iter()
+        .enumerate()
+        .map(|(i, (rows, aggregate, rewards, version))| {
+            let what = || format!("observation {i} of mission {id}");
+            Ok(Observation {
+                allocation: allocation(what, decode(what, &rows)?)?,
+                aggregate: decode(what, &aggregate)?,
+                rewards: decode(what, &rewards)?,
+                team_version: u32::try_from(version).map_err(|e| StoreError::corrupt(what(), e))?,
+            })
+        })
+        .collect::<Result<Vec<_>, StoreError>>()?;
+    let demonstrations = demonstration_rows(conn.re(), id)
+        .await?
+        .into_iter()
+        .map(|d| {
+            let record = d.record(id)?;
+            Demonstration::from_spec(&record.spec, team.team.traits(), mission.spec.tasks.len())
+                .map_err(|e| {
+                    StoreError::corrupt(format!("demonstration {} of mission {id}", record.id), e)
+                })
+        })
+        .collect::<Result<Vec<_>, StoreError>>()?;
+    let arms: Vec<(i64, String)> = on!(conn.re(), |c, d| {
+        sqlx::query_as("SELECT key, arm FROM arms WHERE mission_id = $1 ORDER BY key")
+            .bind(id)
+            .fetch_all(&mut *c)
+            .await?
+    });
+    let arms = arms
+        .into_iter()
+        .map(|(key, arm)| {
+            let arm: Arm = decode(|| format!("arm {key} of mission {id}"), &arm)?;
+            Ok((key, arm))
+        })
+        .collect::<Result<Vec<_>, StoreError>>()?;
+    Ok(Some(StoredEngine {
+        record: EngineRecord {
+            config: mission.spec.config(),
+            team: team.team,
+            team_version: mission.team_version,
+            history,
+            demonstrations,
+            head,
+            arms,
+        },
+        revision: mission.revision,
+    }))
+}
+
+async fn trial_in(conn: Conn<'_>, id: i64, number: i64) -> Result<Option<TrialRecord>, StoreError> {
+    if !(1..=i64::from(u32::MAX)).contains(&number) {
+        return Ok(None);
     }
+    let row: Option<TrialRow> = on!(conn, |c, d| {
+        sqlx::query_as(dynamic(format!(
+            "SELECT {TRIAL_COLUMNS} FROM trials WHERE key = $1"
+        )))
+        .bind(key(id, number))
+        .fetch_optional(&mut *c)
+        .await?
+    });
+    row.map(TrialRecord::try_from).transpose()
+}
+
+async fn pending_in(conn: Conn<'_>, id: i64) -> Result<Vec<TrialRecord>, StoreError> {
+    let rows: Vec<TrialRow> = on!(conn, |c, d| {
+        let numbers = match d {
+            Dialect::Sqlite => {
+                "SELECT $2 + value FROM json_each((SELECT pending FROM missions WHERE id = $1))"
+            }
+            Dialect::Postgres => {
+                "SELECT $2 + n FROM unnest((SELECT pending FROM missions WHERE id = $1)) AS n"
+            }
+        };
+        sqlx::query_as(dynamic(format!(
+            "SELECT {TRIAL_COLUMNS} FROM trials WHERE key IN ({numbers}) ORDER BY key"
+        )))
+        .bind(id)
+        .bind(key(id, 0))
+        .fetch_all(&mut *c)
+        .await?
+    });
+    rows.into_iter().map(TrialRecord::try_from).collect()
 }
 
 /// Bumps the mission's revision and stores the engine's head and changed arms, if the write
 /// changed the engine; returns the new revision.
 async fn bump(
-    tx: &mut Transaction<'_, Sqlite>,
+    mut conn: Conn<'_>,
     id: i64,
     engine: Option<&EngineWrite<'_>>,
 ) -> Result<i64, StoreError> {
-    let revision: (i64,) = match engine {
+    let revision: (i64,) = on!(conn.re(), |c, d| match engine {
         Some(engine) => {
-            let revision = sqlx::query_as(dynamic(format!(
-                "UPDATE missions SET head = $2, revision = revision + 1, updated_at = {NOW} WHERE id = $1 RETURNING revision"
+            sqlx::query_as(dynamic(format!(
+                "UPDATE missions SET head = $2, revision = revision + 1, updated_at = {} WHERE id = $1 RETURNING revision",
+                d.now()
             )))
             .bind(id)
             .bind(json(engine.head))
-            .fetch_one(&mut **tx)
-            .await?;
-            write_arms(tx, id, engine.arms).await?;
-            revision
+            .fetch_one(&mut *c)
+            .await?
         }
         None => {
             sqlx::query_as(dynamic(format!(
-                "UPDATE missions SET revision = revision + 1, updated_at = {NOW} WHERE id = $1 RETURNING revision"
+                "UPDATE missions SET revision = revision + 1, updated_at = {} WHERE id = $1 RETURNING revision",
+                d.now()
             )))
             .bind(id)
-            .fetch_one(&mut **tx)
+            .fetch_one(&mut *c)
             .await?
         }
-    };
+    });
+    if let Some(engine) = engine {
+        write_arms(conn, id, engine.arms).await?;
+    }
     Ok(revision.0)
 }
 
 pub(super) async fn write_arms(
-    tx: &mut Transaction<'_, Sqlite>,
+    conn: Conn<'_>,
     id: i64,
     arms: &ArmChanges,
 ) -> Result<(), StoreError> {
-    if arms.clear {
-        sqlx::query("DELETE FROM arms WHERE mission_id = $1")
+    on!(conn, |c, d| {
+        if arms.clear {
+            sqlx::query("DELETE FROM arms WHERE mission_id = $1")
+                .bind(id)
+                .execute(&mut *c)
+                .await?;
+        }
+        for (key, arm) in &arms.upsert {
+            sqlx::query(
+                "INSERT INTO arms (mission_id, key, arm) VALUES ($1, $2, $3)
+                 ON CONFLICT (mission_id, key) DO UPDATE SET arm = excluded.arm",
+            )
             .bind(id)
-            .execute(&mut **tx)
+            .bind(key)
+            .bind(json(arm))
+            .execute(&mut *c)
             .await?;
-    }
-    for (key, arm) in &arms.upsert {
-        sqlx::query(
-            "INSERT INTO arms (mission_id, key, arm) VALUES ($1, $2, $3)
-             ON CONFLICT (mission_id, key) DO UPDATE SET arm = excluded.arm",
-        )
-        .bind(id)
-        .bind(key)
-        .bind(json(arm))
-        .execute(&mut **tx)
-        .await?;
-    }
+        }
+    });
     Ok(())
 }
 
 /// The number the next trial of mission `id` gets.
-async fn next_number(tx: &mut Transaction<'_, Sqlite>, id: i64) -> Result<i64, StoreError> {
+async fn next_number(conn: Conn<'_>, id: i64) -> Result<i64, StoreError> {
     let (lo, hi) = keys(id);
-    let last: (Option<i64>,) =
+    let last: (Option<i64>,) = on!(conn, |c, d| {
         sqlx::query_as("SELECT MAX(key) FROM trials WHERE key BETWEEN $1 AND $2")
             .bind(lo)
             .bind(hi)
-            .fetch_one(&mut **tx)
-            .await?;
+            .fetch_one(&mut *c)
+            .await?
+    });
     Ok(last.0.map_or(1, |k| k - key(id, 0) + 1))
 }
 
-async fn trial_in(
-    tx: &mut Transaction<'_, Sqlite>,
-    id: i64,
-    number: i64,
-) -> Result<TrialRecord, StoreError> {
-    let row: TrialRow = sqlx::query_as(dynamic(format!(
-        "SELECT {TRIAL_COLUMNS} FROM trials WHERE key = $1"
-    )))
-    .bind(key(id, number))
-    .fetch_one(&mut **tx)
-    .await?;
-    TrialRecord::try_from(row)
-}
-
-async fn latest_team(tx: &mut sqlx::SqliteConnection, id: i64) -> Result<TeamRecord, StoreError> {
-    let row: TeamRow = sqlx::query_as(
-        "SELECT version, team, first_trial, created_at FROM teams WHERE mission_id = $1 ORDER BY version DESC LIMIT 1",
-    )
-    .bind(id)
-    .fetch_one(&mut *tx)
-    .await?;
+async fn latest_team(conn: Conn<'_>, id: i64) -> Result<TeamRecord, StoreError> {
+    let row: TeamRow = on!(conn, |c, d| {
+        sqlx::query_as(
+            "SELECT version, team, first_trial, created_at FROM teams WHERE mission_id = $1 ORDER BY version DESC LIMIT 1",
+        )
+        .bind(id)
+        .fetch_one(&mut *c)
+        .await?
+    });
     row.record(id)
 }
 
-async fn demonstration_rows(
-    conn: &mut sqlx::SqliteConnection,
-    id: i64,
-) -> Result<Vec<DemonstrationRow>, StoreError> {
-    Ok(sqlx::query_as(
-        "SELECT id, body, created_at FROM demonstrations WHERE mission_id = $1 ORDER BY id",
-    )
-    .bind(id)
-    .fetch_all(&mut *conn)
-    .await?)
+async fn demonstration_rows(conn: Conn<'_>, id: i64) -> Result<Vec<DemonstrationRow>, StoreError> {
+    Ok(on!(conn, |c, d| {
+        sqlx::query_as(
+            "SELECT id, body, created_at FROM demonstrations WHERE mission_id = $1 ORDER BY id",
+        )
+        .bind(id)
+        .fetch_all(&mut *c)
+        .await?
+    }))
 }
 
 /// Counts a completed trial in its mission's row.
-async fn record_completion(
-    tx: &mut Transaction<'_, Sqlite>,
-    id: i64,
-    rewards: &[f64],
-) -> Result<(), StoreError> {
+async fn record_completion(conn: Conn<'_>, id: i64, rewards: &[f64]) -> Result<(), StoreError> {
     let total: f64 = rewards.iter().sum();
-    sqlx::query(
-        "UPDATE missions SET trials_completed = trials_completed + 1,
-            best_total = CASE WHEN best_total IS NULL OR $2 > best_total THEN $2 ELSE best_total END
-         WHERE id = $1",
-    )
-    .bind(id)
-    .bind(total)
-    .execute(&mut **tx)
-    .await?;
+    on!(conn, |c, d| {
+        sqlx::query(
+            "UPDATE missions SET trials_completed = trials_completed + 1,
+                best_total = CASE WHEN best_total IS NULL OR $2 > best_total THEN $2 ELSE best_total END
+             WHERE id = $1",
+        )
+        .bind(id)
+        .bind(total)
+        .execute(&mut *c)
+        .await?;
+    });
+    Ok(())
+}
+
+/// Puts a trial on its mission's pending list.
+async fn hold(conn: Conn<'_>, id: i64, number: i64) -> Result<(), StoreError> {
+    on!(conn, |c, d| {
+        let sql = match d {
+            Dialect::Sqlite => {
+                "UPDATE missions SET pending = json_insert(pending, '$[#]', $2) WHERE id = $1"
+            }
+            Dialect::Postgres => {
+                "UPDATE missions SET pending = array_append(pending, $2) WHERE id = $1"
+            }
+        };
+        sqlx::query(sql)
+            .bind(id)
+            .bind(number)
+            .execute(&mut *c)
+            .await?;
+    });
     Ok(())
 }
 
 /// Takes a trial off its mission's pending list.
-async fn release(tx: &mut Transaction<'_, Sqlite>, id: i64, number: i64) -> Result<(), StoreError> {
-    sqlx::query(
-        "UPDATE missions SET pending = (SELECT json_group_array(value) FROM json_each(missions.pending) WHERE value != $2)
-         WHERE id = $1",
-    )
-    .bind(id)
-    .bind(number)
-    .execute(&mut **tx)
-    .await?;
+async fn release(conn: Conn<'_>, id: i64, number: i64) -> Result<(), StoreError> {
+    on!(conn, |c, d| {
+        let sql = match d {
+            Dialect::Sqlite => {
+                "UPDATE missions SET pending = (SELECT json_group_array(value) FROM json_each(missions.pending) WHERE value != $2)
+                 WHERE id = $1"
+            }
+            Dialect::Postgres => "UPDATE missions SET pending = array_remove(pending, $2) WHERE id = $1",
+        };
+        sqlx::query(sql)
+            .bind(id)
+            .bind(number)
+            .execute(&mut *c)
+            .await?;
+    });
     Ok(())
 }
