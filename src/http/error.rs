@@ -216,8 +216,15 @@ impl From<ServiceError> for ApiError {
             ServiceError::TooLarge(detail) => {
                 ApiError::status(StatusCode::PAYLOAD_TOO_LARGE, "payload-too-large", detail)
             }
-            ServiceError::Store(StoreError::Sql(e)) if is_busy(&e) => {
-                ApiError::unavailable("busy", "the database is busy; retry", 1)
+            ServiceError::Store(e) if e.is_unavailable() => {
+                // Logged (the client sees no internals): a database away for long is an
+                // operator's business.
+                tracing::warn!(error = %e, "database unavailable");
+                ApiError::unavailable(
+                    "database-unavailable",
+                    "the database is busy or cannot be reached; nothing was changed; retry",
+                    2,
+                )
             }
             ServiceError::Cancelled(Cancelled::Deadline) => ApiError::unavailable(
                 "timeout",
@@ -238,11 +245,6 @@ impl From<StoreError> for ApiError {
     fn from(err: StoreError) -> Self {
         ServiceError::from(err).into()
     }
-}
-
-fn is_busy(err: &sqlx::Error) -> bool {
-    err.as_database_error()
-        .is_some_and(|e| e.message().contains("database is locked"))
 }
 
 impl IntoResponse for ApiError {

@@ -202,10 +202,10 @@ async fn healthz(State(state): State<AppState>) -> Result<Json<Health>, ApiError
         })),
         Err(err) => {
             tracing::error!(error = %err, "health check failed");
-            Err(ApiError::status(
-                StatusCode::SERVICE_UNAVAILABLE,
+            Err(ApiError::unavailable(
                 "unavailable",
                 "the database does not answer",
+                2,
             ))
         }
     }

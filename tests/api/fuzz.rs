@@ -210,16 +210,13 @@ async fn creations(app: &TestApp, rng: &mut ChaCha8Rng) {
 #[tokio::test]
 async fn hostile_numbers_in_every_write_never_break_a_mission() {
     let app = spawn_app().await;
-    let pool = sqlx::SqlitePool::connect(&format!("sqlite://{}", app.db.display()))
-        .await
-        .expect("read the database");
     let mut rng = ChaCha8Rng::seed_from_u64(20261215);
     creations(&app, &mut rng).await;
     let id = app.new_mission(&small_mission("fuzzed")).await;
     let mut accepted = 0;
     let mut refused = 0;
     for step in 0..150 {
-        let before = snapshot(&pool, id).await;
+        let before = snapshot(&app.db, id).await;
         let (what, status, body) = write(&app, id, &mut rng).await;
         assert!(status < 500, "step {step}: {what} -> {status} {body}");
         if (200..300).contains(&status) {
@@ -242,7 +239,7 @@ async fn hostile_numbers_in_every_write_never_break_a_mission() {
                 "step {step}: {what} -> {status} is a problem body: {body}"
             );
             assert_eq!(
-                snapshot(&pool, id).await,
+                snapshot(&app.db, id).await,
                 before,
                 "step {step}: the refused {what} ({status}) changed nothing"
             );
@@ -252,5 +249,5 @@ async fn hostile_numbers_in_every_write_never_break_a_mission() {
         accepted > 10 && refused > 10,
         "{accepted} accepted, {refused} refused"
     );
-    pool.close().await;
+    app.stop().await;
 }

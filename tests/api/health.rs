@@ -1,14 +1,15 @@
+use cocoa::store::Db;
+
 use crate::helpers::spawn_app;
 
 #[tokio::test]
-async fn healthz_answers_ok_on_a_fresh_database_file() {
+async fn healthz_answers_ok_on_a_fresh_database() {
     let app = spawn_app().await;
     let health = app.health().await;
     assert_eq!(health["status"], "ok");
-    assert!(
-        app.db.exists(),
-        "the database file is created on first start"
-    );
+    if let Db::Sqlite(path) = &app.db {
+        assert!(path.exists(), "the database file is created on first start");
+    }
     app.stop().await;
 }
 

@@ -1,45 +1,47 @@
-//! `spawn_app()`: a fresh SQLite file in a temporary directory, the real application on port
-//! 0, and a client; `TestApp` has one method per endpoint (asserting its success status) and a
-//! raw variant for refusals; and the mission bodies the tests share.
+//! `spawn_app()`: a fresh database (a SQLite file in a temporary directory, or with
+//! `COCOA_TEST_ENGINE=postgres` a fresh PostgreSQL database, see [`crate::testdb`]), the real
+//! application on port 0, and a client; `TestApp` has one method per endpoint (asserting its
+//! success status) and a raw variant for refusals; and the mission bodies the tests share.
 
 use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use cocoa::startup::{Application, Settings};
+use cocoa::store::Db;
 use serde_json::Value;
-use tempfile::TempDir;
 use tokio::sync::oneshot;
+
+use crate::testdb::TestDb;
 
 pub struct TestApp {
     pub addr: SocketAddr,
-    pub db: PathBuf,
+    pub db: Db,
     pub client: reqwest::Client,
     shutdown: Option<oneshot::Sender<()>>,
     handle: Option<tokio::task::JoinHandle<anyhow::Result<()>>>,
-    /// The directory of a database file the app made for itself (none for [`spawn_on`]).
-    _dir: Option<TempDir>,
+    /// The database the app made for itself (none for [`spawn_on`]).
+    _db: Option<TestDb>,
 }
 
-/// The application with the default settings on a fresh database file.
+/// The application with the default settings on a fresh database of the suite's engine.
 pub async fn spawn_app() -> TestApp {
     spawn_with(|_| {}).await
 }
 
-/// The application on a fresh database file, with settings changed by `tune`.
+/// The application on a fresh database of the suite's engine, with settings changed by `tune`.
 pub async fn spawn_with(tune: impl FnOnce(&mut Settings)) -> TestApp {
-    let dir = tempfile::tempdir().expect("temp dir");
-    let mut app = spawn_tuned(dir.path().join("cocoa.db"), tune).await;
-    app._dir = Some(dir);
+    let db = TestDb::new().await;
+    let mut app = spawn_tuned(db.db.clone(), tune).await;
+    app._db = Some(db);
     app
 }
 
-/// The application on the database file `db` (which the caller keeps, across restarts).
-pub async fn spawn_on(db: &Path) -> TestApp {
-    spawn_tuned(db.to_path_buf(), |_| {}).await
+/// The application on the database `db` (which the caller keeps, across restarts).
+pub async fn spawn_on(db: impl Into<Db>) -> TestApp {
+    spawn_tuned(db.into(), |_| {}).await
 }
 
-async fn spawn_tuned(db: PathBuf, tune: impl FnOnce(&mut Settings)) -> TestApp {
+async fn spawn_tuned(db: Db, tune: impl FnOnce(&mut Settings)) -> TestApp {
     let mut settings = Settings::new("127.0.0.1:0".parse().unwrap(), db.clone());
     tune(&mut settings);
     let app = Application::build(&settings)
@@ -56,7 +58,7 @@ async fn spawn_tuned(db: PathBuf, tune: impl FnOnce(&mut Settings)) -> TestApp {
         client: reqwest::Client::new(),
         shutdown: Some(tx),
         handle: Some(handle),
-        _dir: None,
+        _db: None,
     }
 }
 
@@ -364,24 +366,8 @@ pub fn rewards_of(problem: &cocoa::sim::Problem, trial: &serde_json::Value) -> V
 }
 
 /// Every row the mission owns, as text.
-pub async fn snapshot(pool: &sqlx::SqlitePool, id: i64) -> Vec<String> {
-    let queries = [
-        "SELECT json_array(name, strategy, horizon, max_pending, seed, spec, head, pending, revision, team_version, trials_completed, best_total, updated_at) FROM missions WHERE id = $1",
-        "SELECT json_array(key, arm) FROM arms WHERE mission_id = $1 ORDER BY key",
-        "SELECT json_array(version, team, first_trial, created_at) FROM teams WHERE mission_id = $1 ORDER BY version",
-        "SELECT json_array(number, status, source, team_version, allocation, aggregate, prediction, target, reason, rewards, total, revision, created_at, completed_at) FROM trials WHERE mission_id = $1 ORDER BY number",
-        "SELECT json_array(id, body, created_at) FROM demonstrations WHERE mission_id = $1 ORDER BY id",
-    ];
-    let mut out = Vec::new();
-    for q in queries {
-        let rows: Vec<(String,)> = sqlx::query_as(q)
-            .bind(id)
-            .fetch_all(pool)
-            .await
-            .expect("snapshot query");
-        out.extend(rows.into_iter().map(|r| r.0));
-    }
-    out
+pub async fn snapshot(db: &Db, id: i64) -> Vec<String> {
+    crate::testdb::mission_rows(db, id).await
 }
 
 /// A small mission body: two tasks, two traits, two species, two trials pending at most.

@@ -26,7 +26,7 @@ async fn a_database_of_the_previous_format_is_converted_and_goes_on_as_before() 
     let dir = tempfile::tempdir().expect("temp dir");
     let db = dir.path().join("cocoa.db");
     std::fs::copy(fixture.join("cocoa.db"), &db).expect("copy the fixture");
-    let app = spawn_on(&db).await;
+    let app = spawn_on(db.as_path()).await;
     let ids = expected["ids"].as_object().expect("ids");
     assert_eq!(ids.len(), 7);
     let points = expected["points"].as_str().expect("points");

@@ -1,6 +1,8 @@
 //! Everything that talks to a real daemon or the `cocoa` binary: the application over real
-//! HTTP on a real SQLite file (one module per resource), the dashboard's assets, the real
-//! `cocoa serve` process and the command-line tools.
+//! HTTP on a real database (one module per resource; a SQLite file, or PostgreSQL with
+//! `COCOA_TEST_ENGINE=postgres`, see `testdb`), the dashboard's assets, the real `cocoa serve`
+//! process and the command-line tools, and several daemons on one PostgreSQL database
+//! (`replicas`).
 
 mod cli;
 mod dashboard;
@@ -15,6 +17,7 @@ mod missions;
 mod openapi;
 mod process;
 mod restart;
+mod testdb;
 mod tokens;
 mod transport;
 mod trials;

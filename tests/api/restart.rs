@@ -1,6 +1,7 @@
 use serde_json::json;
 
 use crate::helpers::{mission_body, paper_problem, rewards_of, spawn_app, spawn_on};
+use crate::testdb::TestDb;
 
 /// Runs `n` ask/observe cycles and returns the allocations.
 async fn cycles(
@@ -42,18 +43,17 @@ async fn restart_mid_mission(strategy: &str) {
 
     // The same mission, with the daemon stopped gracefully after 8 trials and killed (its task
     // aborted, no shutdown) after 16, each time restarted on the same file.
-    let dir = tempfile::tempdir().unwrap();
-    let db = dir.path().join("cocoa.db");
-    let app = spawn_on(&db).await;
+    let db = TestDb::new().await;
+    let app = spawn_on(db.db.clone()).await;
     let id = app.new_mission(&mission_body(&problem, strategy, 21)).await;
     let mut got = cycles(&app, id, &problem, 8).await;
     app.stop().await;
-    let app = spawn_on(&db).await;
+    let app = spawn_on(db.db.clone()).await;
     got.extend(cycles(&app, id, &problem, 8).await);
     // A pending trial survives the kill.
     let pending = app.ask(id).await;
     app.kill();
-    let app = spawn_on(&db).await;
+    let app = spawn_on(db.db.clone()).await;
     let again = app.ask_again(id).await;
     assert_eq!(again["number"], pending["number"]);
     let number = again["number"].as_i64().unwrap();
@@ -68,7 +68,7 @@ async fn restart_mid_mission(strategy: &str) {
         "{strategy}: the interrupted mission made the same suggestions"
     );
     app.stop().await;
-    drop(dir);
+    drop(db);
 }
 
 #[tokio::test]

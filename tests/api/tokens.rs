@@ -124,9 +124,6 @@ fn expected(caller: Caller, needs: Needs, visible: bool, creates: bool) -> Optio
 #[tokio::test]
 async fn every_route_answers_each_caller_as_its_token_allows_and_refusals_change_nothing() {
     let app = spawn_app().await;
-    let pool = sqlx::SqlitePool::connect(&format!("sqlite://{}", app.db.display()))
-        .await
-        .unwrap();
     // While the database holds no token, the loopback daemon serves without one.
     let a = app.new_mission(&small_mission("granted")).await;
     let b = app.new_mission(&small_mission("other")).await;
@@ -277,7 +274,7 @@ async fn every_route_answers_each_caller_as_its_token_allows_and_refusals_change
     let mut checked = 0;
     for (method, path, body, needs, visible) in &routes {
         for caller in CALLERS {
-            let before = snapshot(&pool, b).await;
+            let before = snapshot(&app.db, b).await;
             let (status, text, challenge) =
                 send(&app, method, path, body.as_ref(), secrets.of(caller)).await;
             let what = format!("{caller:?} {method} {path} -> {status} {text}");
@@ -297,7 +294,7 @@ async fn every_route_answers_each_caller_as_its_token_allows_and_refusals_change
                             "{what}"
                         );
                     }
-                    assert_eq!(snapshot(&pool, b).await, before, "refused: {what}");
+                    assert_eq!(snapshot(&app.db, b).await, before, "refused: {what}");
                 }
                 None => {
                     assert!(![401, 403].contains(&status), "{what}");
@@ -308,7 +305,7 @@ async fn every_route_answers_each_caller_as_its_token_allows_and_refusals_change
         }
     }
     assert_eq!(checked, routes.len() * CALLERS.len());
-    pool.close().await;
+    app.stop().await;
 }
 
 #[tokio::test]
