@@ -31,17 +31,18 @@ pub async fn spawn_app() -> TestApp {
 /// The application on a fresh database of the suite's engine, with settings changed by `tune`.
 pub async fn spawn_with(tune: impl FnOnce(&mut Settings)) -> TestApp {
     let db = TestDb::new().await;
-    let mut app = spawn_tuned(db.db.clone(), tune).await;
+    let mut app = spawn_on_tuned(db.db.clone(), tune).await;
     app._db = Some(db);
     app
 }
 
 /// The application on the database `db` (which the caller keeps, across restarts).
 pub async fn spawn_on(db: impl Into<Db>) -> TestApp {
-    spawn_tuned(db.into(), |_| {}).await
+    spawn_on_tuned(db.into(), |_| {}).await
 }
 
-async fn spawn_tuned(db: Db, tune: impl FnOnce(&mut Settings)) -> TestApp {
+/// The application on the database `db`, with settings changed by `tune`.
+pub async fn spawn_on_tuned(db: Db, tune: impl FnOnce(&mut Settings)) -> TestApp {
     let mut settings = Settings::new("127.0.0.1:0".parse().unwrap(), db.clone());
     tune(&mut settings);
     let app = Application::build(&settings)

@@ -16,6 +16,7 @@ mod legacy;
 mod missions;
 mod openapi;
 mod process;
+mod replicas;
 mod restart;
 mod testdb;
 mod tokens;
