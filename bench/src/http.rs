@@ -29,7 +29,11 @@
 //! non-2xx answer (counted, the first ones kept; the server's own counts by status beside them).
 //! With `--baseline-daemon`, the same part then runs on that binary (another build, e.g. the
 //! previous commit's), back to back in the same run, and the cycles per second of both and
-//! their ratio are reported.
+//! their ratio are reported. With `--postgres URL`, it then runs on a fresh database made on
+//! that PostgreSQL server (and dropped after), once with one daemon and once with two daemons
+//! on that database (mission `i` on daemon `i mod 2`, as a load balancer routing by mission
+//! would), and the cycles per second of SQLite and of both are reported side by side, with the
+//! CPU each daemon process used while the missions ran (from `/proc/<pid>/stat`).
 //!
 //! (C) Dashboards. Ask/observe latency at 400+ observations in alternating blocks without and
 //! with `N` simulated dashboards polling the mission as the page does (see [`dashboards`]).
@@ -42,7 +46,8 @@
 //! grows, its first ask after a restart, and the ask handler's time outside the engine, for
 //! `allocation-ucb` and `cmtab` (see [`storage`]).
 //!
-//! The benchmark only ever talks to the daemons it started, on 127.0.0.1; it writes only
+//! The benchmark only ever talks to the daemons it started, on 127.0.0.1 (and, with
+//! `--postgres`, to that server, where it writes only in the database it made); it writes only
 //! inside its own temporary directory; it never reports a figure it did not measure in this
 //! run.
 
@@ -66,6 +71,7 @@ mod client;
 pub(crate) mod daemon;
 mod dashboards;
 mod page;
+mod postgres;
 mod storage;
 
 /// The parts of the benchmark.
@@ -99,6 +105,9 @@ pub struct Options {
     pub daemon: PathBuf,
     /// A second daemon binary part B is also run on, for the ratio of their throughputs.
     pub baseline_daemon: Option<PathBuf>,
+    /// A PostgreSQL server (a URL whose user may create databases): part B also runs on a
+    /// fresh database there, with one daemon and with two.
+    pub postgres: Option<String>,
 }
 
 /// Cycles part E measures at each mark (its least number of trials).
@@ -645,15 +654,23 @@ struct PartB {
     /// The baseline: one more mission driven alone, before the others, and its steady window.
     alone: Load,
     alone_steady: Option<(f64, usize, f64)>,
+    /// CPU seconds each daemon process used while the missions ran concurrently.
+    cpu_seconds: Vec<f64>,
+    /// Connections the benchmark's own clients (setup and metrics) opened.
+    connections: usize,
 }
 
+/// Part B on the daemons at `addrs` (processes `pids`), one database behind them all: mission
+/// `i` is created and driven on daemon `i % n` (as a load balancer routing by mission would),
+/// the mission alone on the first; the server's sums are those of every daemon.
 async fn part_b(
-    addr: SocketAddr,
-    client: &mut Client,
+    addrs: &[SocketAddr],
+    pids: &[u32],
     problems: &[Arc<Problem>],
     k: usize,
     seed: u64,
 ) -> anyhow::Result<PartB> {
+    let mut clients: Vec<Client> = addrs.iter().map(|&a| Client::new(a)).collect();
     let mut ids = Vec::with_capacity(k);
     let mut create = Vec::with_capacity(k);
     for i in 0..k {
@@ -665,7 +682,12 @@ async fn part_b(
             &format!("bench-http load {i} {}", problem.name),
         );
         let start = Instant::now();
-        ids.push((create_mission(client, &body).await?, problem.clone()));
+        let at = i % addrs.len();
+        ids.push((
+            create_mission(&mut clients[at], &body).await?,
+            problem.clone(),
+            addrs[at],
+        ));
         create.push(start.elapsed().as_secs_f64());
     }
     // The baseline: one mission like the first, driven alone.
@@ -675,10 +697,10 @@ async fn part_b(
         seed.wrapping_add(999),
         &format!("bench-http alone {}", problems[0].name),
     );
-    let lone = create_mission(client, &body).await?;
+    let lone = create_mission(&mut clients[0], &body).await?;
     let barrier = Arc::new(tokio::sync::Barrier::new(2));
     let handle = tokio::spawn(drive(
-        addr,
+        addrs[0],
         problems[0].clone(),
         lone,
         barrier.clone(),
@@ -687,12 +709,18 @@ async fn part_b(
     barrier.wait().await;
     let alone = handle.await.context("the baseline client panicked")?;
     let alone_steady = steady_window(&alone.completions);
-    let (before, _) = read_metrics(client).await?;
+    let before = read_all(&mut clients).await?.0;
+    let cpu_before = pids
+        .iter()
+        .map(|&p| daemon::cpu_seconds(p))
+        .collect::<anyhow::Result<Vec<_>>>()?;
     let barrier = Arc::new(tokio::sync::Barrier::new(k + 1));
     let deadline = Instant::now() + DEADLINE;
     let handles: Vec<_> = ids
         .into_iter()
-        .map(|(id, problem)| tokio::spawn(drive(addr, problem, id, barrier.clone(), deadline)))
+        .map(|(id, problem, addr)| {
+            tokio::spawn(drive(addr, problem, id, barrier.clone(), deadline))
+        })
         .collect();
     barrier.wait().await;
     let start = Instant::now();
@@ -701,7 +729,12 @@ async fn part_b(
         load.merge(handle.await.context("a load client panicked")?);
     }
     let seconds = start.elapsed().as_secs_f64();
-    let (after, all) = read_metrics(client).await?;
+    let cpu_seconds = pids
+        .iter()
+        .zip(cpu_before)
+        .map(|(&p, before)| Ok(daemon::cpu_seconds(p)? - before))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let (after, all) = read_all(&mut clients).await?;
     let server_errors = all
         .iter()
         .filter(|(key, _)| {
@@ -724,7 +757,31 @@ async fn part_b(
         load,
         alone,
         alone_steady,
+        cpu_seconds,
+        connections: clients.iter().map(Client::opened).sum(),
     })
+}
+
+/// The metrics of every daemon, summed.
+async fn read_all(clients: &mut [Client]) -> anyhow::Result<(Reading, BTreeMap<String, f64>)> {
+    let mut sum = Reading {
+        suggest_sum: 0.0,
+        suggest_count: 0.0,
+        ask_sum: 0.0,
+        observe_sum: 0.0,
+    };
+    let mut all: BTreeMap<String, f64> = BTreeMap::new();
+    for client in clients {
+        let (reading, samples) = read_metrics(client).await?;
+        sum.suggest_sum += reading.suggest_sum;
+        sum.suggest_count += reading.suggest_count;
+        sum.ask_sum += reading.ask_sum;
+        sum.observe_sum += reading.observe_sum;
+        for (key, value) in samples {
+            *all.entry(key).or_default() += value;
+        }
+    }
+    Ok((sum, all))
 }
 
 fn part_b_json(b: &PartB) -> Value {
@@ -774,6 +831,9 @@ fn part_b_json(b: &PartB) -> Value {
         "pending_handed_out_again": b.load.repeats,
         "connections_opened": b.load.connections,
         "reconnects": b.load.reconnects,
+        "daemons": b.cpu_seconds.len(),
+        "daemon_cpu_seconds": b.cpu_seconds,
+        "daemon_cpu_cores": b.cpu_seconds.iter().map(|c| c / b.seconds).collect::<Vec<_>>(),
     })
 }
 
@@ -885,6 +945,11 @@ fn print_part_a(a_cmtab: &Value, a_random: &Value, ratios: &Value) {
 
 /// `connections`: those of the benchmark's own clients (setup and metrics).
 fn print_part_b(b: &PartB, b_json: &Value, connections: usize) {
+    let cpu: Vec<String> = b
+        .cpu_seconds
+        .iter()
+        .map(|c| format!("{c:.1} s ({:.2} cores)", c / b.seconds))
+        .collect();
     println!();
     println!(
         "B. throughput: {} missions, {} of {} cycles in {:.1} s = {:.1} cycles/s",
@@ -937,6 +1002,10 @@ fn print_part_b(b: &PartB, b_json: &Value, connections: usize) {
         b.seconds,
         ms(b_json, "engine_busy_per_wall_second"),
     );
+    println!(
+        "  CPU of each daemon process while the missions ran: {}",
+        cpu.join(", ")
+    );
     if !b.alone.errors.is_empty() {
         println!("  errors of the mission alone: {:?}", b.alone.errors);
     }
@@ -968,13 +1037,42 @@ fn load_average() -> Option<f64> {
 }
 /// Starts `binary` on a fresh database `db`, runs `part` against it (its address and process
 /// id), then stops it; the part's error first, else the daemon's.
-async fn on_daemon<T, F>(binary: &Path, db: &Path, part: F) -> anyhow::Result<T>
+async fn on_daemon<T, F>(
+    binary: &Path,
+    db: impl AsRef<std::ffi::OsStr>,
+    part: F,
+) -> anyhow::Result<T>
 where
     F: AsyncFnOnce(SocketAddr, u32) -> anyhow::Result<T>,
 {
     let daemon = Daemon::start(binary, db).await?;
     let result = part(daemon.addr, daemon.pid()).await;
     let stopped = daemon.stop().await;
+    let value = result?;
+    stopped?;
+    Ok(value)
+}
+
+/// Starts `n` daemons of `binary` on the database `db` one after the other, runs `part`
+/// against them (their addresses and process ids), then stops them; the part's error first.
+async fn on_replicas<T, F>(binary: &Path, db: &str, n: usize, part: F) -> anyhow::Result<T>
+where
+    F: AsyncFnOnce(&[SocketAddr], &[u32]) -> anyhow::Result<T>,
+{
+    let mut daemons = Vec::with_capacity(n);
+    for _ in 0..n {
+        daemons.push(Daemon::start(binary, db).await?);
+    }
+    let addrs: Vec<SocketAddr> = daemons.iter().map(|d| d.addr).collect();
+    let pids: Vec<u32> = daemons.iter().map(Daemon::pid).collect();
+    let result = part(&addrs, &pids).await;
+    let mut stopped = Ok(());
+    for daemon in daemons {
+        let s = daemon.stop().await;
+        if stopped.is_ok() {
+            stopped = s;
+        }
+    }
     let value = result?;
     stopped?;
     Ok(value)
@@ -987,6 +1085,8 @@ struct Parts {
     /// Part B on the daemon under test, then on the baseline daemon if given, with the
     /// connections of the benchmark's own clients.
     b: Vec<(PartB, usize)>,
+    /// Part B on PostgreSQL, with one daemon and with two ([`Options::postgres`]).
+    b_postgres: Vec<PartB>,
     c: Option<dashboards::PartC>,
     d: Option<cancel::PartD>,
     e: Option<storage::PartE>,
@@ -1039,13 +1139,28 @@ async fn parts(
                 binary.display()
             );
             let db = dir.join(format!("{label}throughput.db"));
-            let b = on_daemon(binary, &db, async |addr, _| {
-                let mut client = Client::new(addr);
-                let b = part_b(addr, &mut client, problems, k, seed).await?;
-                Ok((b, client.opened()))
+            let b = on_daemon(binary, &db, async |addr, pid| {
+                let b = part_b(&[addr], &[pid], problems, k, seed).await?;
+                let connections = b.connections;
+                Ok((b, connections))
             })
             .await?;
             out.b.push(b);
+        }
+        if let Some(server) = &options.postgres {
+            for replicas in [1, 2] {
+                println!(
+                    "B. the same on PostgreSQL, {replicas} daemon{} on one fresh database, mission i on daemon i mod {replicas}",
+                    if replicas == 1 { "" } else { "s" }
+                );
+                let db = postgres::Scratch::create(server).await?;
+                let measured = on_replicas(daemon, &db.url, replicas, async |addrs, pids| {
+                    part_b(addrs, pids, problems, k, seed).await
+                })
+                .await;
+                db.drop_database().await?;
+                out.b_postgres.push(measured?);
+            }
         }
     }
     if wants(Part::Dashboards) && options.dashboards > 0 {
@@ -1104,6 +1219,10 @@ pub fn run(seed: u64, options: &Options) -> anyhow::Result<Value> {
     ensure!(
         options.baseline_daemon.is_none() || wants(Part::Throughput),
         "--baseline-daemon is compared in part B (throughput), which this run leaves out"
+    );
+    ensure!(
+        options.postgres.is_none() || wants(Part::Throughput),
+        "--postgres runs part B (throughput), which this run leaves out"
     );
     let names: Vec<String> = (1..=6).map(|i| format!("paper-team-{i}")).collect();
     let problems: Vec<Arc<Problem>> = paper_problems(Some(&names))?
@@ -1203,7 +1322,65 @@ pub fn run(seed: u64, options: &Options) -> anyhow::Result<Value> {
             "steady_cycles_per_second": steady,
         });
     }
-    if let Some(b) = b_json.into_iter().next() {
+    let first_b = b_json.into_iter().next();
+    if !parts.b_postgres.is_empty() {
+        let mut rows = Vec::new();
+        for b in &parts.b_postgres {
+            let n = b.cpu_seconds.len();
+            println!();
+            println!(
+                "B on PostgreSQL with {n} daemon{}:",
+                if n == 1 { "" } else { "s" }
+            );
+            let json = part_b_json(b);
+            print_part_b(b, &json, b.connections);
+            rows.push(json);
+        }
+        println!();
+        println!(
+            "B, cycles per second (whole run / steady window), and the CPU of each daemon process:"
+        );
+        let line = |label: &str, v: &Value| {
+            let cpu: Vec<String> = v["daemon_cpu_seconds"]
+                .as_array()
+                .map(|a| {
+                    a.iter()
+                        .zip(v["daemon_cpu_cores"].as_array().into_iter().flatten())
+                        .map(|(s, c)| {
+                            format!(
+                                "{:.1} s = {:.2} cores",
+                                s.as_f64().unwrap_or(f64::NAN),
+                                c.as_f64().unwrap_or(f64::NAN)
+                            )
+                        })
+                        .collect()
+                })
+                .unwrap_or_default();
+            println!(
+                "  {label:<28} {:>7.1} / {:>7.1}   {}",
+                v["cycles_per_second"].as_f64().unwrap_or(f64::NAN),
+                v["steady"]["cycles_per_second"]
+                    .as_f64()
+                    .unwrap_or(f64::NAN),
+                cpu.join(", ")
+            );
+        };
+        if let Some(b) = &first_b {
+            line("SQLite, 1 daemon", b);
+        }
+        for row in &rows {
+            let n = row["daemons"].as_u64().unwrap_or(0);
+            line(
+                &format!("PostgreSQL, {n} daemon{}", if n == 1 { "" } else { "s" }),
+                row,
+            );
+        }
+        println!(
+            "  (the PostgreSQL server's own processes are not counted; they ran on the same machine)"
+        );
+        out["part_b_postgres"] = json!(rows);
+    }
+    if let Some(b) = first_b {
         out["part_b"] = b;
     }
     if let Some(c) = &parts.c {
@@ -1233,6 +1410,12 @@ pub fn run(seed: u64, options: &Options) -> anyhow::Result<Value> {
         load_end.map_or("unknown".to_string(), |l| format!("{l:.2}")),
         db_bytes as f64 / 1e6
     );
+    if let Some(b) = parts.b_postgres.iter().find(|b| b.load.completed() == 0) {
+        bail!(
+            "part B completed no cycle on PostgreSQL with {} daemons",
+            b.cpu_seconds.len()
+        );
+    }
     if let Some((b, _)) = parts.b.iter().find(|(b, _)| b.load.completed() == 0) {
         bail!(
             "part B completed no cycle on one of the daemons ({} missions)",

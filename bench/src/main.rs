@@ -73,6 +73,10 @@ struct HttpArgs {
     /// it, and the ratio of the throughputs is reported.
     #[arg(long, value_name = "PATH")]
     baseline_daemon: Option<PathBuf>,
+    /// A PostgreSQL server, `postgres://USER@HOST:PORT/DB` (its user may create databases):
+    /// part B also runs on a fresh database there with one daemon and with two, beside SQLite.
+    #[arg(long, value_name = "URL", env = "COCOA_BENCH_POSTGRES")]
+    postgres: Option<String>,
 }
 
 /// Part E's trials: at least its measured window.
@@ -104,6 +108,7 @@ fn run(target: Target) -> anyhow::Result<()> {
                     None => http::daemon::default_binary()?,
                 },
                 baseline_daemon: args.baseline_daemon,
+                postgres: args.postgres,
             };
             (http::run(args.common.seed, &options)?, args.common)
         }

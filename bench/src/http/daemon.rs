@@ -1,9 +1,10 @@
 //! The daemon under test: a `cocoa serve` child process on `127.0.0.1`, port 0, with a database
-//! file chosen by the caller. Its bound address is read from its JSON log line "cocoa
+//! chosen by the caller (a file, or a PostgreSQL URL). Its bound address is read from its JSON log line "cocoa
 //! listening"; it is stopped with SIGTERM (its graceful shutdown) by [`Daemon::stop`], and
 //! killed when dropped without it (an error, an interrupted run).
 
 use std::collections::VecDeque;
+use std::ffi::OsStr;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
@@ -42,8 +43,9 @@ pub(super) struct Daemon {
 }
 
 impl Daemon {
-    /// Starts `binary serve` on `db` (created on first start) and waits until it answers.
-    pub(super) async fn start(binary: &Path, db: &Path) -> anyhow::Result<Daemon> {
+    /// Starts `binary serve` on `db` (a file created on first start, or a PostgreSQL URL) and
+    /// waits until it answers.
+    pub(super) async fn start(binary: &Path, db: impl AsRef<OsStr>) -> anyhow::Result<Daemon> {
         ensure!(
             binary.is_file(),
             "no daemon binary at {} (build it with `cargo build --release --bin cocoa`, or give --daemon)",
@@ -56,7 +58,7 @@ impl Daemon {
             .arg("--addr")
             .arg("127.0.0.1:0")
             .arg("--db")
-            .arg(db)
+            .arg(db.as_ref())
             .arg("--log-format")
             .arg("json")
             .stdin(Stdio::null())
@@ -208,4 +210,26 @@ impl Io {
             wchar: self.wchar.saturating_sub(before.wchar),
         }
     }
+}
+
+/// CPU seconds (user + system, all threads) of process `pid`, from `/proc/<pid>/stat` (in
+/// clock ticks of 1/100 s, the USER_HZ Linux reports them in).
+pub(super) fn cpu_seconds(pid: u32) -> anyhow::Result<f64> {
+    let path = format!("/proc/{pid}/stat");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {path}"))?;
+    // The command name (field 2) is in parentheses and may hold spaces: count after it.
+    let rest = text
+        .rsplit_once(')')
+        .with_context(|| format!("{path}: no command name"))?
+        .1;
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    // utime and stime are fields 14 and 15 of the line, 12 and 13 after the name.
+    let tick = |i: usize| -> anyhow::Result<f64> {
+        Ok(fields
+            .get(i)
+            .with_context(|| format!("{path}: too few fields"))?
+            .parse::<u64>()
+            .with_context(|| format!("{path}: field {} is not a number", i + 3))? as f64)
+    };
+    Ok((tick(11)? + tick(12)?) / 100.0)
 }
