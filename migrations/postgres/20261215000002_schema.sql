@@ -1,7 +1,8 @@
 -- The PostgreSQL schema, in step with the SQLite one (`migrations/`): this migration carries the
 -- version of the last SQLite migration and creates what the SQLite series has built up to it.
 -- Every later change gets a migration of the same version in both folders; the test
--- `store::tests::both_schemas_have_the_same_tables_and_columns` compares them.
+-- `replicas::both_engines_have_the_same_tables_and_columns_at_the_same_schema_version`
+-- (`tests/api/replicas.rs`) compares them.
 --
 -- Types: integers are BIGINT (SQLite's INTEGER is 64-bit), reals DOUBLE PRECISION, JSON
 -- columns TEXT (stored and returned as written), timestamps TEXT in the form the service

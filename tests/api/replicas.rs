@@ -647,3 +647,64 @@ async fn raw(request: reqwest::RequestBuilder) -> (u16, Option<u64>, Option<Stri
         response.text().await.unwrap(),
     )
 }
+
+#[tokio::test]
+async fn both_engines_have_the_same_tables_and_columns_at_the_same_schema_version() {
+    let Some(pg) = postgres("schemas_in_step").await else {
+        return;
+    };
+    let sqlite = TestDb::sqlite();
+    // Each daemon applies its engine's migrations at start-up.
+    for db in [&sqlite.db, &pg.db] {
+        spawn_on(db.clone()).await.stop().await;
+    }
+    let Db::Sqlite(path) = &sqlite.db else {
+        unreachable!()
+    };
+    let mut lite = sqlx::SqliteConnection::connect(&format!("sqlite://{}", path.display()))
+        .await
+        .unwrap();
+    let lite_columns: Vec<(String, String)> = sqlx::query_as(
+        "SELECT m.name, p.name FROM sqlite_master m, pragma_table_info(m.name) p
+         WHERE m.type = 'table' AND m.name NOT LIKE 'sqlite_%' AND m.name NOT LIKE '\\_sqlx%' ESCAPE '\\'
+           AND m.name != 'legacy_states'
+         ORDER BY m.name, p.name",
+    )
+    .fetch_all(&mut lite)
+    .await
+    .unwrap();
+    let lite_version: (i64,) = sqlx::query_as("SELECT MAX(version) FROM _sqlx_migrations")
+        .fetch_one(&mut lite)
+        .await
+        .unwrap();
+    let Db::Postgres(url) = &pg.db else {
+        unreachable!()
+    };
+    let mut postgres = sqlx::PgConnection::connect(url).await.unwrap();
+    let pg_columns: Vec<(String, String)> = sqlx::query_as(
+        "SELECT table_name::text, column_name::text FROM information_schema.columns
+         WHERE table_schema = 'public' AND table_name NOT LIKE '\\_sqlx%'
+         ORDER BY table_name, column_name",
+    )
+    .fetch_all(&mut postgres)
+    .await
+    .unwrap();
+    let pg_version: (i64,) = sqlx::query_as("SELECT MAX(version) FROM _sqlx_migrations")
+        .fetch_one(&mut postgres)
+        .await
+        .unwrap();
+    // PostgreSQL sorts by its collation, SQLite bytewise: compare as sets.
+    let sorted = |mut v: Vec<(String, String)>| {
+        v.sort();
+        v
+    };
+    assert_eq!(
+        sorted(pg_columns),
+        sorted(lite_columns),
+        "migrations/ and migrations/postgres/ make the same tables and columns (legacy_states is SQLite's alone)"
+    );
+    assert_eq!(
+        pg_version, lite_version,
+        "both engines' schemas are at the same migration version"
+    );
+}
