@@ -1,5 +1,6 @@
 //! `cocoa-bench http` at a tiny size against the real `cocoa` binary of this workspace: part B
-//! with a baseline daemon, and part E, so that the benchmark cannot rot. Each run gets a
+//! with a baseline daemon, on PostgreSQL with one daemon and two (when `COCOA_TEST_POSTGRES` names a
+//! server), and part E, so that the benchmark cannot rot. Each run gets a
 //! `TMPDIR` of its own, which must be empty again afterwards (the daemons' databases removed).
 
 use std::path::{Path, PathBuf};
@@ -111,6 +112,45 @@ fn storage_measures_writes_restart_and_handler_time() {
         assert!(
             restart["first_ask_client_ms"].as_f64().unwrap_or(0.0) > 0.0,
             "{m}"
+        );
+    }
+}
+
+#[test]
+fn throughput_runs_on_postgres_with_one_daemon_and_with_two() {
+    let Some(server) = std::env::var("COCOA_TEST_POSTGRES")
+        .ok()
+        .filter(|u| !u.is_empty())
+    else {
+        use std::io::Write;
+        let _ = std::io::stderr().write_all(
+            b"throughput_runs_on_postgres_with_one_daemon_and_with_two: skipped, no PostgreSQL server (COCOA_TEST_POSTGRES)\n",
+        );
+        return;
+    };
+    let daemon = daemon();
+    let figures = bench(&[
+        "--only",
+        "throughput",
+        "--instances",
+        "2",
+        "--daemon",
+        daemon.to_str().expect("a UTF-8 path"),
+        "--postgres",
+        &server,
+    ]);
+    let rows = figures["part_b_postgres"]
+        .as_array()
+        .expect("part B on PostgreSQL");
+    let daemons: Vec<u64> = rows.iter().filter_map(|b| b["daemons"].as_u64()).collect();
+    assert_eq!(daemons, [1, 2], "{figures}");
+    for b in rows.iter().chain([&figures["part_b"]]) {
+        assert!(b["cycles_completed"].as_u64().unwrap_or(0) > 0, "{b}");
+        assert!(b["errors"].as_object().is_some_and(|e| e.is_empty()), "{b}");
+        let cpu = b["daemon_cpu_seconds"].as_array().expect("CPU per daemon");
+        assert!(
+            cpu.iter().all(|c| c.as_f64().is_some_and(|c| c > 0.0)),
+            "{b}"
         );
     }
 }
