@@ -22,7 +22,7 @@ use tokio::time::Instant;
 use crate::http::server::{Server, Transport};
 use crate::http::{AppState, AuthPolicy, HostPolicy, router};
 use crate::service::{FactorCache, Limits};
-use crate::store::Store;
+use crate::store::{Db, DbOptions, Store};
 
 /// Default of [`Settings::header_timeout`].
 pub const DEFAULT_HEADER_TIMEOUT: Duration = Duration::from_secs(10);
@@ -37,6 +37,10 @@ pub const DEFAULT_SUGGEST_TIMEOUT: Duration = Duration::from_secs(30);
 /// Default of [`Settings::shutdown_grace`].
 pub const DEFAULT_SHUTDOWN_GRACE: Duration = Duration::from_secs(10);
 
+/// What a write may hold its mission's database lock beyond twice the suggest timeout (see
+/// [`DbOptions::write_hold`]).
+pub const WRITE_HOLD_MARGIN: Duration = Duration::from_secs(30);
+
 /// Part of the shutdown grace left for the process to exit once the store is closed.
 pub const EXIT_MARGIN: Duration = Duration::from_millis(250);
 
@@ -44,7 +48,11 @@ pub const EXIT_MARGIN: Duration = Duration::from_millis(250);
 #[derive(Debug, Clone)]
 pub struct Settings {
     pub addr: SocketAddr,
-    pub db: PathBuf,
+    /// The database: a SQLite file, or a PostgreSQL server several daemons may share.
+    pub db: Db,
+    /// Connection-pool limits and timeouts ([`DbOptions::write_hold`] is derived from
+    /// [`Settings::suggest_timeout`] at start-up).
+    pub db_options: DbOptions,
     /// Longest a request's head may take to arrive (from the connection's opening, or from the
     /// first byte of a later request on a kept-alive connection).
     pub header_timeout: Duration,
@@ -69,18 +77,26 @@ pub struct Settings {
     pub factor_cache: Option<PathBuf>,
 }
 
-/// The factor cache's default directory: beside the database, `<db>-factors`.
-pub fn default_factor_cache(db: &std::path::Path) -> PathBuf {
-    let mut name = db.as_os_str().to_owned();
-    name.push("-factors");
-    PathBuf::from(name)
+/// The factor cache's default directory: beside a SQLite file, `<db>-factors`; none on
+/// PostgreSQL (a replica keeps one only where `--factor-cache` says).
+pub fn default_factor_cache(db: &Db) -> Option<PathBuf> {
+    match db {
+        Db::Sqlite(path) => {
+            let mut name = path.as_os_str().to_owned();
+            name.push("-factors");
+            Some(PathBuf::from(name))
+        }
+        Db::Postgres(_) => None,
+    }
 }
 
 impl Settings {
     /// Settings with every limit at its default.
-    pub fn new(addr: SocketAddr, db: PathBuf) -> Self {
+    pub fn new(addr: SocketAddr, db: impl Into<Db>) -> Self {
+        let db = db.into();
         Settings {
             addr,
+            db_options: DbOptions::default(),
             header_timeout: DEFAULT_HEADER_TIMEOUT,
             body_timeout: DEFAULT_BODY_TIMEOUT,
             idle_timeout: DEFAULT_IDLE_TIMEOUT,
@@ -90,7 +106,7 @@ impl Settings {
             allowed_hosts: Vec::new(),
             no_auth: false,
             metrics_public: false,
-            factor_cache: Some(default_factor_cache(&db)),
+            factor_cache: default_factor_cache(&db),
             db,
         }
     }
@@ -101,7 +117,7 @@ impl Default for Settings {
     fn default() -> Self {
         Settings::new(
             SocketAddr::from(([127, 0, 0, 1], 8080)),
-            PathBuf::from("cocoa.db"),
+            std::path::PathBuf::from("cocoa.db"),
         )
     }
 }
@@ -131,7 +147,13 @@ impl Application {
         ] {
             anyhow::ensure!(!d.is_zero(), "{name} must be positive");
         }
-        let store = Store::open(&settings.db).await?;
+        let db_options = DbOptions {
+            // A write holds its mission's lock while the engine is rebuilt and computes, each
+            // at most the suggest timeout.
+            write_hold: settings.suggest_timeout * 2 + WRITE_HOLD_MARGIN,
+            ..settings.db_options.clone()
+        };
+        let store = Store::connect(&settings.db, &db_options).await?;
         let loopback = settings.addr.ip().is_loopback();
         let tokens = store.any_active_token().await?;
         if settings.no_auth {
@@ -148,7 +170,7 @@ impl Application {
             anyhow::bail!(
                 "refusing to serve {} without authentication: the database holds no token. Create one first:\n  cocoa token create --name admin --scope admin --db {}\nand send it as `Authorization: Bearer <secret>`; or listen on a loopback address, or pass --no-auth to serve without authentication",
                 settings.addr,
-                settings.db.display()
+                settings.db
             );
         }
         let listener = TcpListener::bind(settings.addr)

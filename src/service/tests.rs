@@ -393,7 +393,7 @@ async fn a_graceful_stop_leaves_factors_that_the_next_load_takes_and_deletes() {
     assert_eq!(saved.missions, 1, "{saved:?}");
     let file = cache.dir().join(format!("mission-{id}.factors"));
     assert!(file.is_file());
-    let held = missions.engine(id).await.expect("engine");
+    let held = missions.snapshot(id).await.expect("engine").engine;
 
     // A daemon started afresh on the same database takes the file (and deletes it) and has the
     // same engine: the same factors, head and predictions, bit for bit.
@@ -406,7 +406,7 @@ async fn a_graceful_stop_leaves_factors_that_the_next_load_takes_and_deletes() {
     );
     assert!(!file.exists(), "a file is read once");
     missions.save_factors(far).await;
-    let loaded = restarted.engine(id).await.expect("engine");
+    let loaded = restarted.snapshot(id).await.expect("engine").engine;
     assert!(!file.exists());
     assert_eq!(loaded.head(), held.head());
     assert_eq!(loaded.factors(), held.factors());
