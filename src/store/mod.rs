@@ -13,9 +13,9 @@
 //! SQL, and it decodes every JSON column once, into typed records (`records`): a corrupt row is
 //! a [`StoreError::Corrupt`], never a panic.
 //!
-//! A query is written once for both engines: [`on!`] expands its body for each connection type,
+//! A query is written once for both engines: `on!` expands its body for each connection type,
 //! and the few places where the dialects differ (the clock, the pending list) ask the
-//! [`Dialect`]. Integers are 64-bit and reals double precision on both; timestamps are text of
+//! `Dialect`. Integers are 64-bit and reals double precision on both; timestamps are text of
 //! the same form (`2026-12-13T10:11:12.345Z`, UTC, milliseconds).
 //!
 //! The record (trials, observations, team versions, demonstrations) is append-mostly; an engine
