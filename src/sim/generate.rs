@@ -586,25 +586,48 @@ mod tests {
         }
     }
 
-    fn heldout() -> (String, ProblemFile) {
-        let path =
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/heldout-problems.json");
-        let text = std::fs::read_to_string(path).expect("data/heldout-problems.json present");
+    fn committed(name: &str) -> (String, ProblemFile) {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data").join(name);
+        let text = std::fs::read_to_string(&path).expect("the problem file is committed");
         let file = serde_json::from_str(&text).unwrap();
         (text, file)
     }
 
+    fn heldout() -> (String, ProblemFile) {
+        committed("heldout-problems.json")
+    }
+
     #[test]
-    fn the_heldout_file_is_what_its_command_generates() {
-        let (text, file) = heldout();
-        assert_eq!(
-            file.source.as_deref(),
-            Some(
-                "cocoa problems generate --seed 20261213 --count 12 --shapes gaussian-bump,threshold,multimodal"
-            )
-        );
-        let again = generate(20261213, 12, &Shape::ALL).unwrap();
-        assert_eq!(text, serde_json::to_string_pretty(&again).unwrap() + "\n");
+    fn the_committed_problem_files_are_what_their_commands_generate() {
+        // The held-out set (reports only) and the training set (tuning), from other seeds.
+        for (name, seed, count) in [
+            ("heldout-problems.json", 20261213, 12),
+            ("training-problems.json", 20261215, 24),
+        ] {
+            let (text, file) = committed(name);
+            let command = format!(
+                "cocoa problems generate --seed {seed} --count {count} --shapes gaussian-bump,threshold,multimodal"
+            );
+            assert_eq!(file.source.as_deref(), Some(command.as_str()), "{name}");
+            let again = generate(seed, count, &Shape::ALL).unwrap();
+            assert_eq!(
+                text,
+                serde_json::to_string_pretty(&again).unwrap() + "\n",
+                "{name}"
+            );
+        }
+        // No held-out problem is in the training set, whatever its name.
+        let unnamed = |file: &ProblemFile| -> Vec<serde_json::Value> {
+            let mut value = serde_json::to_value(file).unwrap();
+            let problems = value["problems"].as_array_mut().unwrap();
+            for p in problems.iter_mut() {
+                p.as_object_mut().unwrap().remove("name");
+            }
+            problems.clone()
+        };
+        let held = unnamed(&heldout().1);
+        let training = unnamed(&committed("training-problems.json").1);
+        assert!(training.iter().all(|p| !held.contains(p)));
     }
 
     #[test]
