@@ -587,7 +587,9 @@ mod tests {
     }
 
     fn committed(name: &str) -> (String, ProblemFile) {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data").join(name);
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("data")
+            .join(name);
         let text = std::fs::read_to_string(&path).expect("the problem file is committed");
         let file = serde_json::from_str(&text).unwrap();
         (text, file)
