@@ -15,6 +15,10 @@ use cocoa::env::{Avoidance, CoverageArea, Emergency, Options, episode_seed};
 
 const HAND_SET: [[u32; 4]; 3] = [[4, 0, 0, 1], [0, 4, 0, 1], [0, 0, 4, 1]];
 
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
 fn median(values: &mut [f64]) -> f64 {
     values.sort_by(f64::total_cmp);
     let n = values.len();
@@ -104,9 +108,9 @@ pub fn run(seed: u64, instances: usize) -> anyhow::Result<Value> {
         })
         .context("the paper's scenario")?;
         let (mut times, totals) = time_evaluations(&scenario, n, seed)?;
-        let mean_total = totals.iter().sum::<f64>() / totals.len() as f64;
+        let mean_total = mean(&totals);
         totals_of.push(totals);
-        let mean = times.iter().sum::<f64>() / times.len() as f64;
+        let mean = mean(&times);
         let med = median(&mut times);
         println!("{label:<34} {n:>8} {med:>10.3} {mean:>10.3} {mean_total:>12.4}");
         medians.push(med);
@@ -121,8 +125,8 @@ pub fn run(seed: u64, instances: usize) -> anyhow::Result<Value> {
     // The same episodes through both solvers: the QP's optimum is the same to clarabel's
     // tolerance, so the totals agree up to where tiny differences change an arrival.
     let same = &totals_of[0][..naive_instances.min(totals_of[0].len())];
-    let fast_mean = same.iter().sum::<f64>() / same.len() as f64;
-    let naive_mean = totals_of[3].iter().sum::<f64>() / totals_of[3].len() as f64;
+    let fast_mean = mean(same);
+    let naive_mean = mean(&totals_of[3]);
     let identical = same
         .iter()
         .zip(&totals_of[3])

@@ -944,8 +944,7 @@ fn print_part_a(a_cmtab: &Value, a_random: &Value, ratios: &Value) {
     );
 }
 
-/// `connections`: those of the benchmark's own clients (setup and metrics).
-fn print_part_b(b: &PartB, b_json: &Value, connections: usize) {
+fn print_part_b(b: &PartB, b_json: &Value) {
     let cpu: Vec<String> = b
         .cpu_seconds
         .iter()
@@ -1021,7 +1020,7 @@ fn print_part_b(b: &PartB, b_json: &Value, connections: usize) {
     }
     println!(
         "  connections: {} opened, {} of them after the server had closed a client's previous one; pending trials handed out again: {}",
-        b.load.connections + b.alone.connections + connections,
+        b.load.connections + b.alone.connections + b.connections,
         b.load.reconnects + b.alone.reconnects,
         b.load.repeats
     );
@@ -1083,9 +1082,8 @@ where
 #[derive(Default)]
 struct Parts {
     a: Option<(PartA, PartA)>,
-    /// Part B on the daemon under test, then on the baseline daemon if given, with the
-    /// connections of the benchmark's own clients.
-    b: Vec<(PartB, usize)>,
+    /// Part B on the daemon under test, then on the baseline daemon if given.
+    b: Vec<PartB>,
     /// Part B on PostgreSQL, with one daemon and with two ([`Options::postgres`]).
     b_postgres: Vec<PartB>,
     c: Option<dashboards::PartC>,
@@ -1141,9 +1139,7 @@ async fn parts(
             );
             let db = dir.join(format!("{label}throughput.db"));
             let b = on_daemon(binary, &db, async |addr, pid| {
-                let b = part_b(&[addr], &[pid], problems, k, seed).await?;
-                let connections = b.connections;
-                Ok((b, connections))
+                part_b(&[addr], &[pid], problems, k, seed).await
             })
             .await?;
             out.b.push(b);
@@ -1291,8 +1287,8 @@ pub fn run(seed: u64, options: &Options) -> anyhow::Result<Value> {
             "ratio_cmtab_over_random": ratios,
         });
     }
-    let b_json: Vec<Value> = parts.b.iter().map(|(b, _)| part_b_json(b)).collect();
-    for (((b, connections), json), name) in parts
+    let b_json: Vec<Value> = parts.b.iter().map(part_b_json).collect();
+    for ((b, json), name) in parts
         .b
         .iter()
         .zip(&b_json)
@@ -1302,7 +1298,7 @@ pub fn run(seed: u64, options: &Options) -> anyhow::Result<Value> {
             println!();
             println!("B on the {name}:");
         }
-        print_part_b(b, json, *connections);
+        print_part_b(b, json);
     }
     if let [new, baseline] = &b_json[..] {
         let ratio = |v: &Value| v.as_f64().unwrap_or(f64::NAN);
@@ -1334,7 +1330,7 @@ pub fn run(seed: u64, options: &Options) -> anyhow::Result<Value> {
                 if n == 1 { "" } else { "s" }
             );
             let json = part_b_json(b);
-            print_part_b(b, &json, b.connections);
+            print_part_b(b, &json);
             rows.push(json);
         }
         println!();
@@ -1417,7 +1413,7 @@ pub fn run(seed: u64, options: &Options) -> anyhow::Result<Value> {
             b.cpu_seconds.len()
         );
     }
-    if let Some((b, _)) = parts.b.iter().find(|(b, _)| b.load.completed() == 0) {
+    if let Some(b) = parts.b.iter().find(|b| b.load.completed() == 0) {
         bail!(
             "part B completed no cycle on one of the daemons ({} missions)",
             b.missions

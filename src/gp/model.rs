@@ -423,7 +423,7 @@ impl GaussianProcess {
         prior: PriorMean,
         hyper: Hyperparameters,
     ) -> Result<Self, GpError> {
-        Self::checked_build(config, x, y, prior, hyper, Jitter::Search)
+        Self::checked_build(config, x, y, prior, hyper, |_, _| Jitter::Search)
     }
 
     /// Rebuild a persisted model from its data, hyper-parameters and the recorded `jitter`
@@ -436,7 +436,7 @@ impl GaussianProcess {
         hyper: Hyperparameters,
         jitter: f64,
     ) -> Result<Self, GpError> {
-        Self::checked_build(config, x, y, prior, hyper, Jitter::Exactly(jitter))
+        Self::checked_build(config, x, y, prior, hyper, |_, _| Jitter::Exactly(jitter))
     }
 
     /// [`Self::restore`] reusing `factor`, the packed factor ([`Self::factor`]) of a model equal
@@ -455,30 +455,38 @@ impl GaussianProcess {
         jitter: f64,
         factor: Vec<f64>,
     ) -> Result<(Self, bool), GpError> {
-        let dim = x.ncols();
-        let n = x.nrows();
-        let adopted =
-            if hyper.validate(config.kernel, dim).is_ok() && jitter.is_finite() && jitter >= 0.0 {
-                let flat = flatten(x, "inputs")?;
-                let kernel = Kernel::new(&hyper, dim);
-                let diagonal = kernel.diagonal(config.alpha, jitter);
-                let a_row = |i: usize| {
-                    let mut row = Vec::with_capacity(i + 1);
-                    let point = &flat[i * dim..(i + 1) * dim];
-                    gram_row(&kernel, &flat, dim, i, point, diagonal, &mut row);
-                    row
-                };
-                let check = [n.saturating_sub(1), n / 2, n / 4];
-                PackedCholesky::adopt(factor, n, &check, |_| diagonal, a_row)
-            } else {
-                None
+        let mut used = false;
+        let gp = Self::checked_build(config, x, y, prior, hyper, |flat, hyper| {
+            let (dim, n) = (x.ncols(), x.nrows());
+            if hyper.validate(config.kernel, dim).is_err() || !(jitter.is_finite() && jitter >= 0.0)
+            {
+                return Jitter::Exactly(jitter);
+            }
+            let kernel = Kernel::new(hyper, dim);
+            let diagonal = kernel.diagonal(config.alpha, jitter);
+            let a_row = |i: usize| {
+                let mut row = Vec::with_capacity(i + 1);
+                gram_row(
+                    &kernel,
+                    flat,
+                    dim,
+                    i,
+                    &flat[i * dim..(i + 1) * dim],
+                    diagonal,
+                    &mut row,
+                );
+                row
             };
-        let used = adopted.is_some();
-        let rule = match adopted {
-            Some(chol) => Jitter::Factored(jitter, chol),
-            None => Jitter::Exactly(jitter),
-        };
-        Ok((Self::checked_build(config, x, y, prior, hyper, rule)?, used))
+            let check = [n.saturating_sub(1), n / 2, n / 4];
+            match PackedCholesky::adopt(factor, n, &check, |_| diagonal, a_row) {
+                Some(chol) => {
+                    used = true;
+                    Jitter::Factored(jitter, chol)
+                }
+                None => Jitter::Exactly(jitter),
+            }
+        })?;
+        Ok((gp, used))
     }
 
     /// The packed lower factor of the training matrix (row `i` holds `L_i0..L_ii`): derived
@@ -487,18 +495,20 @@ impl GaussianProcess {
         self.chol.packed()
     }
 
-    /// Validates the inputs, then builds the model with the given jitter rule.
+    /// Validates the inputs, then builds the model with the jitter rule `jitter` gives for the
+    /// flattened inputs and the hyper-parameters.
     fn checked_build(
         config: &GpConfig,
         x: &DMatrix<f64>,
         y: &[f64],
         prior: PriorMean,
         hyper: Hyperparameters,
-        jitter: Jitter,
+        jitter: impl FnOnce(&[f64], &Hyperparameters) -> Jitter,
     ) -> Result<Self, GpError> {
         config.validate()?;
         let flat = flatten(x, "inputs")?;
         Self::check_targets(x.nrows(), y)?;
+        let jitter = jitter(&flat, &hyper);
         Self::build(
             config.clone(),
             x.ncols(),

@@ -356,7 +356,7 @@ pub async fn post_trial(
             Ok((status, Json(labelled_trial(trial))))
         }
         (Some(allocation), Some(rewards)) => {
-            let tasks = state.missions.labels(id).await?.tasks;
+            let tasks = state.missions.task_names(id).await?;
             let rewards = parse_rewards(&rewards, &tasks)?;
             let trial = state.missions.external(id, allocation, rewards).await?;
             Ok((StatusCode::CREATED, Json(labelled_trial(trial))))
@@ -472,7 +472,7 @@ pub async fn observe(
     Path((id, number)): Path<(i64, i64)>,
     ApiJson(body): ApiJson<ObservationBody>,
 ) -> ApiResult<Json<TrialView>> {
-    let tasks = state.missions.labels(id).await?.tasks;
+    let tasks = state.missions.task_names(id).await?;
     let rewards = parse_rewards(&body.rewards, &tasks)?;
     let (trial, _) = state.missions.observe(id, number, rewards).await?;
     Ok(Json(labelled_trial(trial)))

@@ -50,6 +50,11 @@ struct Header {
     factors: Vec<usize>,
 }
 
+/// The values of an engine's factors.
+fn values(engine: &Mission) -> usize {
+    engine.factors().iter().map(|f| f.len()).sum()
+}
+
 fn head_digest(head: &EngineHead) -> String {
     let json = serde_json::to_vec(head).expect("plain data serialises");
     hex::encode(Sha256::digest(&json))
@@ -87,7 +92,8 @@ impl FactorCache {
     /// is too small to be worth it.
     pub(super) fn write(&self, id: i64, engine: &Mission) -> std::io::Result<u64> {
         let factors = engine.factors();
-        if factors.iter().map(|f| f.len()).sum::<usize>() < self.min_values.max(1) {
+        let values = values(engine);
+        if values < self.min_values.max(1) {
             return Ok(0);
         }
         let header = Header {
@@ -98,7 +104,6 @@ impl FactorCache {
             factors: factors.iter().map(|f| f.len()).collect(),
         };
         let header = serde_json::to_vec(&header).expect("plain data serialises");
-        let values: usize = factors.iter().map(|f| f.len()).sum();
         let mut bytes = Vec::with_capacity(8 + 8 + header.len() + values * 8 + 8);
         bytes.extend_from_slice(MAGIC);
         bytes.extend_from_slice(&(header.len() as u64).to_le_bytes());
@@ -200,11 +205,10 @@ pub(super) fn save_all(
     mut engines: Vec<(i64, std::sync::Arc<Mission>)>,
     deadline: Instant,
 ) -> Saved {
-    let size = |m: &Mission| m.factors().iter().map(|f| f.len()).sum::<usize>();
-    engines.sort_by_key(|(id, m)| (std::cmp::Reverse(size(m)), *id));
+    engines.sort_by_cached_key(|(id, m)| (std::cmp::Reverse(values(m)), *id));
     let mut saved = Saved::default();
     for (id, engine) in engines {
-        let bytes = size(&engine) as u64 * 8;
+        let bytes = values(&engine) as u64 * 8;
         if Instant::now() >= deadline || saved.bytes + bytes > MAX_BYTES {
             break;
         }

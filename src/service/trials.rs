@@ -68,6 +68,12 @@ impl Missions {
         Ok(Labels::of(&mission, species))
     }
 
+    /// The task names of mission `id` (what named rewards are read by), without its teams.
+    pub async fn task_names(&self, id: i64) -> Result<Vec<String>, ServiceError> {
+        let mission = self.store.mission(id).await?.ok_or_else(|| not_found(id))?;
+        Ok(Labels::of(&mission, BTreeMap::new()).tasks)
+    }
+
     /// `value` with the labels of mission `id` (read after it, so that every team version it
     /// names is known).
     async fn labelled<T>(&self, id: i64, value: T) -> Result<Labelled<T>, ServiceError> {
@@ -206,7 +212,7 @@ impl Missions {
         number: i64,
         rewards: Vec<f64>,
     ) -> Result<(Labelled<TrialRecord>, bool), ServiceError> {
-        let (trial, created) = {
+        let trial = {
             let mut guard = self.write(id).await?;
             let trial = guard.store.trial(number).await?.ok_or_else(|| {
                 ServiceError::not_found(format!("trial {number} of mission {id}"))
@@ -220,7 +226,7 @@ impl Missions {
                             "trial {number} is already completed with other rewards {previous:?}"
                         )));
                     }
-                    (trial, false)
+                    trial
                 }
                 TrialStatus::Abandoned => {
                     return Err(ServiceError::Conflict(format!(
@@ -234,16 +240,28 @@ impl Missions {
                     let changed = self
                         .change(engine, move |engine| engine.tell(rows, &r).map(|_| ()))
                         .await?;
+                    // A pending trial is of the current team (a team change waits for none).
+                    let labels = Labels::of_current_team(
+                        guard.mission(),
+                        changed.engine.team_version(),
+                        changed.engine.team(),
+                    );
                     let trial = guard
                         .store
                         .complete_trial(number, &rewards, &changed.write())
                         .await?;
                     self.publish(id, changed.engine, Reads::Changed, trial.revision);
-                    (trial, true)
+                    return Ok((
+                        Labelled {
+                            labels,
+                            value: trial,
+                        },
+                        true,
+                    ));
                 }
             }
         };
-        Ok((self.labelled(id, trial).await?, created))
+        Ok((self.labelled(id, trial).await?, false))
     }
 
     /// Abandons a pending trial (no-op if already abandoned; conflict if completed).
@@ -318,6 +336,11 @@ impl Missions {
                 })
                 .await?;
             let (predicted, aggregate) = &changed.out;
+            let labels = Labels::of_current_team(
+                guard.mission(),
+                changed.engine.team_version(),
+                changed.engine.team(),
+            );
             let trial = guard
                 .store
                 .insert_trial(
@@ -336,9 +359,12 @@ impl Missions {
                 )
                 .await?;
             self.publish(id, changed.engine, Reads::Changed, trial.revision);
-            trial
+            Labelled {
+                labels,
+                value: trial,
+            }
         };
-        self.labelled(id, trial).await
+        Ok(trial)
     }
 }
 

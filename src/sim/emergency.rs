@@ -543,10 +543,10 @@ mod tests {
             for from in 0..3 {
                 for to in 0..4 {
                     for s in 0..4 {
-                        let mut moved = rows.clone();
-                        if moved[from][s] == 0 || from == to {
+                        if rows[from][s] == 0 || from == to {
                             continue;
                         }
+                        let mut moved = rows.clone();
                         moved[from][s] -= 1;
                         if to < 3 {
                             moved[to][s] += 1;

@@ -602,6 +602,7 @@ mod tests {
     #[test]
     fn the_committed_problem_files_are_what_their_commands_generate() {
         // The held-out set (reports only) and the training set (tuning), from other seeds.
+        let mut files = Vec::new();
         for (name, seed, count) in [
             ("heldout-problems.json", 20261213, 12),
             ("training-problems.json", 20261215, 24),
@@ -617,6 +618,7 @@ mod tests {
                 serde_json::to_string_pretty(&again).unwrap() + "\n",
                 "{name}"
             );
+            files.push(file);
         }
         // No held-out problem is in the training set, whatever its name.
         let unnamed = |file: &ProblemFile| -> Vec<serde_json::Value> {
@@ -627,8 +629,7 @@ mod tests {
             }
             problems.clone()
         };
-        let held = unnamed(&heldout().1);
-        let training = unnamed(&committed("training-problems.json").1);
+        let (held, training) = (unnamed(&files[0]), unnamed(&files[1]));
         assert!(training.iter().all(|p| !held.contains(p)));
     }
 

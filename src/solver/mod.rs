@@ -354,10 +354,6 @@ pub fn solve(problem: &CoalitionProblem, options: &SolveOptions) -> Result<Solut
     };
     let zero = vec![vec![0u32; s]; m];
     crate::cancel::check()?;
-    let cancelled = |budget: &budget::Budget| match budget.cancelled() {
-        Some(c) => Err(SolverError::Cancelled(c)),
-        None => Ok(()),
-    };
     match options.cover {
         CoverPolicy::Ignore => {
             let res = engine.run(problem, false, &mut budget, true, Stop::AtOptimum);
@@ -421,10 +417,16 @@ pub fn coverable(problem: &CoalitionProblem, node_limit: Option<u64>) -> Result<
     let found = engine_for(problem)
         .run(problem, true, &mut budget, false, Stop::AtFirst)
         .is_some_and(|r| r.allocation_found);
-    if let Some(c) = budget.cancelled() {
-        return Err(SolverError::Cancelled(c));
-    }
+    cancelled(&budget)?;
     Ok(found)
+}
+
+/// `Err` when the search stopped because the cancellation token fired.
+fn cancelled(budget: &budget::Budget) -> Result<(), SolverError> {
+    match budget.cancelled() {
+        Some(c) => Err(SolverError::Cancelled(c)),
+        None => Ok(()),
+    }
 }
 
 /// The exact engine for a problem's size (see the module documentation).

@@ -427,13 +427,8 @@ impl Store {
             Pools::Sqlite { .. } => (self.mission(id).await?, None),
             Pools::Postgres { pool } => {
                 let mut tx = pool.begin().await?;
-                let row: Option<MissionRow> = sqlx::query_as(dynamic(format!(
-                    "SELECT {MISSION_COLUMNS} FROM missions WHERE id = $1 FOR UPDATE"
-                )))
-                .bind(id)
-                .fetch_optional(&mut *tx)
-                .await?;
-                (row.map(MissionRecord::try_from).transpose()?, Some(tx))
+                let mission = mission_row(Conn::Postgres(&mut tx), id, " FOR UPDATE").await?;
+                (mission, Some(tx))
             }
         };
         Ok(mission.map(|mission| MissionWrite {
@@ -553,12 +548,6 @@ impl Store {
         rows.into_iter().map(|r| r.record(id)).collect()
     }
 
-    /// The pending trials of a mission, in number order (its row lists them).
-    pub async fn pending(&self, id: i64) -> Result<Vec<TrialRecord>, StoreError> {
-        let mut reader = self.reader().await?;
-        pending_in(reader.conn(), id).await
-    }
-
     pub async fn demonstrations(&self, id: i64) -> Result<Vec<DemonstrationRecord>, StoreError> {
         let mut reader = self.reader().await?;
         demonstration_rows(reader.conn(), id)
@@ -570,9 +559,18 @@ impl Store {
 }
 
 async fn mission_in(conn: Conn<'_>, id: i64) -> Result<Option<MissionRecord>, StoreError> {
+    mission_row(conn, id, "").await
+}
+
+/// A mission's record, read with `suffix` after the query (`" FOR UPDATE"` to lock its row).
+async fn mission_row(
+    conn: Conn<'_>,
+    id: i64,
+    suffix: &'static str,
+) -> Result<Option<MissionRecord>, StoreError> {
     let row: Option<MissionRow> = on!(conn, |c, d| {
         sqlx::query_as(dynamic(format!(
-            "SELECT {MISSION_COLUMNS} FROM missions WHERE id = $1"
+            "SELECT {MISSION_COLUMNS} FROM missions WHERE id = $1{suffix}"
         )))
         .bind(id)
         .fetch_optional(&mut *c)

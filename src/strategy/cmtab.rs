@@ -1031,7 +1031,7 @@ struct SetupKey {
     coarse_intervals: u32,
     lattice_step: u64,
     initial_radius: u64,
-    traits: usize,
+    /// Species x active traits, column by column (the trait count is `totals.len()`).
     q: Vec<u64>,
     totals: Vec<u64>,
     available: Vec<u32>,
@@ -1045,7 +1045,6 @@ impl SetupKey {
             coarse_intervals: o.coarse_intervals,
             lattice_step: o.lattice_step.to_bits(),
             initial_radius: o.initial_radius.to_bits(),
-            traits: q.ncols(),
             q: q.iter().map(|v| v.to_bits()).collect(),
             totals: ctx
                 .team

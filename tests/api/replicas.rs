@@ -35,16 +35,12 @@ async fn postgres(test: &str) -> Option<TestDb> {
 
 /// A mission of two tasks, at most one trial pending (the default).
 fn one_pending(name: &str) -> Value {
-    json!({
-        "name": name,
-        "tasks": ["a", "b"],
-        "traits": ["speed", "payload"],
-        "species": [
-            {"name": "drone", "count": 3, "traits": [1.0, 2.0]},
-            {"name": "rover", "count": 2, "traits": [2.0, 0.5]}
-        ],
-        "seed": 11,
-    })
+    let mut body = crate::helpers::small_mission(name);
+    body["seed"] = json!(11);
+    body.as_object_mut()
+        .expect("an object")
+        .remove("max_pending");
+    body
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -6,8 +6,8 @@
 //! default) with the ground truth's expected rewards. Over the [`WINDOW`] cycles ending at each
 //! mark (a fifteenth, a third and all of the trials: 100, 500 and 1,500 by default) the daemon
 //! process's `/proc/<pid>/io` is read just before and just after each ask and each observation:
-//! `write_bytes`, the bytes it caused to be written to storage; and `/metrics` before and after each ask (outside the `/proc` readings): the
-//! ask route's handler time (`cocoa_http_request_duration_seconds_sum`) minus the engine's
+//! `write_bytes`, the bytes it caused to be written to storage; and `/metrics` before and after
+//! each ask (outside the `/proc` readings): the ask route's handler time (`cocoa_http_request_duration_seconds_sum`) minus the engine's
 //! suggest time (`cocoa_suggest_duration_seconds_sum`, its count checked to grow by one) is the
 //! handler's time outside the engine. Only this client talks to the daemon, so each difference
 //! is that request's.
@@ -65,6 +65,13 @@ struct Probe {
 }
 
 impl Probe {
+    fn of(daemon: &Daemon, db: &Path) -> Probe {
+        Probe {
+            pid: daemon.pid(),
+            wal: Wal::of(db),
+        }
+    }
+
     fn read(&self) -> anyhow::Result<(Io, WalState)> {
         Ok((Io::of(self.pid)?, self.wal.state()?))
     }
@@ -153,10 +160,7 @@ async fn mission(
 ) -> anyhow::Result<Mission> {
     let marks = marks(trials);
     let daemon = Daemon::start_logging(binary, db, QUIET_LOG).await?;
-    let probe = Probe {
-        pid: daemon.pid(),
-        wal: Wal::of(db),
-    };
+    let probe = Probe::of(&daemon, db);
     let mut client = Client::new(daemon.addr);
     let mut metrics = Client::new(daemon.addr);
     let bar = ProgressBar::new(trials as u64);
@@ -216,10 +220,7 @@ async fn mission(
 
     let daemon = Daemon::start_logging(binary, db, QUIET_LOG).await?;
     let ready_seconds = daemon.ready_seconds;
-    let probe = Probe {
-        pid: daemon.pid(),
-        wal: Wal::of(db),
-    };
+    let probe = Probe::of(&daemon, db);
     let mut client = Client::new(daemon.addr);
     let mut metrics = Client::new(daemon.addr);
     let first = measured_ask(&mut client, &mut metrics, &probe, id, trials as i64 + 1).await;
@@ -227,9 +228,8 @@ async fn mission(
     let (_, ask, before, after, ask_client) = first?;
     stopped?;
     // The daemon's default factor cache, beside the database.
-    let mut factor_cache = db.as_os_str().to_owned();
-    factor_cache.push("-factors");
-    let factor_cache = PathBuf::from(factor_cache);
+    let factor_cache = cocoa::startup::default_factor_cache(&cocoa::store::Db::Sqlite(db.into()))
+        .context("a SQLite database has a factor cache")?;
     Ok(Mission {
         strategy,
         seconds,
