@@ -184,15 +184,23 @@ impl MissionWrite {
     ) -> Result<TrialRecord, StoreError> {
         let id = self.id();
         let mut tx = self.into_tx().await?;
-        let revision = bump(tx.conn(), id, Some(engine)).await?;
         let number = next_number(tx.conn(), id).await?;
         let total = trial.rewards.map(|r| r.iter().sum::<f64>());
-        on!(tx.conn(), |c, d| {
+        let effect = match total {
+            Some(total) => RowEffect::Complete {
+                total,
+                release: None,
+            },
+            None => RowEffect::Hold(number),
+        };
+        let revision = bump_with(tx.conn(), id, Some(engine), effect).await?;
+        let row: TrialRow = on!(tx.conn(), |c, d| {
             let now = d.now();
             let completed = if trial.rewards.is_some() { now } else { "NULL" };
-            sqlx::query(dynamic(format!(
+            sqlx::query_as(dynamic(format!(
                 "INSERT INTO trials (key, mission_id, number, status, source, team_version, allocation, aggregate, prediction, target, reason, rewards, total, revision, created_at, completed_at)
-                 VALUES ($14, $1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, {now}, {completed})"
+                 VALUES ($14, $1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, {now}, {completed})
+                 RETURNING {TRIAL_COLUMNS}"
             )))
             .bind(id)
             .bind(number)
@@ -208,16 +216,10 @@ impl MissionWrite {
             .bind(total)
             .bind(revision)
             .bind(key(id, number))
-            .execute(&mut *c)
-            .await?;
-        });
-        match trial.rewards {
-            Some(rewards) => record_completion(tx.conn(), id, rewards).await?,
-            None => hold(tx.conn(), id, number).await?,
-        }
-        let trial = trial_in(tx.conn(), id, number)
+            .fetch_one(&mut *c)
             .await?
-            .ok_or_else(|| StoreError::corrupt(format!("trial {number} of mission {id}"), Gone))?;
+        });
+        let trial = TrialRecord::try_from(row)?;
         tx.commit().await?;
         Ok(trial)
     }
@@ -231,26 +233,26 @@ impl MissionWrite {
     ) -> Result<TrialRecord, StoreError> {
         let id = self.id();
         let mut tx = self.into_tx().await?;
-        let revision = bump(tx.conn(), id, Some(engine)).await?;
         let total: f64 = rewards.iter().sum();
-        on!(tx.conn(), |c, d| {
-            sqlx::query(dynamic(format!(
+        let effect = RowEffect::Complete {
+            total,
+            release: Some(number),
+        };
+        let revision = bump_with(tx.conn(), id, Some(engine), effect).await?;
+        let row: Option<TrialRow> = on!(tx.conn(), |c, d| {
+            sqlx::query_as(dynamic(format!(
                 "UPDATE trials SET status = 'completed', rewards = $2, total = $3, revision = $4, completed_at = {}
-                 WHERE key = $1 AND status = 'pending'",
+                 WHERE key = $1 AND status = 'pending' RETURNING {TRIAL_COLUMNS}",
                 d.now()
             )))
             .bind(key(id, number))
             .bind(json(&rewards))
             .bind(total)
             .bind(revision)
-            .execute(&mut *c)
-            .await?;
-        });
-        record_completion(tx.conn(), id, rewards).await?;
-        release(tx.conn(), id, number).await?;
-        let trial = trial_in(tx.conn(), id, number)
+            .fetch_optional(&mut *c)
             .await?
-            .ok_or_else(|| StoreError::corrupt(format!("trial {number} of mission {id}"), Gone))?;
+        });
+        let trial = pending_changed(row, id, number)?;
         tx.commit().await?;
         Ok(trial)
     }
@@ -259,22 +261,19 @@ impl MissionWrite {
     pub async fn abandon_trial(self, number: i64) -> Result<TrialRecord, StoreError> {
         let id = self.id();
         let mut tx = self.into_tx().await?;
-        let revision = bump(tx.conn(), id, None).await?;
-        on!(tx.conn(), |c, d| {
-            sqlx::query(dynamic(format!(
+        let revision = bump_with(tx.conn(), id, None, RowEffect::Release(number)).await?;
+        let row: Option<TrialRow> = on!(tx.conn(), |c, d| {
+            sqlx::query_as(dynamic(format!(
                 "UPDATE trials SET status = 'abandoned', revision = $2, completed_at = {}
-                 WHERE key = $1 AND status = 'pending'",
+                 WHERE key = $1 AND status = 'pending' RETURNING {TRIAL_COLUMNS}",
                 d.now()
             )))
             .bind(key(id, number))
             .bind(revision)
-            .execute(&mut *c)
-            .await?;
-        });
-        release(tx.conn(), id, number).await?;
-        let trial = trial_in(tx.conn(), id, number)
+            .fetch_optional(&mut *c)
             .await?
-            .ok_or_else(|| StoreError::corrupt(format!("trial {number} of mission {id}"), Gone))?;
+        });
+        let trial = pending_changed(row, id, number)?;
         tx.commit().await?;
         Ok(trial)
     }
@@ -673,6 +672,14 @@ async fn trial_in(conn: Conn<'_>, id: i64, number: i64) -> Result<Option<TrialRe
     row.map(TrialRecord::try_from).transpose()
 }
 
+/// The row a write to a pending trial returned; none means the trial was not pending, which
+/// the write's caller checked under the mission's locks.
+fn pending_changed(row: Option<TrialRow>, id: i64, number: i64) -> Result<TrialRecord, StoreError> {
+    row.map(TrialRecord::try_from)
+        .transpose()?
+        .ok_or_else(|| StoreError::corrupt(format!("pending trial {number} of mission {id}"), Gone))
+}
+
 async fn pending_in(conn: Conn<'_>, id: i64) -> Result<Vec<TrialRecord>, StoreError> {
     let rows: Vec<TrialRow> = on!(conn, |c, d| {
         let numbers = match d {
@@ -697,30 +704,90 @@ async fn pending_in(conn: Conn<'_>, id: i64) -> Result<Vec<TrialRecord>, StoreEr
 /// Bumps the mission's revision and stores the engine's head and changed arms, if the write
 /// changed the engine; returns the new revision.
 async fn bump(
-    mut conn: Conn<'_>,
+    conn: Conn<'_>,
     id: i64,
     engine: Option<&EngineWrite<'_>>,
 ) -> Result<i64, StoreError> {
-    let revision: (i64,) = on!(conn.re(), |c, d| match engine {
-        Some(engine) => {
-            sqlx::query_as(dynamic(format!(
-                "UPDATE missions SET head = $2, revision = revision + 1, updated_at = {} WHERE id = $1 RETURNING revision",
-                d.now()
-            )))
-            .bind(id)
-            .bind(json(engine.head))
-            .fetch_one(&mut *c)
-            .await?
+    bump_with(conn, id, engine, RowEffect::None).await
+}
+
+/// What a trial write does to its mission's row beside the revision (and the head): the
+/// pending list and the completed count, in the same `UPDATE`.
+#[derive(Debug, Clone, Copy)]
+enum RowEffect {
+    None,
+    /// A new pending trial.
+    Hold(i64),
+    /// A trial completed with this total; `release`: it was pending.
+    Complete {
+        total: f64,
+        release: Option<i64>,
+    },
+    /// A pending trial abandoned.
+    Release(i64),
+}
+
+/// Moves the mission's revision on (storing the engine's head and arm changes when given) and
+/// applies `effect` to its row, in one statement; returns the new revision.
+async fn bump_with(
+    mut conn: Conn<'_>,
+    id: i64,
+    engine: Option<&EngineWrite<'_>>,
+    effect: RowEffect,
+) -> Result<i64, StoreError> {
+    let revision: (i64,) = on!(conn.re(), |c, d| {
+        let mut sets = vec![format!("revision = revision + 1, updated_at = {}", d.now())];
+        // $1 is the mission id; the others are numbered as they are bound below.
+        let mut n = 1;
+        let mut next = || {
+            n += 1;
+            n
+        };
+        if engine.is_some() {
+            sets.push(format!("head = ${}", next()));
         }
-        None => {
-            sqlx::query_as(dynamic(format!(
-                "UPDATE missions SET revision = revision + 1, updated_at = {} WHERE id = $1 RETURNING revision",
-                d.now()
-            )))
-            .bind(id)
-            .fetch_one(&mut *c)
-            .await?
+        let pending = |k: usize, hold: bool| match (d, hold) {
+            (Dialect::Sqlite, true) => format!("pending = json_insert(pending, '$[#]', ${k})"),
+            (Dialect::Postgres, true) => format!("pending = array_append(pending, ${k})"),
+            (Dialect::Sqlite, false) => format!(
+                "pending = (SELECT json_group_array(value) FROM json_each(missions.pending) WHERE value != ${k})"
+            ),
+            (Dialect::Postgres, false) => format!("pending = array_remove(pending, ${k})"),
+        };
+        match effect {
+            RowEffect::None => {}
+            RowEffect::Hold(_) => sets.push(pending(next(), true)),
+            RowEffect::Release(_) => sets.push(pending(next(), false)),
+            RowEffect::Complete { release, .. } => {
+                let k = next();
+                sets.push(format!(
+                    "trials_completed = trials_completed + 1, best_total = CASE WHEN best_total IS NULL OR ${k} > best_total THEN ${k} ELSE best_total END"
+                ));
+                if release.is_some() {
+                    sets.push(pending(next(), false));
+                }
+            }
         }
+        let mut query = sqlx::query_as(dynamic(format!(
+            "UPDATE missions SET {} WHERE id = $1 RETURNING revision",
+            sets.join(", ")
+        )))
+        .bind(id);
+        if let Some(engine) = engine {
+            query = query.bind(json(engine.head));
+        }
+        query = match effect {
+            RowEffect::None => query,
+            RowEffect::Hold(number) | RowEffect::Release(number) => query.bind(number),
+            RowEffect::Complete { total, release } => {
+                let query = query.bind(total);
+                match release {
+                    Some(number) => query.bind(number),
+                    None => query,
+                }
+            }
+        };
+        query.fetch_one(&mut *c).await?
     });
     if let Some(engine) = engine {
         write_arms(conn, id, engine.arms).await?;
@@ -789,60 +856,4 @@ async fn demonstration_rows(conn: Conn<'_>, id: i64) -> Result<Vec<Demonstration
         .fetch_all(&mut *c)
         .await?
     }))
-}
-
-/// Counts a completed trial in its mission's row.
-async fn record_completion(conn: Conn<'_>, id: i64, rewards: &[f64]) -> Result<(), StoreError> {
-    let total: f64 = rewards.iter().sum();
-    on!(conn, |c, d| {
-        sqlx::query(
-            "UPDATE missions SET trials_completed = trials_completed + 1,
-                best_total = CASE WHEN best_total IS NULL OR $2 > best_total THEN $2 ELSE best_total END
-             WHERE id = $1",
-        )
-        .bind(id)
-        .bind(total)
-        .execute(&mut *c)
-        .await?;
-    });
-    Ok(())
-}
-
-/// Puts a trial on its mission's pending list.
-async fn hold(conn: Conn<'_>, id: i64, number: i64) -> Result<(), StoreError> {
-    on!(conn, |c, d| {
-        let sql = match d {
-            Dialect::Sqlite => {
-                "UPDATE missions SET pending = json_insert(pending, '$[#]', $2) WHERE id = $1"
-            }
-            Dialect::Postgres => {
-                "UPDATE missions SET pending = array_append(pending, $2) WHERE id = $1"
-            }
-        };
-        sqlx::query(sql)
-            .bind(id)
-            .bind(number)
-            .execute(&mut *c)
-            .await?;
-    });
-    Ok(())
-}
-
-/// Takes a trial off its mission's pending list.
-async fn release(conn: Conn<'_>, id: i64, number: i64) -> Result<(), StoreError> {
-    on!(conn, |c, d| {
-        let sql = match d {
-            Dialect::Sqlite => {
-                "UPDATE missions SET pending = (SELECT json_group_array(value) FROM json_each(missions.pending) WHERE value != $2)
-                 WHERE id = $1"
-            }
-            Dialect::Postgres => "UPDATE missions SET pending = array_remove(pending, $2) WHERE id = $1",
-        };
-        sqlx::query(sql)
-            .bind(id)
-            .bind(number)
-            .execute(&mut *c)
-            .await?;
-    });
-    Ok(())
 }
