@@ -12,6 +12,7 @@
 //! does no I/O and knows nothing of models, strategies or storage.
 
 mod allocation;
+mod constraints;
 mod demo_csv;
 mod demonstration;
 mod error;
@@ -21,6 +22,7 @@ mod team;
 mod trial;
 
 pub use allocation::Allocation;
+pub use constraints::{Constraints, ConstraintsSpec, Rule, SpeciesBoundsSpec, TaskRulesSpec};
 pub use demo_csv::parse_demonstrations_csv;
 pub use demonstration::{Demonstration, DemonstrationSpec};
 pub use error::DomainError;

@@ -53,7 +53,19 @@ pub fn best_allocation(
     reward: &[Vec<f64>],
     max_cost: f64,
 ) -> Option<(f64, Vec<Vec<u32>>)> {
-    convolve(counts, reward, max_cost, || Ok(())).unwrap_or(None)
+    convolve(counts, reward, max_cost, false, || Ok(())).unwrap_or(None)
+}
+
+/// As [`best_allocation`] under rules: a row whose reward is `-inf` is not allowed for its task,
+/// and with `deploy_all` every robot of `counts` is given a task. `None` also when no
+/// allocation is allowed.
+pub fn best_allowed_allocation(
+    counts: &[u32],
+    reward: &[Vec<f64>],
+    max_cost: f64,
+    deploy_all: bool,
+) -> Option<(f64, Vec<Vec<u32>>)> {
+    convolve(counts, reward, max_cost, deploy_all, || Ok(())).unwrap_or(None)
 }
 
 /// As [`best_allocation`], stopping with `Err` once the current cancellation token fires.
@@ -62,13 +74,25 @@ pub fn best_allocation_cancellable(
     reward: &[Vec<f64>],
     max_cost: f64,
 ) -> Result<Option<BestAllocation>, Cancelled> {
-    convolve(counts, reward, max_cost, cancel::check)
+    convolve(counts, reward, max_cost, false, cancel::check)
+}
+
+/// As [`best_allowed_allocation`], stopping with `Err` once the current cancellation token
+/// fires.
+pub fn best_allowed_allocation_cancellable(
+    counts: &[u32],
+    reward: &[Vec<f64>],
+    max_cost: f64,
+    deploy_all: bool,
+) -> Result<Option<BestAllocation>, Cancelled> {
+    convolve(counts, reward, max_cost, deploy_all, cancel::check)
 }
 
 fn convolve(
     counts: &[u32],
     reward: &[Vec<f64>],
     max_cost: f64,
+    deploy_all: bool,
     check: impl Fn() -> Result<(), Cancelled>,
 ) -> Result<Option<BestAllocation>, Cancelled> {
     let n_tasks = reward.len();
@@ -115,7 +139,13 @@ fn convolve(
         g = next;
         choice.push(arg);
     }
-    let Some((mut u, &best)) = g.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)) else {
+    // `g[u]`: the best total using exactly the robots `u`; every robot out is the last cell.
+    let picked = if deploy_all {
+        g.last().map(|best| (size - 1, best))
+    } else {
+        g.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))
+    };
+    let Some((mut u, &best)) = picked.filter(|(_, best)| **best > f64::NEG_INFINITY) else {
         return Ok(None);
     };
     let mut allocation = vec![Vec::new(); n_tasks];

@@ -24,6 +24,7 @@
 
 mod brute;
 mod budget;
+pub mod constrained;
 mod heuristic;
 mod lns;
 mod maxplus;
@@ -36,7 +37,10 @@ use std::time::Duration;
 use nalgebra::DMatrix;
 
 pub use brute::{BRUTE_MAX, allocation_count, brute_force};
-pub use maxplus::{best_allocation, best_allocation_cancellable, box_rows, maxplus_cost};
+pub use maxplus::{
+    best_allocation, best_allocation_cancellable, best_allowed_allocation,
+    best_allowed_allocation_cancellable, box_rows, maxplus_cost,
+};
 pub use transfer::{Pricer, SeparableMax, maximise_separable};
 
 /// Coverage tolerance in normalised units: `(XQ)_mu >= Y*_mu - COVER_TOL * T_u` counts as covered.

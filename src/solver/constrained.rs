@@ -1,0 +1,469 @@
+//! Searches over the allocations a mission's rules allow ([`Constraints`]), on teams whose
+//! per-task species box the exact searches enumerate: the best allowed allocation of a
+//! separable reward, whether any allocation is allowed, which rules conflict when none is, and
+//! uniform sampling among the allowed allocations.
+//!
+//! Per-task rules (robots, species bounds, trait requirements) decide which rows of the
+//! species box a task may take; `deploy_all` asks the tasks' rows to sum to the counts. Both
+//! enter the max-plus convolution ([`super::best_allowed_allocation`]): a row a task may not
+//! take is priced `-inf`, and `deploy_all` reads the convolution at the full team.
+
+use rand::RngExt;
+use rand_chacha::ChaCha8Rng;
+
+use super::best_allowed_allocation_cancellable;
+use super::maxplus::{box_rows, maxplus_cost};
+use crate::cancel::Cancelled;
+use crate::domain::{Constraints, Team};
+
+/// Most (row, sub-row) pairs one search over the species box may visit.
+pub const MAX_PAIRS: f64 = 5e8;
+
+/// Why a constrained search could not run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConstrainedError {
+    #[error(
+        "the team's species box is too large to search exactly under constraints ({pairs:.3e} steps; at most {MAX_PAIRS:.0e})"
+    )]
+    TooLarge { pairs: f64 },
+    #[error(transparent)]
+    Cancelled(#[from] Cancelled),
+}
+
+/// Every row of the species box of `counts` and, per task, which of them its rules allow.
+pub fn allowed_rows(
+    constraints: &Constraints,
+    team: &Team,
+    counts: &[u32],
+) -> (Vec<Vec<u32>>, Vec<Vec<bool>>) {
+    let rows = box_rows(counts);
+    let allowed = (0..constraints.n_tasks())
+        .map(|m| {
+            rows.iter()
+                .map(|r| constraints.allows_row(m, r, team))
+                .collect()
+        })
+        .collect();
+    (rows, allowed)
+}
+
+fn check_size(counts: &[u32], n_tasks: usize) -> Result<(), ConstrainedError> {
+    let pairs = maxplus_cost(counts) * n_tasks as f64;
+    if pairs > MAX_PAIRS {
+        return Err(ConstrainedError::TooLarge { pairs });
+    }
+    Ok(())
+}
+
+/// The allowed allocation of the `counts` robots maximising `sum_m reward(m, row)`, and its
+/// total; `None` when no allocation is allowed. `reward` is called once per task and row of
+/// the box, only for allowed rows.
+pub fn best_allowed(
+    constraints: &Constraints,
+    team: &Team,
+    counts: &[u32],
+    mut reward: impl FnMut(usize, &[u32]) -> f64,
+) -> Result<Option<(f64, Vec<Vec<u32>>)>, ConstrainedError> {
+    let n_tasks = constraints.n_tasks();
+    check_size(counts, n_tasks)?;
+    let (rows, allowed) = allowed_rows(constraints, team, counts);
+    let table: Vec<Vec<f64>> = (0..n_tasks)
+        .map(|m| {
+            rows.iter()
+                .zip(&allowed[m])
+                .map(|(r, &ok)| if ok { reward(m, r) } else { f64::NEG_INFINITY })
+                .collect()
+        })
+        .collect();
+    Ok(best_allowed_allocation_cancellable(
+        counts,
+        &table,
+        f64::INFINITY,
+        constraints.deploy_all(),
+    )?)
+}
+
+/// One allowed allocation of the `counts` robots, if any.
+pub fn any_allowed(
+    constraints: &Constraints,
+    team: &Team,
+    counts: &[u32],
+) -> Result<Option<Vec<Vec<u32>>>, ConstrainedError> {
+    if constraints.is_empty() {
+        return Ok(Some(vec![vec![0; counts.len()]; constraints.n_tasks()]));
+    }
+    Ok(best_allowed(constraints, team, counts, |_, _| 0.0)?.map(|(_, rows)| rows))
+}
+
+/// The paths of a smallest-by-deletion set of rules that no allocation of the `counts` robots
+/// satisfies together (each of them needed for the conflict: without any one, the others admit
+/// an allocation); empty when some allocation is allowed.
+pub fn conflicts(
+    constraints: &Constraints,
+    team: &Team,
+    counts: &[u32],
+) -> Result<Vec<String>, ConstrainedError> {
+    if any_allowed(constraints, team, counts)?.is_some() {
+        return Ok(Vec::new());
+    }
+    // Deletion filter: drop each rule in turn; keep it only if the rest become satisfiable.
+    let mut kept: Vec<usize> = (0..constraints.rules().len()).collect();
+    let mut i = 0;
+    while i < kept.len() {
+        let mut trial = kept.clone();
+        trial.remove(i);
+        if any_allowed(&constraints.only(&trial), team, counts)?.is_none() {
+            kept = trial;
+        } else {
+            i += 1;
+        }
+    }
+    Ok(kept
+        .into_iter()
+        .map(|i| constraints.rules()[i].1.clone())
+        .collect())
+}
+
+/// An allowed allocation of the `counts` robots drawn uniformly among all allowed ones; `None`
+/// when none is allowed. Counts allowed completions per cell of the box (as `f64`: exact up to
+/// `2^53` allocations, proportional beyond), then draws task by task from the last.
+pub fn sample_allowed(
+    constraints: &Constraints,
+    team: &Team,
+    counts: &[u32],
+    rng: &mut ChaCha8Rng,
+) -> Result<Option<Vec<Vec<u32>>>, ConstrainedError> {
+    let n_tasks = constraints.n_tasks();
+    check_size(counts, n_tasks)?;
+    let (rows, allowed) = allowed_rows(constraints, team, counts);
+    let size = rows.len();
+    let index = |v: &[u32]| {
+        v.iter()
+            .zip(counts)
+            .rev()
+            .fold(0usize, |acc, (&x, &n)| acc * (n as usize + 1) + x as usize)
+    };
+    // ways[k][u]: allowed rows of tasks 0..=k using exactly the robots u.
+    let mut ways: Vec<Vec<f64>> = Vec::with_capacity(n_tasks);
+    ways.push(allowed[0].iter().map(|&a| f64::from(u8::from(a))).collect());
+    for m in 1..n_tasks {
+        crate::cancel::check()?;
+        let prev = &ways[m - 1];
+        let mut next = vec![0.0; size];
+        for (u, ru) in rows.iter().enumerate() {
+            next[u] = sub_rows(ru)
+                .filter(|r| allowed[m][index(r)])
+                .map(|r| {
+                    let rest: Vec<u32> = ru.iter().zip(&r).map(|(a, b)| a - b).collect();
+                    prev[index(&rest)]
+                })
+                .sum();
+        }
+        ways.push(next);
+    }
+    let last = &ways[n_tasks - 1];
+    // The robots used in all: every robot with deploy_all, else any cell, by its count.
+    let mut u = if constraints.deploy_all() {
+        size - 1
+    } else {
+        match pick(rng, last.iter().copied()) {
+            Some(u) => u,
+            None => return Ok(None),
+        }
+    };
+    if last[u] <= 0.0 {
+        return Ok(None);
+    }
+    let mut out = vec![Vec::new(); n_tasks];
+    for m in (0..n_tasks).rev() {
+        let ru = rows[u].clone();
+        if m == 0 {
+            out[0] = ru;
+            break;
+        }
+        let options: Vec<(Vec<u32>, f64)> = sub_rows(&ru)
+            .filter(|r| allowed[m][index(r)])
+            .map(|r| {
+                let rest: Vec<u32> = ru.iter().zip(&r).map(|(a, b)| a - b).collect();
+                let w = ways[m - 1][index(&rest)];
+                (r, w)
+            })
+            .collect();
+        let chosen =
+            pick(rng, options.iter().map(|(_, w)| *w)).expect("a cell with ways has a choice");
+        let r = options[chosen].0.clone();
+        u = index(&ru.iter().zip(&r).map(|(a, b)| a - b).collect::<Vec<u32>>());
+        out[m] = r;
+    }
+    Ok(Some(out))
+}
+
+/// Every row `r <= top` (species 0 fastest).
+fn sub_rows(top: &[u32]) -> impl Iterator<Item = Vec<u32>> + '_ {
+    let mut next = Some(vec![0u32; top.len()]);
+    std::iter::from_fn(move || {
+        let current = next.take()?;
+        let mut r = current.clone();
+        let mut s = 0;
+        while s < r.len() {
+            if r[s] < top[s] {
+                r[s] += 1;
+                next = Some(r);
+                break;
+            }
+            r[s] = 0;
+            s += 1;
+        }
+        Some(current)
+    })
+}
+
+/// An index drawn with probability proportional to its weight; `None` when every weight is 0.
+fn pick(rng: &mut ChaCha8Rng, weights: impl Iterator<Item = f64> + Clone) -> Option<usize> {
+    let total: f64 = weights.clone().sum();
+    if total <= 0.0 || !total.is_finite() {
+        return None;
+    }
+    let mut target = rng.random_range(0.0..total);
+    let mut last_positive = None;
+    for (i, w) in weights.enumerate() {
+        if w > 0.0 {
+            last_positive = Some(i);
+            if target < w {
+                return Some(i);
+            }
+            target -= w;
+        }
+    }
+    last_positive
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::domain::{ConstraintsSpec, Name, SpeciesSpec};
+    use proptest::prelude::*;
+    use rand::SeedableRng;
+    use std::collections::HashMap;
+
+    /// Every allocation of `counts` robots to `n_tasks` tasks (idle allowed).
+    fn all_allocations(counts: &[u32], n_tasks: usize) -> Vec<Vec<Vec<u32>>> {
+        let rows = box_rows(counts);
+        let mut out: Vec<Vec<Vec<u32>>> = vec![vec![]];
+        for _ in 0..n_tasks {
+            let mut next = Vec::new();
+            for partial in &out {
+                for r in &rows {
+                    let fits = (0..counts.len()).all(|s| {
+                        partial.iter().map(|p: &Vec<u32>| p[s]).sum::<u32>() + r[s] <= counts[s]
+                    });
+                    if fits {
+                        let mut p = partial.clone();
+                        p.push(r.clone());
+                        next.push(p);
+                    }
+                }
+            }
+            out = next;
+        }
+        out
+    }
+
+    fn instance() -> impl Strategy<Value = (Team, Vec<Name>, ConstraintsSpec, u64)> {
+        (1usize..=3, 1usize..=3, 1usize..=2, any::<u64>()).prop_map(
+            |(n_tasks, n_species, n_traits, seed)| {
+                let mut rng = ChaCha8Rng::seed_from_u64(seed);
+                let species: Vec<SpeciesSpec> = (0..n_species)
+                    .map(|s| SpeciesSpec {
+                        name: format!("s{s}"),
+                        count: rng.random_range(0..=3),
+                        traits: (0..n_traits)
+                            .map(|_| f64::from(rng.random_range(0..=4u32)))
+                            .collect(),
+                    })
+                    .collect();
+                let mut species = species;
+                // A valid team: at least one robot, and one with a trait.
+                species[0].count = species[0].count.max(1);
+                species[0].traits[0] = species[0].traits[0].max(1.0);
+                let traits: Vec<String> = (0..n_traits).map(|u| format!("t{u}")).collect();
+                let team = Team::new(&traits, &species).unwrap();
+                let tasks: Vec<Name> = (0..n_tasks)
+                    .map(|m| Name::parse(&format!("m{m}"), "t").unwrap())
+                    .collect();
+                let mut spec = ConstraintsSpec {
+                    deploy_all: rng.random_bool(0.25),
+                    ..ConstraintsSpec::default()
+                };
+                for m in 0..n_tasks {
+                    if !rng.random_bool(0.7) {
+                        continue;
+                    }
+                    let mut t = crate::domain::TaskRulesSpec::default();
+                    if rng.random_bool(0.4) {
+                        t.min_robots = Some(rng.random_range(0..=3));
+                    }
+                    if rng.random_bool(0.4) {
+                        t.max_robots = Some(rng.random_range(t.min_robots.unwrap_or(0)..=5));
+                    }
+                    for s in 0..n_species {
+                        if rng.random_bool(0.3) {
+                            let min = rng.random_bool(0.5).then(|| rng.random_range(0..=2));
+                            let max = rng
+                                .random_bool(0.5)
+                                .then(|| rng.random_range(min.unwrap_or(0)..=3));
+                            t.species.insert(
+                                format!("s{s}"),
+                                crate::domain::SpeciesBoundsSpec { min, max },
+                            );
+                        }
+                    }
+                    for u in 0..n_traits {
+                        if rng.random_bool(0.3) {
+                            t.min_traits
+                                .insert(format!("t{u}"), f64::from(rng.random_range(0..=8u32)));
+                        }
+                    }
+                    spec.tasks.insert(format!("m{m}"), t);
+                }
+                (team, tasks, spec, seed)
+            },
+        )
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(300))]
+
+        #[test]
+        fn searches_agree_with_brute_force((team, tasks, spec, seed) in instance()) {
+            let c = Constraints::resolve(&spec, &tasks, &team).unwrap();
+            let counts = team.counts();
+            let allowed: Vec<Vec<Vec<u32>>> = all_allocations(&counts, tasks.len())
+                .into_iter()
+                .filter(|a| c.allows(a, &team, &counts))
+                .collect();
+            // A reward that tells rows apart.
+            let reward = |m: usize, r: &[u32]| -> f64 {
+                r.iter().enumerate().map(|(s, &x)| ((m + 1) as f64 * (s as f64 + 0.5) * f64::from(x)).sin()).sum()
+            };
+            let best = best_allowed(&c, &team, &counts, reward).unwrap();
+            let brute = allowed
+                .iter()
+                .map(|a| a.iter().enumerate().map(|(m, r)| reward(m, r)).sum::<f64>())
+                .fold(f64::NEG_INFINITY, f64::max);
+            match best {
+                None => prop_assert!(allowed.is_empty()),
+                Some((total, rows)) => {
+                    prop_assert!((total - brute).abs() < 1e-9, "{total} vs brute force {brute}");
+                    prop_assert!(c.allows(&rows, &team, &counts), "the optimum breaks {:?}", c.violations(&rows, &team, &counts));
+                }
+            }
+            let conflict = conflicts(&c, &team, &counts).unwrap();
+            prop_assert_eq!(conflict.is_empty(), !allowed.is_empty());
+            if !conflict.is_empty() {
+                // The named rules alone admit nothing, and each is needed.
+                let idx: Vec<usize> = c.rules().iter().enumerate().filter(|(_, (_, p))| conflict.contains(p)).map(|(i, _)| i).collect();
+                let only = c.only(&idx);
+                prop_assert!(any_allowed(&only, &team, &counts).unwrap().is_none());
+                for k in 0..idx.len() {
+                    prop_assert!(any_allowed(&only.without(k), &team, &counts).unwrap().is_some());
+                }
+            }
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            for _ in 0..5 {
+                match sample_allowed(&c, &team, &counts, &mut rng).unwrap() {
+                    None => prop_assert!(allowed.is_empty()),
+                    Some(rows) => prop_assert!(c.allows(&rows, &team, &counts)),
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn samples_are_uniform_among_the_allowed() {
+        let team = Team::new(
+            &["t"],
+            &[
+                SpeciesSpec {
+                    name: "a".into(),
+                    count: 2,
+                    traits: vec![1.0],
+                },
+                SpeciesSpec {
+                    name: "b".into(),
+                    count: 2,
+                    traits: vec![3.0],
+                },
+            ],
+        )
+        .unwrap();
+        let tasks: Vec<Name> = ["x", "y"]
+            .iter()
+            .map(|n| Name::parse(n, "t").unwrap())
+            .collect();
+        let spec: ConstraintsSpec = serde_json::from_value(serde_json::json!({
+            "tasks": {"x": {"min_traits": {"t": 3}}, "y": {"max_robots": 2}}}))
+        .unwrap();
+        let c = Constraints::resolve(&spec, &tasks, &team).unwrap();
+        let counts = team.counts();
+        let allowed: Vec<Vec<Vec<u32>>> = all_allocations(&counts, 2)
+            .into_iter()
+            .filter(|a| c.allows(a, &team, &counts))
+            .collect();
+        let mut seen: HashMap<Vec<Vec<u32>>, usize> = HashMap::new();
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let draws = 200 * allowed.len();
+        for _ in 0..draws {
+            *seen
+                .entry(
+                    sample_allowed(&c, &team, &counts, &mut rng)
+                        .unwrap()
+                        .unwrap(),
+                )
+                .or_default() += 1;
+        }
+        assert_eq!(
+            seen.len(),
+            allowed.len(),
+            "every allowed allocation is drawn"
+        );
+        // Chi-square with len-1 degrees of freedom; 3x the mean is far beyond any quantile used.
+        let expected = draws as f64 / allowed.len() as f64;
+        let chi2: f64 = seen
+            .values()
+            .map(|&n| (n as f64 - expected).powi(2) / expected)
+            .sum();
+        assert!(
+            chi2 < 3.0 * allowed.len() as f64,
+            "chi2 {chi2} over {} cells",
+            allowed.len()
+        );
+    }
+
+    #[test]
+    fn a_conflict_names_the_rules_in_it() {
+        let team = Team::new(
+            &["payload"],
+            &[SpeciesSpec {
+                name: "rover".into(),
+                count: 3,
+                traits: vec![100.0],
+            }],
+        )
+        .unwrap();
+        let tasks: Vec<Name> = ["a", "b"]
+            .iter()
+            .map(|n| Name::parse(n, "t").unwrap())
+            .collect();
+        let spec: ConstraintsSpec = serde_json::from_value(serde_json::json!({
+            "tasks": {"a": {"min_robots": 2, "max_robots": 3}, "b": {"min_traits": {"payload": 200}}}})).unwrap();
+        let c = Constraints::resolve(&spec, &tasks, &team).unwrap();
+        assert_eq!(
+            conflicts(&c, &team, &team.counts()).unwrap(),
+            [
+                "constraints.tasks.a.min_robots",
+                "constraints.tasks.b.min_traits.payload"
+            ]
+        );
+    }
+}
