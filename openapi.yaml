@@ -1787,6 +1787,16 @@ components:
       - traits
       - species
       properties:
+        constraints:
+          type:
+          - object
+          - 'null'
+          description: |-
+            Rules every suggestion satisfies. `tasks`: by task name, `min_robots`, `max_robots`,
+            `species` (by species name: `min`, `max`; `max` 0 = never on that task) and `min_traits`
+            (by trait name: the least raw aggregate the task needs); `deploy_all`: no robot idle.
+            Refused (400) when a name is unknown, a minimum is above its maximum, or no allocation of
+            the team satisfies the rules together (the error names the rules in conflict).
         horizon:
           type:
           - integer
@@ -2096,6 +2106,11 @@ components:
           - number
           - 'null'
           format: double
+        constraints:
+          type:
+          - object
+          - 'null'
+          description: 'The rules every suggestion satisfies (absent: none).'
         created_at:
           type: string
         horizon:
@@ -2345,6 +2360,13 @@ components:
       required:
       - species
       properties:
+        constraints:
+          type:
+          - object
+          - 'null'
+          description: |-
+            New rules with the new team (as at creation); omitted: the mission's rules, which must
+            still resolve and admit an allocation with the new team.
         species:
           type: array
           items:
@@ -2558,6 +2580,14 @@ components:
           - number
           - 'null'
           format: double
+        violations:
+          type: array
+          items:
+            type: string
+          description: |-
+            The mission's rules this trial's allocation breaks (by path, e.g.
+            `constraints.tasks.debris.min_robots`), as checked when it was recorded: only an
+            external trial can break them.
   securitySchemes:
     bearer:
       type: http

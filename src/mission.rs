@@ -19,10 +19,13 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::domain::{Allocation, Demonstration, DomainError, Name, Team, unique_names};
+use crate::domain::{
+    Allocation, Constraints, ConstraintsSpec, Demonstration, DomainError, Name, Team, unique_names,
+};
 use crate::gp::{GpError, PriorMean};
 use crate::model::MapsHead;
 use crate::model::TraitRewardMaps;
+use crate::solver::constrained::{ConstrainedError, conflicts};
 use crate::strategy::{
     Arm, ArmChanges, Context, Observation, Proposal, Strategy, StrategyError, StrategyHead,
     StrategySpec, StrategyState, believed_best,
@@ -72,6 +75,9 @@ pub struct MissionConfig {
     pub horizon: usize,
     pub seed: u64,
     pub strategy: StrategySpec,
+    /// The rules every proposal satisfies, by name (resolved again for each team).
+    #[serde(default, skip_serializing_if = "ConstraintsSpec::is_empty")]
+    pub constraints: ConstraintsSpec,
 }
 
 /// A proposal with the model's prediction for each task.
@@ -136,6 +142,39 @@ pub struct Mission {
     /// Demonstrations warm-starting the maps (see [`Mission::add_demonstrations`]).
     #[serde(default)]
     demonstrations: Arc<Vec<Demonstration>>,
+    /// `config.constraints` resolved against `team` (derived; rebuilt whenever either changes).
+    #[serde(skip)]
+    constraints: Arc<Constraints>,
+}
+
+/// `spec` resolved against `tasks` and `team`, refused when a name or bound is invalid
+/// (`constraints.tasks...` names it), when the team is too large to search under rules, or
+/// when no allocation of the whole team satisfies the rules together (the error names a
+/// smallest set of rules in conflict).
+pub fn resolve_constraints(
+    spec: &ConstraintsSpec,
+    tasks: &[Name],
+    team: &Team,
+) -> Result<Constraints, MissionError> {
+    let constraints = Constraints::resolve(spec, tasks, team)?;
+    if constraints.is_empty() {
+        return Ok(constraints);
+    }
+    let invalid = |reason: String| MissionError::Invalid {
+        field: "constraints".into(),
+        reason,
+    };
+    let conflict = conflicts(&constraints, team, &team.counts()).map_err(|e| match e {
+        ConstrainedError::Cancelled(c) => MissionError::Cancelled(c),
+        other => invalid(other.to_string()),
+    })?;
+    if !conflict.is_empty() {
+        return Err(invalid(format!(
+            "no allocation of the team satisfies these rules together: {}",
+            conflict.join(", ")
+        )));
+    }
+    Ok(constraints)
 }
 
 impl Mission {
@@ -159,13 +198,16 @@ impl Mission {
         let state = strategy.build();
         let maps =
             TraitRewardMaps::new(state.map_config(), tasks.len(), team.active_traits().len())?;
+        let constraints = Arc::new(Constraints::none(tasks.len()));
         Ok(Mission {
             config: MissionConfig {
                 tasks,
                 horizon,
                 seed,
                 strategy,
+                constraints: ConstraintsSpec::default(),
             },
+            constraints,
             team,
             team_version: 0,
             maps: Arc::new(maps),
@@ -175,6 +217,25 @@ impl Mission {
             updates: 0,
             demonstrations: Arc::default(),
         })
+    }
+
+    /// The same mission under `spec` (see [`resolve_constraints`]); before any trial or later,
+    /// every later proposal satisfies them.
+    pub fn with_constraints(mut self, spec: ConstraintsSpec) -> Result<Self, MissionError> {
+        self.constraints = Arc::new(resolve_constraints(&spec, &self.config.tasks, &self.team)?);
+        self.config.constraints = spec;
+        Ok(self)
+    }
+
+    /// The mission's rules, resolved against its current team.
+    pub fn constraints(&self) -> &Constraints {
+        &self.constraints
+    }
+
+    /// The paths of the rules `allocation` (of the current team) breaks.
+    pub fn violations(&self, allocation: &Allocation) -> Vec<String> {
+        self.constraints
+            .violations(allocation.rows(), &self.team, &self.team.counts())
     }
 
     pub fn config(&self) -> &MissionConfig {
@@ -310,8 +371,15 @@ impl Mission {
             factors,
         )?;
         let counts = team.counts();
+        // A stored spec resolved when it was stored; it must again (else the record is bad).
+        let constraints = Arc::new(Constraints::resolve(
+            &config.constraints,
+            &config.tasks,
+            &team,
+        )?);
         let ctx = Context {
             team: &team,
+            constraints: &constraints,
             available: &counts,
             n_tasks,
             horizon: config.horizon,
@@ -329,6 +397,7 @@ impl Mission {
             proposals: head.proposals,
             updates: head.updates,
             demonstrations: Arc::new(demonstrations),
+            constraints,
         };
         Ok((mission, taken))
     }
@@ -342,6 +411,11 @@ impl Mission {
                 field: "state".into(),
                 reason: format!("unreadable engine state: {e}"),
             })?;
+        mission.constraints = Arc::new(Constraints::resolve(
+            &mission.config.constraints,
+            &mission.config.tasks,
+            &mission.team,
+        )?);
         let counts = mission.team.counts();
         let mut strategy = mission.strategy.clone();
         let exact = strategy.settle_legacy(&mission.context(&counts))?;
@@ -455,6 +529,7 @@ impl Mission {
     fn context<'a>(&'a self, available: &'a [u32]) -> Context<'a> {
         Context {
             team: &self.team,
+            constraints: &self.constraints,
             available,
             n_tasks: self.config.tasks.len(),
             horizon: self.config.horizon,
@@ -576,6 +651,7 @@ impl Mission {
         // Field by field (not `self.context`): the strategy is borrowed mutably beside it.
         let ctx = Context {
             team: &self.team,
+            constraints: &self.constraints,
             available: &counts,
             n_tasks: self.config.tasks.len(),
             horizon: self.config.horizon,
@@ -590,6 +666,16 @@ impl Mission {
     /// past observation is re-expressed in the new team's normalised coordinates and the maps
     /// are refit; strategy state tied to the old team is reset.
     pub fn set_team(&mut self, team: Team) -> Result<(), MissionError> {
+        self.set_team_with(team, None)
+    }
+
+    /// [`Self::set_team`] with new rules (`Some`) or the mission's rules resolved against the
+    /// new team (`None`); nothing changes when either is refused.
+    pub fn set_team_with(
+        &mut self,
+        team: Team,
+        constraints: Option<ConstraintsSpec>,
+    ) -> Result<(), MissionError> {
         self.config
             .strategy
             .check_team(self.n_tasks(), &team)
@@ -600,10 +686,14 @@ impl Mission {
                 reason: "a new team must have the mission's traits, in the same order".into(),
             });
         }
+        let spec = constraints.unwrap_or_else(|| self.config.constraints.clone());
+        let constraints = Arc::new(resolve_constraints(&spec, &self.config.tasks, &team)?);
         let mut rng = self.rng(UPDATE_STREAM + self.updates);
         let maps = self.rebuilt_maps(&team, &self.demonstrations, &mut rng)?;
         self.updates += 1;
         self.maps = Arc::new(maps);
+        self.constraints = constraints;
+        self.config.constraints = spec;
         self.team = team;
         self.team_version += 1;
         self.strategy.team_changed();
@@ -804,5 +894,55 @@ mod tests {
         let mut r = record(&m, &BTreeMap::new());
         r.head.strategy = StrategyHead::Us;
         assert!(Mission::restore(r).is_err());
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(60))]
+
+        /// On random small teams with random rule sets: a set no allocation satisfies is
+        /// refused naming rules (brute force agrees), and otherwise every strategy's every
+        /// proposal, and the model's best allocation, satisfy the rules.
+        #[test]
+        fn every_strategy_keeps_to_random_rules(
+            (team, tasks, spec, seed) in crate::solver::constrained::tests::instance()
+        ) {
+            let counts = team.counts();
+            let c = Constraints::resolve(&spec, &tasks, &team).unwrap();
+            let allowed = crate::solver::constrained::tests::all_allocations(&counts, tasks.len())
+                .into_iter()
+                .filter(|a| c.allows(a, &team, &counts))
+                .count();
+            for name in crate::strategy::StrategySpec::NAMES {
+                let strategy = crate::strategy::StrategySpec::by_name(name).unwrap();
+                let Ok(mission) = Mission::new(&tasks, team.clone(), 20, seed, strategy) else {
+                    continue; // a strategy refusing the team's shape (CMTAB's set-up budget)
+                };
+                let mut mission = match mission.with_constraints(spec.clone()) {
+                    Ok(m) => m,
+                    Err(e) => {
+                        proptest::prop_assert_eq!(allowed, 0, "{} refused satisfiable rules: {}", name, e);
+                        let MissionError::Invalid { field, reason } = e else {
+                            panic!("{name}: {e}")
+                        };
+                        proptest::prop_assert_eq!(field, "constraints");
+                        proptest::prop_assert!(reason.contains("constraints."), "{}", reason);
+                        continue;
+                    }
+                };
+                proptest::prop_assert!(allowed > 0, "{} accepted rules nothing satisfies", name);
+                for _ in 0..5 {
+                    let suggestion = mission.ask().unwrap();
+                    let rows = suggestion.proposal.allocation.rows().to_vec();
+                    proptest::prop_assert!(
+                        c.allows(&rows, &team, &counts),
+                        "{} proposed {:?}, breaking {:?}", name, rows, c.violations(&rows, &team, &counts)
+                    );
+                    let r = rewards(&rows);
+                    mission.tell(rows, &r).unwrap();
+                }
+                let (_, best) = mission.best_believed().unwrap();
+                proptest::prop_assert!(c.allows(best.rows(), &team, &counts), "{}: best {:?}", name, best);
+            }
+        }
     }
 }

@@ -133,9 +133,16 @@ pub struct Constraints {
     rules: Vec<(Rule, String)>,
 }
 
+/// No rules, for no task (a placeholder until a mission resolves its own).
+impl Default for Constraints {
+    fn default() -> Self {
+        Constraints::none(0)
+    }
+}
+
 impl Constraints {
     /// No rules, for `n_tasks` tasks.
-    pub fn none(n_tasks: usize) -> Self {
+    pub const fn none(n_tasks: usize) -> Self {
         Constraints {
             n_tasks,
             rules: Vec::new(),

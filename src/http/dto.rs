@@ -3,6 +3,8 @@
 use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
+
+use crate::domain::ConstraintsSpec;
 use utoipa::{IntoParams, ToSchema};
 
 /// A number with a range, for the schema only (`minimum`/`maximum` on array items).
@@ -113,6 +115,14 @@ pub struct CreateMissionBody {
     #[serde(default)]
     #[schema(minimum = 1, maximum = 1000)]
     pub max_pending: Option<u32>,
+    /// Rules every suggestion satisfies. `tasks`: by task name, `min_robots`, `max_robots`,
+    /// `species` (by species name: `min`, `max`; `max` 0 = never on that task) and `min_traits`
+    /// (by trait name: the least raw aggregate the task needs); `deploy_all`: no robot idle.
+    /// Refused (400) when a name is unknown, a minimum is above its maximum, or no allocation of
+    /// the team satisfies the rules together (the error names the rules in conflict).
+    #[serde(default)]
+    #[schema(value_type = Option<Object>, example = json!({"tasks": {"debris": {"min_robots": 2, "max_robots": 6, "species": {"drone": {"max": 0}, "rover": {"min": 1}}, "min_traits": {"payload": 500}}}, "deploy_all": false}))]
+    pub constraints: Option<ConstraintsSpec>,
 }
 
 /// A team composition.
@@ -138,6 +148,10 @@ pub struct MissionView {
     pub horizon: i64,
     pub max_pending: i64,
     pub seed: u64,
+    /// The rules every suggestion satisfies (absent: none).
+    #[serde(default, skip_serializing_if = "ConstraintsSpec::is_empty")]
+    #[schema(value_type = Option<Object>)]
+    pub constraints: ConstraintsSpec,
     pub team: TeamView,
     /// Every team the mission has had, oldest first.
     pub teams: Vec<TeamView>,
@@ -216,6 +230,11 @@ pub struct TrialView {
     /// The normalised target the strategy projected, if it had one.
     pub target: Option<Vec<Vec<f64>>>,
     pub reason: String,
+    /// The mission's rules this trial's allocation breaks (by path, e.g.
+    /// `constraints.tasks.debris.min_robots`), as checked when it was recorded: only an
+    /// external trial can break them.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub violations: Vec<String>,
     pub rewards: Option<Vec<f64>>,
     pub total: Option<f64>,
     pub revision: i64,
@@ -258,6 +277,11 @@ pub struct ObservationBody {
 ]}))]
 pub struct TeamBody {
     pub species: Vec<SpeciesBody>,
+    /// New rules with the new team (as at creation); omitted: the mission's rules, which must
+    /// still resolve and admit an allocation with the new team.
+    #[serde(default)]
+    #[schema(value_type = Option<Object>)]
+    pub constraints: Option<ConstraintsSpec>,
 }
 
 /// A page of trials.

@@ -65,6 +65,7 @@ fn mission_view(detail: MissionDetail) -> MissionView {
         horizon: mission.spec.horizon as i64,
         max_pending: i64::from(mission.spec.max_pending),
         seed: mission.spec.seed,
+        constraints: mission.spec.constraints.clone(),
         // The service never returns a mission without a team.
         team: teams.last().cloned().unwrap_or_else(|| TeamView {
             version: 0,
@@ -120,6 +121,7 @@ fn trial_view(labels: &Labels, trial: TrialRecord) -> TrialView {
         aggregate: trial.aggregate,
         target: trial.target,
         reason: trial.reason,
+        violations: trial.violations,
         rewards: trial.rewards,
         total: trial.total,
         revision: trial.revision,
@@ -269,6 +271,7 @@ pub async fn create_mission(
         // Drawn seeds stay below 2^53 so that every JSON client reads them exactly.
         seed: body.seed.unwrap_or_else(|| rand::random::<u64>() >> 11),
         max_pending: body.max_pending.unwrap_or(1),
+        constraints: body.constraints.unwrap_or_default(),
     };
     let detail = state.missions.create(request).await?;
     Ok((StatusCode::CREATED, Json(mission_view(detail))))
@@ -502,7 +505,7 @@ pub async fn put_team(
 ) -> ApiResult<Json<MissionView>> {
     let detail = state
         .missions
-        .set_team(id, species_specs(body.species))
+        .set_team(id, species_specs(body.species), body.constraints)
         .await?;
     Ok(Json(mission_view(detail)))
 }

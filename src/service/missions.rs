@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use super::cells::Reads;
 use super::{Missions, ServiceError, not_found};
-use crate::domain::{Name, SpeciesSpec, Team, limits};
+use crate::domain::{ConstraintsSpec, Name, SpeciesSpec, Team, limits};
 use crate::mission::Mission;
 use crate::store::{EngineWrite, MissionRecord, MissionSpec, NewMission, TeamRecord};
 use crate::strategy::{ArmChanges, StrategySpec};
@@ -22,6 +22,9 @@ pub struct CreateMission {
     pub horizon: usize,
     pub seed: u64,
     pub max_pending: u32,
+    /// The rules every proposal satisfies (none by default).
+    #[serde(default)]
+    pub constraints: ConstraintsSpec,
 }
 
 /// A mission with every version of its team (the last is the current one).
@@ -67,7 +70,8 @@ impl Missions {
                     req.horizon,
                     req.seed,
                     req.strategy.clone(),
-                )?)
+                )?
+                .with_constraints(req.constraints.clone())?)
             })
             .await?;
         let spec = MissionSpec {
@@ -77,6 +81,7 @@ impl Missions {
             horizon: request.horizon,
             seed: request.seed,
             max_pending: request.max_pending,
+            constraints: request.constraints,
         };
         let head = engine.head();
         let arms = ArmChanges {
@@ -147,11 +152,14 @@ impl Missions {
         Ok(())
     }
 
-    /// Replaces the team; refused while trials are pending.
+    /// Replaces the team, and the rules with it when `constraints` is given (else the mission's
+    /// rules are resolved against the new team); refused while trials are pending. The same
+    /// team and rules again change nothing.
     pub async fn set_team(
         &self,
         id: i64,
         species: Vec<SpeciesSpec>,
+        constraints: Option<ConstraintsSpec>,
     ) -> Result<MissionDetail, ServiceError> {
         let mut guard = self.write(id).await?;
         if !guard.store.pending().await?.is_empty() {
@@ -161,19 +169,31 @@ impl Missions {
         }
         let engine = self.engine_for(&mut guard).await?;
         let team = Team::new(engine.team().traits(), &species)?;
-        if &team == engine.team() {
+        let constraints = constraints.filter(|c| *c != guard.mission().spec.constraints);
+        if &team == engine.team() && constraints.is_none() {
             // The same team again: nothing changes (no new version, no new revision).
             let mission = guard.mission().clone();
             drop(guard);
             return self.detail(mission).await;
         }
+        let spec = constraints.as_ref().map(|c| MissionSpec {
+            constraints: c.clone(),
+            ..guard.mission().spec.clone()
+        });
         let new_team = team.clone();
         let changed = self
-            .change(engine, move |engine| engine.set_team(new_team))
+            .change(engine, move |engine| {
+                engine.set_team_with(new_team, constraints)
+            })
             .await?;
         let revision = guard
             .store
-            .set_team(changed.engine.team_version(), &team, &changed.write())
+            .set_team(
+                changed.engine.team_version(),
+                &team,
+                spec.as_ref(),
+                &changed.write(),
+            )
             .await?;
         self.publish(id, changed.engine, Reads::Changed, revision);
         drop(guard._writer);

@@ -43,6 +43,7 @@ fn mission() -> CreateMission {
         horizon: 50,
         seed: 7,
         max_pending: 1,
+        constraints: Default::default(),
     }
 }
 
@@ -191,7 +192,7 @@ async fn every_write_that_changes_the_maps_or_the_team_empties_the_cache() {
     assert_ne!(undemonstrated.tasks[0].mean, demonstrated.tasks[0].mean);
 
     missions
-        .set_team(id, species([1, 1]))
+        .set_team(id, species([1, 1]), None)
         .await
         .expect("set team");
     let smaller = read(&missions).await;

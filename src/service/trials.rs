@@ -194,6 +194,7 @@ impl Missions {
                     target: suggestion.proposal.target.as_deref(),
                     reason: &suggestion.proposal.reason,
                     rewards: None,
+                    violations: &[],
                 },
                 &changed.write(),
             )
@@ -331,11 +332,13 @@ impl Missions {
                         .into_iter()
                         .map(|(mean, std)| Predicted { mean, std })
                         .collect();
+                    // A record of what happened: kept whatever rules it breaks, which it names.
+                    let violations = engine.violations(&checked);
                     let observation = engine.tell(checked.rows().to_vec(), &r)?;
-                    Ok((predicted, observation.aggregate.clone()))
+                    Ok((predicted, observation.aggregate.clone(), violations))
                 })
                 .await?;
-            let (predicted, aggregate) = &changed.out;
+            let (predicted, aggregate, violations) = &changed.out;
             let labels = Labels::of_current_team(
                 guard.mission(),
                 changed.engine.team_version(),
@@ -354,6 +357,7 @@ impl Missions {
                         target: None,
                         reason: "external",
                         rewards: Some(&rewards),
+                        violations,
                     },
                     &changed.write(),
                 )

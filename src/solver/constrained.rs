@@ -12,7 +12,7 @@ use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 
 use super::best_allowed_allocation_cancellable;
-use super::maxplus::{box_rows, maxplus_cost};
+use super::maxplus::{BestAllocation, box_rows, maxplus_cost};
 use crate::cancel::Cancelled;
 use crate::domain::{Constraints, Team};
 
@@ -30,21 +30,132 @@ pub enum ConstrainedError {
     Cancelled(#[from] Cancelled),
 }
 
-/// Every row of the species box of `counts` and, per task, which of them its rules allow.
-pub fn allowed_rows(
-    constraints: &Constraints,
-    team: &Team,
-    counts: &[u32],
-) -> (Vec<Vec<u32>>, Vec<Vec<bool>>) {
-    let rows = box_rows(counts);
-    let allowed = (0..constraints.n_tasks())
-        .map(|m| {
-            rows.iter()
-                .map(|r| constraints.allows_row(m, r, team))
-                .collect()
+/// The species box of some robots with, per task, the rows its rules allow: what every search
+/// under rules works on.
+#[derive(Debug, Clone)]
+pub struct AllowedBox {
+    counts: Vec<u32>,
+    rows: Vec<Vec<u32>>,
+    allowed: Vec<Vec<bool>>,
+    deploy_all: bool,
+}
+
+impl AllowedBox {
+    /// The box of the `counts` robots under `constraints`; refused when a search over it would
+    /// cost more than [`MAX_PAIRS`].
+    pub fn new(
+        constraints: &Constraints,
+        team: &Team,
+        counts: &[u32],
+    ) -> Result<Self, ConstrainedError> {
+        check_size(counts, constraints.n_tasks())?;
+        let rows = box_rows(counts);
+        let allowed = (0..constraints.n_tasks())
+            .map(|m| {
+                rows.iter()
+                    .map(|r| constraints.allows_row(m, r, team))
+                    .collect()
+            })
+            .collect();
+        Ok(AllowedBox {
+            counts: counts.to_vec(),
+            rows,
+            allowed,
+            deploy_all: constraints.deploy_all(),
         })
-        .collect();
-    (rows, allowed)
+    }
+
+    /// Every row of the box (species 0 fastest), the order of the tables [`Self::best`] takes.
+    pub fn rows(&self) -> &[Vec<u32>] {
+        &self.rows
+    }
+
+    /// Whether task `m` may take row `index` of [`Self::rows`].
+    pub fn allows(&self, m: usize, index: usize) -> bool {
+        self.allowed[m][index]
+    }
+
+    /// The allowed allocation maximising `sum_m table[m][row]` and its total; `None` when no
+    /// allocation is allowed. A `-inf` entry is a row its task may not take either.
+    pub fn best(
+        &self,
+        mut tables: Vec<Vec<f64>>,
+    ) -> Result<Option<BestAllocation>, Cancelled> {
+        for (table, allowed) in tables.iter_mut().zip(&self.allowed) {
+            for (value, &ok) in table.iter_mut().zip(allowed) {
+                if !ok {
+                    *value = f64::NEG_INFINITY;
+                }
+            }
+        }
+        best_allowed_allocation_cancellable(&self.counts, &tables, f64::INFINITY, self.deploy_all)
+    }
+
+    /// An allowed allocation drawn uniformly among all allowed ones; `None` when none is.
+    /// Counts allowed completions per cell of the box (as `f64`: exact up to `2^53`
+    /// allocations, proportional beyond), then draws task by task from the last.
+    pub fn sample(&self, rng: &mut ChaCha8Rng) -> Result<Option<Vec<Vec<u32>>>, Cancelled> {
+        let (rows, allowed, counts) = (&self.rows, &self.allowed, &self.counts);
+        let n_tasks = allowed.len();
+        let size = rows.len();
+        let index = |v: &[u32]| {
+            v.iter()
+                .zip(counts)
+                .rev()
+                .fold(0usize, |acc, (&x, &n)| acc * (n as usize + 1) + x as usize)
+        };
+        // ways[k][u]: allowed rows of tasks 0..=k using exactly the robots u.
+        let mut ways: Vec<Vec<f64>> = Vec::with_capacity(n_tasks);
+        ways.push(allowed[0].iter().map(|&a| f64::from(u8::from(a))).collect());
+        for m in 1..n_tasks {
+            let prev = &ways[m - 1];
+            let mut next = vec![0.0; size];
+            for (u, ru) in rows.iter().enumerate() {
+                crate::cancel::check()?;
+                next[u] = sub_rows(ru)
+                    .filter(|r| allowed[m][index(r)])
+                    .map(|r| {
+                        let rest: Vec<u32> = ru.iter().zip(&r).map(|(a, b)| a - b).collect();
+                        prev[index(&rest)]
+                    })
+                    .sum();
+            }
+            ways.push(next);
+        }
+        let last = &ways[n_tasks - 1];
+        // The robots used in all: every robot with deploy_all, else any cell, by its count.
+        let mut u = if self.deploy_all {
+            size - 1
+        } else {
+            match pick(rng, last.iter().copied()) {
+                Some(u) => u,
+                None => return Ok(None),
+            }
+        };
+        if last[u] <= 0.0 {
+            return Ok(None);
+        }
+        let mut out = vec![Vec::new(); n_tasks];
+        for m in (1..n_tasks).rev() {
+            let ru = &rows[u];
+            let options: Vec<(Vec<u32>, f64)> = sub_rows(ru)
+                .filter(|r| allowed[m][index(r)])
+                .map(|r| {
+                    let rest: Vec<u32> = ru.iter().zip(&r).map(|(a, b)| a - b).collect();
+                    let w = ways[m - 1][index(&rest)];
+                    (r, w)
+                })
+                .collect();
+            let Some(chosen) = pick(rng, options.iter().map(|(_, w)| *w)) else {
+                return Ok(None);
+            };
+            let r = options[chosen].0.clone();
+            u = index(&ru.iter().zip(&r).map(|(a, b)| a - b).collect::<Vec<u32>>());
+            out[m] = r;
+        }
+        out[0] = rows[u].clone();
+        Ok(Some(out))
+    }
 }
 
 fn check_size(counts: &[u32], n_tasks: usize) -> Result<(), ConstrainedError> {
@@ -56,31 +167,18 @@ fn check_size(counts: &[u32], n_tasks: usize) -> Result<(), ConstrainedError> {
 }
 
 /// The allowed allocation of the `counts` robots maximising `sum_m reward(m, row)`, and its
-/// total; `None` when no allocation is allowed. `reward` is called once per task and row of
-/// the box, only for allowed rows.
+/// total; `None` when no allocation is allowed.
 pub fn best_allowed(
     constraints: &Constraints,
     team: &Team,
     counts: &[u32],
     mut reward: impl FnMut(usize, &[u32]) -> f64,
-) -> Result<Option<(f64, Vec<Vec<u32>>)>, ConstrainedError> {
-    let n_tasks = constraints.n_tasks();
-    check_size(counts, n_tasks)?;
-    let (rows, allowed) = allowed_rows(constraints, team, counts);
-    let table: Vec<Vec<f64>> = (0..n_tasks)
-        .map(|m| {
-            rows.iter()
-                .zip(&allowed[m])
-                .map(|(r, &ok)| if ok { reward(m, r) } else { f64::NEG_INFINITY })
-                .collect()
-        })
+) -> Result<Option<BestAllocation>, ConstrainedError> {
+    let b = AllowedBox::new(constraints, team, counts)?;
+    let tables = (0..constraints.n_tasks())
+        .map(|m| b.rows().iter().map(|r| reward(m, r)).collect())
         .collect();
-    Ok(best_allowed_allocation_cancellable(
-        counts,
-        &table,
-        f64::INFINITY,
-        constraints.deploy_all(),
-    )?)
+    Ok(b.best(tables)?)
 }
 
 /// One allowed allocation of the `counts` robots, if any.
@@ -124,78 +222,15 @@ pub fn conflicts(
         .collect())
 }
 
-/// An allowed allocation of the `counts` robots drawn uniformly among all allowed ones; `None`
-/// when none is allowed. Counts allowed completions per cell of the box (as `f64`: exact up to
-/// `2^53` allocations, proportional beyond), then draws task by task from the last.
+/// An allowed allocation of the `counts` robots drawn uniformly among all allowed ones (see
+/// [`AllowedBox::sample`]); `None` when none is allowed.
 pub fn sample_allowed(
     constraints: &Constraints,
     team: &Team,
     counts: &[u32],
     rng: &mut ChaCha8Rng,
 ) -> Result<Option<Vec<Vec<u32>>>, ConstrainedError> {
-    let n_tasks = constraints.n_tasks();
-    check_size(counts, n_tasks)?;
-    let (rows, allowed) = allowed_rows(constraints, team, counts);
-    let size = rows.len();
-    let index = |v: &[u32]| {
-        v.iter()
-            .zip(counts)
-            .rev()
-            .fold(0usize, |acc, (&x, &n)| acc * (n as usize + 1) + x as usize)
-    };
-    // ways[k][u]: allowed rows of tasks 0..=k using exactly the robots u.
-    let mut ways: Vec<Vec<f64>> = Vec::with_capacity(n_tasks);
-    ways.push(allowed[0].iter().map(|&a| f64::from(u8::from(a))).collect());
-    for m in 1..n_tasks {
-        crate::cancel::check()?;
-        let prev = &ways[m - 1];
-        let mut next = vec![0.0; size];
-        for (u, ru) in rows.iter().enumerate() {
-            next[u] = sub_rows(ru)
-                .filter(|r| allowed[m][index(r)])
-                .map(|r| {
-                    let rest: Vec<u32> = ru.iter().zip(&r).map(|(a, b)| a - b).collect();
-                    prev[index(&rest)]
-                })
-                .sum();
-        }
-        ways.push(next);
-    }
-    let last = &ways[n_tasks - 1];
-    // The robots used in all: every robot with deploy_all, else any cell, by its count.
-    let mut u = if constraints.deploy_all() {
-        size - 1
-    } else {
-        match pick(rng, last.iter().copied()) {
-            Some(u) => u,
-            None => return Ok(None),
-        }
-    };
-    if last[u] <= 0.0 {
-        return Ok(None);
-    }
-    let mut out = vec![Vec::new(); n_tasks];
-    for m in (0..n_tasks).rev() {
-        let ru = rows[u].clone();
-        if m == 0 {
-            out[0] = ru;
-            break;
-        }
-        let options: Vec<(Vec<u32>, f64)> = sub_rows(&ru)
-            .filter(|r| allowed[m][index(r)])
-            .map(|r| {
-                let rest: Vec<u32> = ru.iter().zip(&r).map(|(a, b)| a - b).collect();
-                let w = ways[m - 1][index(&rest)];
-                (r, w)
-            })
-            .collect();
-        let chosen =
-            pick(rng, options.iter().map(|(_, w)| *w)).expect("a cell with ways has a choice");
-        let r = options[chosen].0.clone();
-        u = index(&ru.iter().zip(&r).map(|(a, b)| a - b).collect::<Vec<u32>>());
-        out[m] = r;
-    }
-    Ok(Some(out))
+    Ok(AllowedBox::new(constraints, team, counts)?.sample(rng)?)
 }
 
 /// Every row `r <= top` (species 0 fastest).
@@ -239,7 +274,7 @@ fn pick(rng: &mut ChaCha8Rng, weights: impl Iterator<Item = f64> + Clone) -> Opt
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::domain::{ConstraintsSpec, Name, SpeciesSpec};
     use proptest::prelude::*;
@@ -247,7 +282,7 @@ mod tests {
     use std::collections::HashMap;
 
     /// Every allocation of `counts` robots to `n_tasks` tasks (idle allowed).
-    fn all_allocations(counts: &[u32], n_tasks: usize) -> Vec<Vec<Vec<u32>>> {
+    pub(crate) fn all_allocations(counts: &[u32], n_tasks: usize) -> Vec<Vec<Vec<u32>>> {
         let rows = box_rows(counts);
         let mut out: Vec<Vec<Vec<u32>>> = vec![vec![]];
         for _ in 0..n_tasks {
@@ -269,7 +304,8 @@ mod tests {
         out
     }
 
-    fn instance() -> impl Strategy<Value = (Team, Vec<Name>, ConstraintsSpec, u64)> {
+    /// A small random team, its tasks and a random rule set (often one no allocation meets).
+    pub(crate) fn instance() -> impl Strategy<Value = (Team, Vec<Name>, ConstraintsSpec, u64)> {
         (1usize..=3, 1usize..=3, 1usize..=2, any::<u64>()).prop_map(
             |(n_tasks, n_species, n_traits, seed)| {
                 let mut rng = ChaCha8Rng::seed_from_u64(seed);

@@ -44,6 +44,8 @@ pub struct NewTrial<'a> {
     pub reason: &'a str,
     /// Per-task rewards, when the trial is inserted completed.
     pub rewards: Option<&'a [f64]>,
+    /// The mission's rules the allocation breaks (an external trial's).
+    pub violations: &'a [String],
 }
 
 /// Filters of a trial listing.
@@ -198,8 +200,8 @@ impl MissionWrite {
             let now = d.now();
             let completed = if trial.rewards.is_some() { now } else { "NULL" };
             sqlx::query_as(dynamic(format!(
-                "INSERT INTO trials (key, mission_id, number, status, source, team_version, allocation, aggregate, prediction, target, reason, rewards, total, revision, created_at, completed_at)
-                 VALUES ($14, $1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, {now}, {completed})
+                "INSERT INTO trials (key, mission_id, number, status, source, team_version, allocation, aggregate, prediction, target, reason, rewards, total, revision, violations, created_at, completed_at)
+                 VALUES ($14, $1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $15, {now}, {completed})
                  RETURNING {TRIAL_COLUMNS}"
             )))
             .bind(id)
@@ -216,6 +218,7 @@ impl MissionWrite {
             .bind(total)
             .bind(revision)
             .bind(key(id, number))
+            .bind((!trial.violations.is_empty()).then(|| json(&trial.violations)))
             .fetch_one(&mut *c)
             .await?
         });
@@ -278,11 +281,13 @@ impl MissionWrite {
         Ok(trial)
     }
 
-    /// Records a new team version and the engine rebuilt for it; returns the new revision.
+    /// Records a new team version and the engine rebuilt for it, with the mission's spec when
+    /// it changed too (new rules); returns the new revision.
     pub async fn set_team(
         self,
         version: u32,
         team: &Team,
+        spec: Option<&MissionSpec>,
         engine: &EngineWrite<'_>,
     ) -> Result<i64, StoreError> {
         let id = self.id();
@@ -300,11 +305,14 @@ impl MissionWrite {
             .bind(next)
             .execute(&mut *c)
             .await?;
-            sqlx::query("UPDATE missions SET team_version = $2 WHERE id = $1")
-                .bind(id)
-                .bind(i64::from(version))
-                .execute(&mut *c)
-                .await?;
+            sqlx::query(
+                "UPDATE missions SET team_version = $2, spec = COALESCE($3, spec) WHERE id = $1",
+            )
+            .bind(id)
+            .bind(i64::from(version))
+            .bind(spec.map(json))
+            .execute(&mut *c)
+            .await?;
         });
         tx.commit().await?;
         Ok(revision)

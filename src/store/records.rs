@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use super::StoreError;
 use crate::domain::{
-    Allocation, DemonstrationSpec, Name, Predicted, Team, TrialSource, TrialStatus,
+    Allocation, ConstraintsSpec, DemonstrationSpec, Name, Predicted, Team, TrialSource, TrialStatus,
 };
 use crate::mission::MissionConfig;
 use crate::strategy::StrategySpec;
@@ -21,6 +21,9 @@ pub struct MissionSpec {
     pub horizon: usize,
     pub seed: u64,
     pub max_pending: u32,
+    /// The mission's rules, as given at creation or with its latest team.
+    #[serde(default, skip_serializing_if = "ConstraintsSpec::is_empty")]
+    pub constraints: ConstraintsSpec,
 }
 
 impl MissionSpec {
@@ -31,6 +34,7 @@ impl MissionSpec {
             horizon: self.horizon,
             seed: self.seed,
             strategy: self.strategy.clone(),
+            constraints: self.constraints.clone(),
         }
     }
 }
@@ -74,6 +78,8 @@ pub struct TrialRecord {
     /// The normalised target the strategy projected, if it had one.
     pub target: Option<Vec<Vec<f64>>>,
     pub reason: String,
+    /// The paths of the mission's rules the allocation broke when the trial was recorded.
+    pub violations: Vec<String>,
     /// Per task, once completed.
     pub rewards: Option<Vec<f64>>,
     pub total: Option<f64>,
@@ -135,9 +141,10 @@ pub(super) struct TrialRow {
     revision: i64,
     created_at: String,
     completed_at: Option<String>,
+    violations: Option<String>,
 }
 
-pub(super) const TRIAL_COLUMNS: &str = "mission_id, number, status, source, team_version, allocation, aggregate, prediction, target, reason, rewards, total, revision, created_at, completed_at";
+pub(super) const TRIAL_COLUMNS: &str = "mission_id, number, status, source, team_version, allocation, aggregate, prediction, target, reason, rewards, total, revision, created_at, completed_at, violations";
 
 #[derive(Debug, sqlx::FromRow)]
 pub(super) struct TeamRow {
@@ -231,6 +238,10 @@ impl TryFrom<TrialRow> for TrialRecord {
             Some(t) => Some(decode(|| what("rewards"), t)?),
             None => None,
         };
+        let violations: Vec<String> = match &r.violations {
+            Some(t) => decode(|| what("violations"), t)?,
+            None => Vec::new(),
+        };
         let tasks = allocation.rows().len();
         if aggregate.len() != tasks
             || prediction.len() != tasks
@@ -253,6 +264,7 @@ impl TryFrom<TrialRow> for TrialRecord {
             prediction,
             target,
             reason: r.reason,
+            violations,
             rewards,
             total: r.total,
             revision: r.revision,

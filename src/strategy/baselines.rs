@@ -26,6 +26,7 @@ use super::{Arm, ArmChanges, Context, Proposal, Strategy, StrategyError, list_ch
 use crate::domain::Allocation;
 use crate::model::MapConfig;
 use crate::solver::CoverPolicy;
+use crate::solver::constrained::AllowedBox;
 
 fn projected(
     ctx: &Context,
@@ -446,7 +447,8 @@ impl Strategy for Us {
     }
 }
 
-/// Uniform random feasible allocations.
+/// Random allocations: each robot to a task or idle, uniformly and independently; under the
+/// mission's rules, uniformly among the allowed allocations.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct RandomAllocation;
 
@@ -456,6 +458,22 @@ impl Strategy for RandomAllocation {
     }
 
     fn propose(&mut self, ctx: &Context, rng: &mut ChaCha8Rng) -> Result<Proposal, StrategyError> {
+        if !ctx.constraints.is_empty() {
+            // Under rules: uniformly among the allowed allocations.
+            let rows = AllowedBox::new(ctx.constraints, ctx.team, ctx.available)?
+                .sample(rng)?
+                .ok_or_else(|| {
+                    StrategyError::Infeasible(
+                        "no allocation of the robots available satisfies the mission's constraints"
+                            .into(),
+                    )
+                })?;
+            return Ok(Proposal {
+                allocation: Allocation::from_rows_unchecked(rows),
+                target: None,
+                reason: "random".into(),
+            });
+        }
         let mut rows = vec![vec![0u32; ctx.available.len()]; ctx.n_tasks];
         for (s, &count) in ctx.available.iter().enumerate() {
             crate::cancel::check()?;

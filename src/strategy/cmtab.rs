@@ -709,7 +709,7 @@ impl Cmtab {
         }
     }
 
-    fn final_step(&self, ctx: &Context) -> Result<Proposal, StrategyError> {
+    fn final_step(&self, ctx: &Context, rng: &mut ChaCha8Rng) -> Result<Proposal, StrategyError> {
         let Phase::Final { candidates, .. } = &self.phase else {
             unreachable!("final_step outside the final phase")
         };
@@ -753,8 +753,15 @@ impl Cmtab {
             self.options.rescale,
             self.options.beta_weight * beta,
         );
-        let mut best = (f64::NEG_INFINITY, 0usize);
+        let mut best = (f64::NEG_INFINITY, usize::MAX);
         for (c, allocation) in candidates.iter().enumerate() {
+            if !ctx.constraints.is_empty()
+                && !ctx
+                    .constraints
+                    .allows(allocation.rows(), ctx.team, ctx.available)
+            {
+                continue;
+            }
             let value: f64 = allocation
                 .rows()
                 .iter()
@@ -764,6 +771,14 @@ impl Cmtab {
             if value > best.0 {
                 best = (value, c);
             }
+        }
+        if best.1 == usize::MAX {
+            // No candidate satisfies the mission's rules: the allowed allocation the maps believe best.
+            return Ok(Proposal {
+                allocation: Allocation::from_rows_unchecked(believed_best(ctx, rng)?.rows),
+                target: None,
+                reason: "final-believed".into(),
+            });
         }
         Ok(Proposal {
             allocation: candidates[best.1].clone(),
@@ -805,7 +820,7 @@ impl Strategy for Cmtab {
                 if !fits {
                     self.enter_final_phase(ctx)?;
                 }
-                return self.final_step(ctx);
+                return self.final_step(ctx, rng);
             }
             match self.zoom_step(ctx)? {
                 Some(Ok(proposal)) => return Ok(proposal),
@@ -1253,8 +1268,10 @@ mod tests {
             maps: &'a TraitRewardMaps,
             available: &'a [u32],
         ) -> Context<'a> {
+            static NO_RULES: crate::domain::Constraints = crate::domain::Constraints::none(3);
             Context {
                 team,
+                constraints: &NO_RULES,
                 available,
                 n_tasks: 3,
                 horizon: 100,

@@ -8,8 +8,9 @@ use std::f64::consts::PI;
 
 use super::{Context, RandomAllocation, Strategy, StrategyError};
 use crate::domain::Allocation;
+use crate::solver::constrained::AllowedBox;
 use crate::solver::{
-    CoalitionProblem, CoverPolicy, SeparableMax, SolveOptions, SolverError, coverable,
+    COVER_TOL, CoalitionProblem, CoverPolicy, SeparableMax, SolveOptions, SolverError, coverable,
     maximise_separable, solve,
 };
 
@@ -56,6 +57,9 @@ pub fn project(
     target: &DMatrix<f64>,
     cover: CoverPolicy,
 ) -> Result<Option<Allocation>, StrategyError> {
+    if !ctx.constraints.is_empty() {
+        return project_allowed(ctx, target, cover);
+    }
     let problem = projection_problem(ctx, target)?;
     let options = SolveOptions {
         cover,
@@ -73,8 +77,60 @@ pub fn project(
 /// Whether [`project`] under [`CoverPolicy::Require`] would give an allocation (the same answer,
 /// from the search stopped at its first covering allocation: see [`coverable`]).
 pub fn projectable(ctx: &Context, target: &DMatrix<f64>) -> Result<bool, StrategyError> {
+    if !ctx.constraints.is_empty() {
+        return Ok(project_allowed(ctx, target, CoverPolicy::Require)?.is_some());
+    }
     let problem = projection_problem(ctx, target)?;
     Ok(coverable(&problem, Some(PROJECTION_NODE_LIMIT))?)
+}
+
+/// The box of the robots in `ctx.available` under the mission's rules.
+fn allowed_box(ctx: &Context) -> Result<AllowedBox, StrategyError> {
+    Ok(AllowedBox::new(ctx.constraints, ctx.team, ctx.available)?)
+}
+
+/// [`project`] under the mission's rules: the same objective (squared distance of the
+/// normalised aggregates to the target, covering allocations first as `cover` says), which is
+/// separable over tasks, minimised exactly over the allowed allocations of the species box.
+fn project_allowed(
+    ctx: &Context,
+    target: &DMatrix<f64>,
+    cover: CoverPolicy,
+) -> Result<Option<Allocation>, StrategyError> {
+    let allowed = allowed_box(ctx)?;
+    let x = normalised_rows(ctx, allowed.rows());
+    let mut near = Vec::with_capacity(ctx.n_tasks);
+    let mut covering = Vec::with_capacity(ctx.n_tasks);
+    for m in 0..ctx.n_tasks {
+        let (mut d, mut c) = (Vec::with_capacity(x.nrows()), Vec::with_capacity(x.nrows()));
+        for i in 0..x.nrows() {
+            let mut dist = 0.0;
+            let mut covers = true;
+            for k in 0..x.ncols() {
+                let gap = x[(i, k)] - target[(m, k)];
+                dist += gap * gap;
+                covers &= gap >= -COVER_TOL;
+            }
+            d.push(-dist);
+            c.push(if covers { -dist } else { f64::NEG_INFINITY });
+        }
+        near.push(d);
+        covering.push(c);
+    }
+    let found = match cover {
+        CoverPolicy::Require => allowed.best(covering)?,
+        CoverPolicy::Prefer => match allowed.best(covering)? {
+            Some(found) => Some(found),
+            None => allowed.best(near)?,
+        },
+        CoverPolicy::Ignore => allowed.best(near)?,
+    };
+    Ok(found.map(|(_, rows)| Allocation::from_rows_unchecked(rows)))
+}
+
+/// The normalised aggregates (rows x active traits) of task rows of the current team.
+fn normalised_rows(ctx: &Context, rows: &[Vec<u32>]) -> DMatrix<f64> {
+    Allocation::from_rows_unchecked(rows.to_vec()).normalised_aggregate(ctx.team)
 }
 
 /// The coalition program of a normalised target over the robots in `ctx.available`.
@@ -156,6 +212,24 @@ pub fn maximise_over_allocations(
     starts: impl FnOnce() -> Result<Vec<Vec<Vec<u32>>>, StrategyError>,
     score: &TaskScore<'_>,
 ) -> Result<SeparableMax, StrategyError> {
+    if !ctx.constraints.is_empty() {
+        // Under rules: exactly, over the allowed allocations of the species box.
+        let allowed = allowed_box(ctx)?;
+        let x = normalised_rows(ctx, allowed.rows());
+        let tables = (0..ctx.n_tasks)
+            .map(|m| score(m, &x))
+            .collect::<Result<Vec<_>, _>>()?;
+        let (total, rows) = allowed.best(tables)?.ok_or_else(|| {
+            StrategyError::Infeasible(
+                "no allocation of the robots available satisfies the mission's constraints".into(),
+            )
+        })?;
+        return Ok(SeparableMax {
+            total,
+            rows,
+            exact: true,
+        });
+    }
     // The exact search prices the same box rows for every task: normalise them once (keyed by
     // content, so a new batch that merely reuses an old one's memory is never mistaken for it).
     let mut last: Option<(Allocation, DMatrix<f64>)> = None;

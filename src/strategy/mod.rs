@@ -28,10 +28,11 @@ pub use baselines::{Fd, FdOptions, Ia, IaOptions, RandomAllocation, Us, UsOption
 pub use cmtab::{Cmtab, CmtabOptions, Projection, RescaleOver};
 pub use common::{PROJECTION_NODE_LIMIT, believed_best, beta_schedule, project, zooming_radius};
 
-use crate::domain::{Allocation, Team};
+use crate::domain::{Allocation, Constraints, Team};
 use crate::gp::GpError;
 use crate::model::{MapConfig, TraitRewardMaps};
 use crate::solver::SolverError;
+use crate::solver::constrained::ConstrainedError;
 
 /// One observed trial as the engine records it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -53,6 +54,8 @@ impl Observation {
 /// What a strategy sees when it proposes.
 pub struct Context<'a> {
     pub team: &'a Team,
+    /// The mission's rules, resolved against `team`: every proposal satisfies them.
+    pub constraints: &'a Constraints,
     /// Robots of each species that may be used now (team counts minus reserved ones).
     pub available: &'a [u32],
     pub n_tasks: usize,
@@ -94,6 +97,15 @@ pub enum StrategyError {
     /// The work was cancelled (see [`crate::cancel`]).
     #[error("{0}")]
     Cancelled(#[from] crate::cancel::Cancelled),
+}
+
+impl From<ConstrainedError> for StrategyError {
+    fn from(e: ConstrainedError) -> Self {
+        match e {
+            ConstrainedError::Cancelled(c) => StrategyError::Cancelled(c),
+            other => StrategyError::Infeasible(other.to_string()),
+        }
+    }
 }
 
 /// The behaviour every strategy implements.

@@ -5,6 +5,7 @@
 //! (`replicas`).
 
 mod cli;
+mod constraints;
 mod dashboard;
 mod demonstrations;
 mod env;

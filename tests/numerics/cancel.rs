@@ -130,8 +130,10 @@ fn cmtab_setup_on_a_huge_coarse_set_stops_when_cancelled() {
     let team = big_team();
     let maps = TraitRewardMaps::new(MapConfig::paper(), 8, 4).unwrap();
     let counts = team.counts();
+    let no_rules = cocoa::domain::Constraints::none(8);
     let ctx = Context {
         team: &team,
+        constraints: &no_rules,
         available: &counts,
         n_tasks: 8,
         horizon: 400,
