@@ -443,12 +443,41 @@ function renderMission(state) {
   document.getElementById("mission-horizon").textContent = String(m.horizon);
   document.getElementById("best-total").textContent = fmt(m.best_total);
   document.getElementById("team-version").textContent = String(m.team.version);
+  renderRules(m);
   renderTraitSelects(state);
   renderCurve(state);
   renderRewards(state);
   renderCoalitions(state);
   renderUtilisation(state);
   if (state.heat) renderHeat(state);
+}
+
+// The mission's rules in words, one line per task that has any, and deploy_all.
+function ruleLines(constraints) {
+  const lines = [];
+  for (const [task, r] of Object.entries(constraints.tasks || {})) {
+    const parts = [];
+    const robots = (n) => `${n} robot${n === 1 ? "" : "s"}`;
+    if (r.min_robots !== undefined && r.max_robots !== undefined) parts.push(`${r.min_robots}–${robots(r.max_robots)}`);
+    else if (r.min_robots !== undefined) parts.push(`at least ${robots(r.min_robots)}`);
+    else if (r.max_robots !== undefined) parts.push(`at most ${robots(r.max_robots)}`);
+    for (const [species, b] of Object.entries(r.species || {})) {
+      if (b.max === 0) parts.push(`no ${species}`);
+      else if (b.min !== undefined && b.max !== undefined) parts.push(`${b.min}–${b.max} ${species}`);
+      else if (b.min !== undefined) parts.push(`at least ${b.min} ${species}`);
+      else if (b.max !== undefined) parts.push(`at most ${b.max} ${species}`);
+    }
+    for (const [name, v] of Object.entries(r.min_traits || {})) parts.push(`${name} ≥ ${fmt(v)}`);
+    if (parts.length) lines.push(`${task}: ${parts.join(", ")}`);
+  }
+  if (constraints.deploy_all) lines.push("every robot deployed");
+  return lines;
+}
+
+function renderRules(mission) {
+  const lines = ruleLines(mission.constraints || {});
+  document.getElementById("rules").hidden = lines.length === 0;
+  document.getElementById("rules-list").replaceChildren(...lines.map((l) => el("li", null, l)));
 }
 
 // ---------------------------------------------------------------- learning curve
@@ -601,7 +630,10 @@ function renderCoalitions(state) {
     });
     return el("tr", { "data-trial": t.number, class: t.status },
       el("td", null, t.number),
-      el("td", null, el("span", { class: `badge ${t.status}` }, t.status), t.source === "external" ? " ext" : null),
+      el("td", null, el("span", { class: `badge ${t.status}` }, t.status), t.source === "external" ? " ext" : null,
+        t.violations && t.violations.length
+          ? el("span", { class: "badge breaks", title: `breaks ${t.violations.join(", ")}` }, "breaks rules")
+          : null),
       cells,
       el("td", { class: "num" }, fmt(t.total)));
   }));

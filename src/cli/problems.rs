@@ -8,7 +8,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, bail};
 
-use crate::sim::generate::{Shape, generate};
+use crate::sim::generate::{Shape, generate_with};
 
 use super::finish;
 
@@ -77,6 +77,10 @@ pub struct GenerateArgs {
         default_value = "gaussian-bump,threshold,multimodal"
     )]
     pub shapes: Vec<String>,
+    /// Give every problem rules that bind (its unconstrained optimum breaks them; see the
+    /// README), with the exact optimum under them.
+    #[arg(long)]
+    pub constraints: bool,
     /// Output file (default: stdout).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -118,7 +122,7 @@ pub fn generate_file(options: &GenerateArgs) -> anyhow::Result<()> {
         bail!("--count must be at least 1");
     }
     let shapes = parse_shapes(&options.shapes)?;
-    let file = generate(options.seed, options.count, &shapes)?;
+    let file = generate_with(options.seed, options.count, &shapes, options.constraints)?;
     let text = serde_json::to_string_pretty(&file)? + "\n";
     match &options.out {
         Some(path) => std::fs::write(path, text)

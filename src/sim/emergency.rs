@@ -335,6 +335,7 @@ pub fn problem_file(
             noise_sd: vec![0.0; TASKS.len()],
             published_optimum: team.published.clone(),
             exhaustive_optimum: None,
+            constraints: Default::default(),
         };
         let problem = Problem::from_spec(&spec)?;
         spec.exhaustive_optimum = Some(KnownOptimum {

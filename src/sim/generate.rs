@@ -45,7 +45,10 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::problem::{GroundTruth, KnownOptimum, Problem, ProblemFile, ProblemSpec};
-use crate::domain::{SpeciesSpec, Team};
+use crate::domain::{
+    Constraints, ConstraintsSpec, SpeciesBoundsSpec, SpeciesSpec, TaskRulesSpec, Team, unique_names,
+};
+use crate::solver::constrained::any_allowed;
 
 /// Numbers of tasks drawn.
 pub const TASKS: RangeInclusive<usize> = 2..=5;
@@ -92,19 +95,120 @@ impl Shape {
 
 /// `count` problems of `seed`, with their exact optima, as a problem file.
 pub fn generate(seed: u64, count: usize, shapes: &[Shape]) -> anyhow::Result<ProblemFile> {
+    generate_with(seed, count, shapes, false)
+}
+
+/// [`generate`], each problem with rules drawn for it when `constrained` (see
+/// [`draw_constraints`]; the problems are otherwise the same).
+pub fn generate_with(
+    seed: u64,
+    count: usize,
+    shapes: &[Shape],
+    constrained: bool,
+) -> anyhow::Result<ProblemFile> {
     ensure!(!shapes.is_empty(), "no shape to generate");
     let problems = (0..count)
-        .map(|i| generate_problem(seed, i, shapes[i % shapes.len()]))
+        .map(|i| {
+            let spec = generate_problem(seed, i, shapes[i % shapes.len()])?;
+            if constrained {
+                draw_constraints(spec, seed, i)
+            } else {
+                Ok(spec)
+            }
+        })
         .collect::<anyhow::Result<Vec<_>>>()?;
     let names: Vec<&str> = shapes.iter().map(|s| s.name()).collect();
     Ok(ProblemFile {
         source: Some(format!(
-            "cocoa problems generate --seed {seed} --count {count} --shapes {}",
-            names.join(",")
+            "cocoa problems generate --seed {seed} --count {count} --shapes {}{}",
+            names.join(","),
+            if constrained { " --constraints" } else { "" }
         )),
         problems,
         protocol: None,
     })
+}
+
+/// Stream offset of the rules of problem `i` (apart from the problem's own stream, so that a
+/// problem is the same with or without rules).
+const CONSTRAINTS_STREAM: u64 = 1 << 32;
+
+/// `spec` with rules that bind: for one task drawn at random, and for each other with
+/// probability 0.6, one rule its unconstrained
+/// optimum `X*` breaks (in turn: at least one robot more than `X*_m`, one fewer, a species of
+/// `X*_m` never on the task, a trait requirement `U(1.1, 1.4)` times `X*_m`'s aggregate), and
+/// `deploy_all` with probability 0.3. Rules are dropped, last first, until some allocation
+/// satisfies them; the name gets a `-c` and the optimum is the exact one under them.
+pub fn draw_constraints(
+    mut spec: ProblemSpec,
+    seed: u64,
+    index: usize,
+) -> anyhow::Result<ProblemSpec> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(CONSTRAINTS_STREAM + index as u64);
+    let problem = Problem::from_spec(&spec)?;
+    let best = problem.optimum_allocation.rows().to_vec();
+    let team = &problem.team;
+    let mut rules: Vec<(String, TaskRulesSpec)> = Vec::new();
+    let forced = rng.random_range(0..best.len());
+    for (m, row) in best.iter().enumerate() {
+        if m != forced && !rng.random_bool(0.6) {
+            continue;
+        }
+        let robots: u32 = row.iter().sum();
+        let mut rule = TaskRulesSpec::default();
+        match rng.random_range(0..4) {
+            0 => rule.min_robots = Some(robots + 1),
+            1 if robots > 0 => rule.max_robots = Some(robots - 1),
+            2 if robots > 0 => {
+                let used: Vec<usize> = (0..row.len()).filter(|&s| row[s] > 0).collect();
+                let s = used[rng.random_range(0..used.len())];
+                rule.species.insert(
+                    spec.species[s].name.clone(),
+                    SpeciesBoundsSpec {
+                        min: None,
+                        max: Some(0),
+                    },
+                );
+            }
+            _ => {
+                let aggregate = team.aggregate_row(row);
+                let u = rng.random_range(0..aggregate.len());
+                let need = round(
+                    aggregate[u].max(team.totals()[u] * 0.05) * rng.random_range(1.1..1.4),
+                    6,
+                );
+                rule.min_traits.insert(spec.traits[u].clone(), need);
+            }
+        }
+        rules.push((spec.tasks[m].clone(), rule));
+    }
+    let deploy_all = rng.random_bool(0.3);
+    let tasks = unique_names(&spec.tasks, "tasks")?;
+    loop {
+        let candidate = ConstraintsSpec {
+            tasks: rules.iter().cloned().collect(),
+            deploy_all,
+        };
+        let resolved = Constraints::resolve(&candidate, &tasks, team)?;
+        if any_allowed(&resolved, team, &team.counts())?.is_some() {
+            spec.constraints = candidate;
+            break;
+        }
+        if rules.pop().is_none() {
+            // deploy_all alone always admits an allocation: never reached.
+            anyhow::bail!("problem {:?}: no rule set admits an allocation", spec.name);
+        }
+    }
+    spec.name = format!("{}-c", spec.name);
+    spec.exhaustive_optimum = None;
+    let constrained = Problem::from_spec(&spec)?;
+    spec.exhaustive_optimum = Some(KnownOptimum {
+        allocation: constrained.optimum_allocation.rows().to_vec(),
+        total: constrained.optimum,
+        task_rewards: Some(constrained.expected_rewards(&constrained.optimum_allocation)),
+    });
+    Ok(spec)
 }
 
 /// Problem `index` of `seed` with the given shape, its exhaustive optimum filled in.
@@ -235,6 +339,7 @@ fn draw_with(
         noise_sd,
         published_optimum: None,
         exhaustive_optimum: None,
+        constraints: ConstraintsSpec::default(),
     }
 }
 
@@ -597,6 +702,53 @@ mod tests {
 
     fn heldout() -> (String, ProblemFile) {
         committed("heldout-problems.json")
+    }
+
+    #[test]
+    fn constrained_problems_have_binding_rules_and_their_exact_optimum_under_them() {
+        let file = generate_with(20261216, 9, &Shape::ALL, true).unwrap();
+        for spec in &file.problems {
+            let problem = Problem::from_spec(spec).unwrap();
+            let team = &problem.team;
+            let counts = team.counts();
+            assert!(!problem.rules.is_empty(), "{}: no rule", spec.name);
+            assert!(
+                problem
+                    .rules
+                    .allows(problem.optimum_allocation.rows(), team, &counts)
+            );
+            // The rules bind: the same problem's optimum without them breaks one (or every robot
+            // was out anyway only if deploy_all is the one rule).
+            let index: usize = spec.name.split('-').nth(2).unwrap().parse().unwrap();
+            let free = generate_problem(20261216, index, Shape::ALL[index % 3]).unwrap();
+            let free = Problem::from_spec(&free).unwrap();
+            assert!(
+                !problem
+                    .rules
+                    .allows(free.optimum_allocation.rows(), team, &counts),
+                "{}: the rules do not bind",
+                spec.name
+            );
+            // Brute force over every allocation the rules allow (small boxes only).
+            if box_rows(&counts).pow(problem.n_tasks() as u32) <= 2_000_000 {
+                let best =
+                    crate::solver::constrained::tests::all_allocations(&counts, problem.n_tasks())
+                        .into_iter()
+                        .filter(|a| problem.rules.allows(a, team, &counts))
+                        .map(|a| {
+                            let a =
+                                crate::domain::Allocation::new(a, team, problem.n_tasks()).unwrap();
+                            problem.expected_total(&a)
+                        })
+                        .fold(f64::NEG_INFINITY, f64::max);
+                assert!(
+                    (best - problem.optimum).abs() < 1e-9 * best.abs().max(1.0),
+                    "{}: {best} vs {}",
+                    spec.name,
+                    problem.optimum
+                );
+            }
+        }
     }
 
     #[test]

@@ -47,7 +47,11 @@ use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 use super::emergency::EmergencyTruth;
-use crate::domain::{Allocation, Name, SpeciesSpec, Team, unique_names};
+use crate::domain::{
+    Allocation, Constraints, ConstraintsSpec, Name, SpeciesSpec, Team, unique_names,
+};
+use crate::mission::resolve_constraints;
+use crate::solver::constrained::best_allowed;
 use crate::solver::{best_allocation, box_rows, maxplus_cost};
 
 /// A ground-truth trait-reward map per task, on raw trait aggregates (formulas in the module
@@ -386,6 +390,9 @@ pub struct ProblemSpec {
     pub published_optimum: Option<KnownOptimum>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub exhaustive_optimum: Option<KnownOptimum>,
+    /// Rules every strategy keeps to, as a mission's `constraints` (the optima are under them).
+    #[serde(default, skip_serializing_if = "ConstraintsSpec::is_empty")]
+    pub constraints: ConstraintsSpec,
 }
 
 /// A problem file: a list of problems, and optionally where they come from (`source`, free
@@ -414,7 +421,11 @@ pub struct Problem {
     pub team: Team,
     pub truth: GroundTruth,
     pub noise_sd: Vec<f64>,
-    /// The optimum over all allocations (idle robots allowed).
+    /// The rules, as written and resolved against the team.
+    pub constraints: ConstraintsSpec,
+    pub rules: Constraints,
+    /// The optimum over all allocations the rules allow (idle robots allowed unless
+    /// `deploy_all`).
     pub optimum: f64,
     pub optimum_allocation: Allocation,
     /// The optimum the paper normalised by, where the file gives one.
@@ -438,13 +449,22 @@ impl Problem {
             "problem {:?}: noise_sd must have one finite non-negative entry per task",
             spec.name
         );
+        let rules = resolve_constraints(&spec.constraints, &tasks, &team).with_context(ctx)?;
         let (optimum, optimum_allocation) = match &spec.exhaustive_optimum {
             Some(known) => {
                 let allocation = Allocation::new(known.allocation.clone(), &team, tasks.len())
                     .with_context(ctx)?;
+                let broken = rules.violations(allocation.rows(), &team, &team.counts());
+                ensure!(
+                    broken.is_empty(),
+                    "problem {:?}: the stated optimum breaks {}",
+                    spec.name,
+                    broken.join(", ")
+                );
                 (known.total, allocation)
             }
-            None => exact_optimum(&team, tasks.len(), &spec.ground_truth).with_context(ctx)?,
+            None => exact_optimum_under(&team, tasks.len(), &spec.ground_truth, &rules)
+                .with_context(ctx)?,
         };
         let problem = Problem {
             name: spec.name.clone(),
@@ -452,6 +472,8 @@ impl Problem {
             team,
             truth: spec.ground_truth.clone(),
             noise_sd: spec.noise_sd.clone(),
+            constraints: spec.constraints.clone(),
+            rules,
             optimum,
             optimum_allocation,
             published_optimum: spec.published_optimum.as_ref().map(|o| o.total),
@@ -627,6 +649,23 @@ pub fn exact_optimum(
             maxplus_cost(&counts)
         )
     })?;
+    Ok((best, Allocation::new(rows, team, n_tasks)?))
+}
+
+/// [`exact_optimum`] over the allocations `rules` allow (the same search when there are none).
+pub fn exact_optimum_under(
+    team: &Team,
+    n_tasks: usize,
+    truth: &GroundTruth,
+    rules: &Constraints,
+) -> anyhow::Result<(f64, Allocation)> {
+    if rules.is_empty() {
+        return exact_optimum(team, n_tasks, truth);
+    }
+    let (best, rows) = best_allowed(rules, team, &team.counts(), |m, row| {
+        truth.row_reward(m, team, row)
+    })?
+    .context("no allocation satisfies the rules")?;
     Ok((best, Allocation::new(rows, team, n_tasks)?))
 }
 

@@ -107,7 +107,8 @@ pub fn run_one(
         iterations,
         mission_seed,
         strategy.clone(),
-    )?;
+    )?
+    .with_constraints(first_team.constraints.clone())?;
     if demonstrations.0 > 0 {
         // The same demonstrations for every strategy of a round (their own stream).
         let mut demo_rng = ChaCha8Rng::seed_from_u64(mission_seed);
@@ -136,7 +137,7 @@ pub fn run_one(
             mission.tell(allocation.rows().to_vec(), &observed)?;
         }
         mission
-            .set_team(problem.team.clone())
+            .set_team_with(problem.team.clone(), Some(problem.constraints.clone()))
             .with_context(|| format!("{label}: team change to {}", problem.name))?;
     }
     let published = problem.published_optimum.unwrap_or(problem.optimum);

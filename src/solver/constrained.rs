@@ -77,10 +77,7 @@ impl AllowedBox {
 
     /// The allowed allocation maximising `sum_m table[m][row]` and its total; `None` when no
     /// allocation is allowed. A `-inf` entry is a row its task may not take either.
-    pub fn best(
-        &self,
-        mut tables: Vec<Vec<f64>>,
-    ) -> Result<Option<BestAllocation>, Cancelled> {
+    pub fn best(&self, mut tables: Vec<Vec<f64>>) -> Result<Option<BestAllocation>, Cancelled> {
         for (table, allowed) in tables.iter_mut().zip(&self.allowed) {
             for (value, &ok) in table.iter_mut().zip(allowed) {
                 if !ok {

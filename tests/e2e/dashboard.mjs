@@ -155,6 +155,7 @@ const mission = await api("POST", "/v1/missions", {
   strategy: "cmtab",
   horizon: 30,
   seed: 7,
+  constraints: { tasks: { debris: { min_robots: 1, species: { drone: { max: 0 } } } } },
 });
 const id = mission.id;
 for (let i = 0; i < 5; i++) await complete(id);
@@ -248,6 +249,9 @@ try {
   await listed.locator("a").click();
   await page.waitForFunction((mid) => location.hash === `#/missions/${mid}`, id, { timeout: TIMEOUT });
   await waitForObs(page, 5);
+  const rules = await page.locator("#rules-list li").allTextContents();
+  check(rules.length === 1 && rules[0] === "debris: at least 1 robot, no drone",
+    `the mission's rules are shown: ${JSON.stringify(rules)}`);
   await checkCoalitionRow(page, await api("GET", `/v1/missions/${id}`), pending);
   console.log("mission page: 5 observations, pending row matches");
 
