@@ -18,7 +18,9 @@ use nalgebra::DMatrix;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use crate::gp::{GaussianProcess, GpConfig, GpError, Hyperparameters, KernelKind, PriorMean};
+use crate::gp::{
+    Bounds, GaussianProcess, GpConfig, GpError, Hyperparameters, KernelKind, PriorMean,
+};
 
 /// Largest diagonal jitter (normalised-`y` units) tried when an observation cannot be appended
 /// under the configured `max_jitter`: the posterior then smooths more, but stays usable.
@@ -62,6 +64,23 @@ pub struct MapConfig {
     /// `predict(return_std=True)` does).
     pub include_noise_in_std: bool,
     pub refit: RefitSchedule,
+    /// Refit a task with a lower length-scale floor when its fit explains much of the data as
+    /// noise (see [`MisfitRefit`]); absent: never.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub misfit_refit: Option<MisfitRefit>,
+}
+
+/// A fit whose white-noise variance (in standardised-reward units) exceeds `noise_variance`
+/// probably has structure its length-scale floor does not let it follow (a threshold, a narrow
+/// peak): it is fitted again with the floor lowered to `length_scale_floor`, and that fit is
+/// kept (its search space holds the first one's). The model is then rebuilt under the map's own
+/// configuration with those hyper-parameters, so that a restored engine is the same. The
+/// decision depends only on the data and the seeded fit, so it is reproduced exactly.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MisfitRefit {
+    pub noise_variance: f64,
+    pub length_scale_floor: f64,
 }
 
 impl MapConfig {
@@ -80,6 +99,7 @@ impl MapConfig {
                 warm_start: false,
                 ..RefitSchedule::default()
             },
+            misfit_refit: None,
         }
     }
 }
@@ -284,14 +304,40 @@ impl TraitRewardMaps {
         warm: Option<&Hyperparameters>,
         rng: &mut R,
     ) -> Result<GaussianProcess, GpError> {
-        fit_subsampled(
-            &self.config.gp,
-            self.config.refit.max_fit_points,
+        let max_points = self.config.refit.max_fit_points;
+        let gp = fit_subsampled(&self.config.gp, max_points, x, y, self.prior(m), warm, rng)?;
+        let Some(misfit) = self.config.misfit_refit else {
+            return Ok(gp);
+        };
+        let bounds = self.config.gp.length_scale_bounds;
+        if gp.hyperparameters().noise_variance <= misfit.noise_variance
+            || misfit.length_scale_floor >= bounds.lower
+        {
+            return Ok(gp);
+        }
+        let relaxed = GpConfig {
+            length_scale_bounds: Bounds::new(misfit.length_scale_floor, bounds.upper),
+            ..self.config.gp.clone()
+        };
+        let refit = match fit_subsampled(
+            &relaxed,
+            max_points,
             x,
             y,
             self.prior(m),
-            warm,
+            Some(gp.hyperparameters()),
             rng,
+        ) {
+            Ok(refit) => refit,
+            Err(e) if refit_can_fall_back(&e) => return Ok(gp),
+            Err(e) => return Err(e),
+        };
+        GaussianProcess::with_hyperparameters(
+            &self.config.gp,
+            x,
+            y,
+            self.prior(m),
+            refit.hyperparameters().clone(),
         )
     }
 
@@ -597,4 +643,56 @@ fn stack(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
             b[(i - a.nrows(), j)]
         }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    /// Maps over one trait fed a steep step (a threshold 0.02 wide at 0.5), noise-free.
+    fn step_maps(misfit_refit: Option<MisfitRefit>) -> TraitRewardMaps {
+        let config = MapConfig {
+            gp: GpConfig {
+                length_scale_bounds: Bounds::new(0.1, 10.0),
+                ..GpConfig::default()
+            },
+            misfit_refit,
+            ..MapConfig::default()
+        };
+        let mut maps = TraitRewardMaps::new(config, 1, 1).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for i in 0..40 {
+            let x = f64::from(i) / 39.0;
+            let y = 1.0 / (1.0 + (-(x - 0.5) / 0.01).exp());
+            maps.add(&DMatrix::from_element(1, 1, x), &[y], &mut rng)
+                .unwrap();
+        }
+        maps
+    }
+
+    #[test]
+    fn a_fit_that_calls_structure_noise_is_refit_with_the_lower_floor() {
+        let floored = step_maps(None);
+        let h = floored.gp(0).hyperparameters();
+        assert!(
+            h.length_scales[0] <= 0.1 + 1e-9 && h.noise_variance > 0.01,
+            "{h:?}"
+        );
+        let misfit = MisfitRefit {
+            noise_variance: 0.01,
+            length_scale_floor: 0.01,
+        };
+        let refit = step_maps(Some(misfit));
+        let r = refit.gp(0).hyperparameters();
+        assert!(r.length_scales[0] < 0.1, "{r:?}");
+        assert!(r.noise_variance < h.noise_variance, "{r:?} vs {h:?}");
+        // The model keeps the map's own configuration (a restore builds it from that).
+        assert_eq!(refit.gp(0).config(), &refit.config().gp);
+        // Where the floored model blurs the step, the refit one follows it.
+        let near = DMatrix::from_row_slice(2, 1, &[0.45, 0.55]);
+        let (mu, _) = refit.predict(0, &near).unwrap();
+        let (blur, _) = floored.predict(0, &near).unwrap();
+        assert!(mu[1] - mu[0] > blur[1] - blur[0], "{mu:?} vs {blur:?}");
+    }
 }

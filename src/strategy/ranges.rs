@@ -295,6 +295,18 @@ pub fn refit(prefix: &str, r: &RefitSchedule) -> Result<(), FieldError> {
 /// Every number of a map configuration (under `maps`).
 pub fn maps(m: &MapConfig) -> Result<(), FieldError> {
     gp("maps.gp", &m.gp)?;
+    if let Some(misfit) = &m.misfit_refit {
+        real(
+            "maps.misfit_refit.noise_variance",
+            misfit.noise_variance,
+            GP_NOISE_VARIANCE,
+        )?;
+        real(
+            "maps.misfit_refit.length_scale_floor",
+            misfit.length_scale_floor,
+            GP_LENGTH_SCALE,
+        )?;
+    }
     refit("maps.refit", &m.refit)
 }
 
@@ -329,6 +341,14 @@ pub fn table() -> Vec<(&'static str, String)> {
             GP_MAX_ITERATIONS.describe(),
         ),
         ("maps.gp.optimizer.memory", GP_MEMORY.describe()),
+        (
+            "maps.misfit_refit.noise_variance",
+            GP_NOISE_VARIANCE.describe(),
+        ),
+        (
+            "maps.misfit_refit.length_scale_floor",
+            GP_LENGTH_SCALE.describe(),
+        ),
         ("maps.refit.dense_until", REFIT_DENSE_UNTIL.describe()),
         ("maps.refit.every", REFIT_EVERY.describe()),
         ("maps.refit.max_fit_points", REFIT_MAX_FIT_POINTS.describe()),
