@@ -2197,7 +2197,7 @@ components:
       - rewards
       properties:
         rewards:
-          type: object
+          $ref: '#/components/schemas/Rewards'
           description: |-
             The observed reward of every task: an array in task order, or an object by task name;
             each between -1e15 and 1e15.
@@ -2239,6 +2239,23 @@ components:
       description: 'A task reward, in any unit: between -1e15 and 1e15.'
       maximum: 1000000000000000
       minimum: -1000000000000000
+    Rewards:
+      oneOf:
+      - type: array
+        items:
+          type: number
+          format: double
+          description: A task's reward.
+          maximum: 1000000000000000
+          minimum: -1000000000000000
+      - type: object
+        additionalProperties:
+          type: number
+          format: double
+          description: A task's reward.
+          maximum: 1000000000000000
+          minimum: -1000000000000000
+      description: 'Per task: an array in task order, or an object by task name.'
     SpeciesBody:
       type: object
       description: 'A species of robot: how many, and each robot''s trait values (in the mission''s trait order).'
@@ -2493,10 +2510,10 @@ components:
               minimum: 0
           description: Rows = tasks, columns = species.
         rewards:
-          type:
-          - object
-          - 'null'
-          description: Per task, in task order or by task name; each between -1e15 and 1e15.
+          oneOf:
+          - $ref: '#/components/schemas/Rewards'
+            description: Per task, in task order or by task name; each between -1e15 and 1e15.
+          - type: 'null'
       additionalProperties: false
       example: {}
     TrialView:

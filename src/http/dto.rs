@@ -38,6 +38,27 @@ impl utoipa::PartialSchema for TraitValue {
 
 impl ToSchema for TraitValue {}
 
+/// Per-task rewards (schema only): an array in task order, or an object by task name; each
+/// between -1e15 and 1e15.
+pub struct Rewards;
+
+impl utoipa::PartialSchema for Rewards {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        use utoipa::openapi::schema::{ArrayBuilder, ObjectBuilder, OneOfBuilder};
+        let max = crate::domain::limits::MAX_REWARD;
+        let reward = || ranged("A task's reward.", -max, max);
+        OneOfBuilder::new()
+            .item(ArrayBuilder::new().items(reward()))
+            .item(ObjectBuilder::new().additional_properties(Some(reward())))
+            .description(Some(
+                "Per task: an array in task order, or an object by task name.",
+            ))
+            .into()
+    }
+}
+
+impl ToSchema for Rewards {}
+
 /// A task reward (schema only): between -1e15 and 1e15, in any unit.
 pub struct Reward;
 
@@ -253,7 +274,7 @@ pub struct TrialRequest {
     pub allocation: Option<Vec<Vec<u32>>>,
     /// Per task, in task order or by task name; each between -1e15 and 1e15.
     #[serde(default)]
-    #[schema(value_type = Option<Object>)]
+    #[schema(value_type = Option<Rewards>)]
     pub rewards: Option<serde_json::Value>,
 }
 
@@ -264,7 +285,7 @@ pub struct TrialRequest {
 pub struct ObservationBody {
     /// The observed reward of every task: an array in task order, or an object by task name;
     /// each between -1e15 and 1e15.
-    #[schema(value_type = Object)]
+    #[schema(value_type = Rewards)]
     pub rewards: serde_json::Value,
 }
 

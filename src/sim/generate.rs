@@ -755,16 +755,19 @@ mod tests {
     fn the_committed_problem_files_are_what_their_commands_generate() {
         // The held-out set (reports only) and the training set (tuning), from other seeds.
         let mut files = Vec::new();
-        for (name, seed, count) in [
-            ("heldout-problems.json", 20261213, 12),
-            ("training-problems.json", 20261215, 24),
+        // And the constrained set (results under rules).
+        for (name, seed, count, constrained) in [
+            ("heldout-problems.json", 20261213, 12, false),
+            ("training-problems.json", 20261215, 24, false),
+            ("constrained-problems.json", 20261216, 12, true),
         ] {
             let (text, file) = committed(name);
             let command = format!(
-                "cocoa problems generate --seed {seed} --count {count} --shapes gaussian-bump,threshold,multimodal"
+                "cocoa problems generate --seed {seed} --count {count} --shapes gaussian-bump,threshold,multimodal{}",
+                if constrained { " --constraints" } else { "" }
             );
             assert_eq!(file.source.as_deref(), Some(command.as_str()), "{name}");
-            let again = generate(seed, count, &Shape::ALL).unwrap();
+            let again = generate_with(seed, count, &Shape::ALL, constrained).unwrap();
             assert_eq!(
                 text,
                 serde_json::to_string_pretty(&again).unwrap() + "\n",
