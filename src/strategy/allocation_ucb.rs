@@ -49,7 +49,22 @@ pub struct AllocationUcbOptions {
     /// Uniform random starts of the transfer search, besides the empty allocation, the
     /// previous proposal and the best observed allocation.
     pub random_starts: usize,
+    /// A larger `beta_scale` for the tasks whose map explains much of its data as noise (see
+    /// [`MisfitBeta`]); absent: one `beta_scale` for all.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub misfit_beta: Option<MisfitBeta>,
     pub maps: MapConfig,
+}
+
+/// A task whose fitted white-noise variance (standardised-reward units) exceeds
+/// `noise_variance` is modelled poorly (a threshold or a narrow peak its kernel smooths over):
+/// its confidence bound uses `beta_scale` instead of the strategy's, so the search explores
+/// where that task is uncertain rather than trusting its mean.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MisfitBeta {
+    pub noise_variance: f64,
+    pub beta_scale: f64,
 }
 
 impl Default for AllocationUcbOptions {
@@ -61,6 +76,7 @@ impl Default for AllocationUcbOptions {
             max_rows: EXACT_MAX_ROWS,
             transfer_steps: TRANSFER_STEPS.to_vec(),
             random_starts: 2,
+            misfit_beta: None,
             maps: MapConfig {
                 gp: GpConfig {
                     kernel: KernelKind::Ard,
@@ -102,20 +118,26 @@ impl AllocationUcb {
     /// `beta_t` from the natural logarithm of the domain size (for domains whose size
     /// overflows an `f64`): `beta_scale * 2 (ln|D| + 2 ln t + ln(pi^2 / (6 delta)))`.
     pub fn beta_ln(&self, t: usize, ln_size: f64) -> f64 {
-        let t = t.max(1) as f64;
-        let pi2 = std::f64::consts::PI * std::f64::consts::PI;
-        self.options.beta_scale
-            * 2.0
-            * (ln_size.max(0.0) + 2.0 * t.ln() + (pi2 / (6.0 * self.options.delta)).ln())
+        self.options.beta_scale * self.unscaled_beta_ln(t, ln_size)
     }
 
     /// `beta_t` for the `t`-th observation over a domain of `size` allocations.
     pub fn beta(&self, t: usize, size: f64) -> f64 {
+        self.options.beta_scale * self.unscaled_beta(t, size)
+    }
+
+    /// [`Self::beta`] before `beta_scale`: `2 ln(|D| t^2 pi^2 / (6 delta))`.
+    fn unscaled_beta(&self, t: usize, size: f64) -> f64 {
         let t = t.max(1) as f64;
         let pi2 = std::f64::consts::PI * std::f64::consts::PI;
-        self.options.beta_scale
-            * 2.0
-            * (size.max(1.0) * t * t * pi2 / (6.0 * self.options.delta)).ln()
+        2.0 * (size.max(1.0) * t * t * pi2 / (6.0 * self.options.delta)).ln()
+    }
+
+    /// [`Self::beta_ln`] before `beta_scale`.
+    fn unscaled_beta_ln(&self, t: usize, ln_size: f64) -> f64 {
+        let t = t.max(1) as f64;
+        let pi2 = std::f64::consts::PI * std::f64::consts::PI;
+        2.0 * (ln_size.max(0.0) + 2.0 * t.ln() + (pi2 / (6.0 * self.options.delta)).ln())
     }
 }
 
@@ -131,18 +153,33 @@ impl Strategy for AllocationUcb {
             return Ok(proposal);
         }
         let size = allocation_count_for(ctx.available, ctx.n_tasks);
-        let beta = if size.is_finite() {
-            self.beta(ctx.history.len(), size)
+        let unscaled = if size.is_finite() {
+            self.unscaled_beta(ctx.history.len(), size)
         } else {
             // Too many allocations for an f64: the same rule from the logarithm of the count.
-            self.beta_ln(
+            self.unscaled_beta_ln(
                 ctx.history.len(),
                 ln_allocation_count_for(ctx.available, ctx.n_tasks),
             )
         };
-        let w = beta.max(0.0).sqrt();
+        // Per task: sqrt(beta), with the misfit scale for tasks modelled poorly.
+        let weights: Vec<f64> = (0..ctx.n_tasks)
+            .map(|m| {
+                let scaled = match self.options.misfit_beta {
+                    Some(misfit)
+                        if ctx.maps.gp(m).hyperparameters().noise_variance
+                            > misfit.noise_variance =>
+                    {
+                        unscaled * misfit.beta_scale
+                    }
+                    _ => unscaled * self.options.beta_scale,
+                };
+                scaled.max(0.0).sqrt()
+            })
+            .collect();
         let ucb = |task: usize, x: &DMatrix<f64>| -> Result<Vec<f64>, StrategyError> {
             let (mu, sd) = ctx.maps.predict(task, x)?;
+            let w = weights[task];
             let values: Vec<f64> = mu.iter().zip(&sd).map(|(m, s)| m + w * s).collect();
             if let Some(index) = values.iter().position(|v| !v.is_finite()) {
                 return Err(GpError::NonFinite {

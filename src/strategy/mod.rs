@@ -23,7 +23,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-pub use allocation_ucb::{AllocationUcb, AllocationUcbOptions};
+pub use allocation_ucb::{AllocationUcb, AllocationUcbOptions, MisfitBeta};
 pub use baselines::{Fd, FdOptions, Ia, IaOptions, RandomAllocation, Us, UsOptions};
 pub use cmtab::{Cmtab, CmtabOptions, Projection, RescaleOver};
 pub use common::{PROJECTION_NODE_LIMIT, believed_best, beta_schedule, project, zooming_radius};
@@ -335,6 +335,18 @@ impl StrategySpec {
                 )?;
                 real("delta", o.delta, ranges::DELTA)?;
                 real("beta_scale", o.beta_scale, ranges::BETA_SCALE)?;
+                if let Some(misfit) = &o.misfit_beta {
+                    real(
+                        "misfit_beta.noise_variance",
+                        misfit.noise_variance,
+                        ranges::GP_NOISE_VARIANCE,
+                    )?;
+                    real(
+                        "misfit_beta.beta_scale",
+                        misfit.beta_scale,
+                        ranges::BETA_SCALE,
+                    )?;
+                }
                 int("max_rows", o.max_rows as u64, ranges::MAX_ROWS)?;
                 int(
                     "transfer_steps",

@@ -372,6 +372,14 @@ pub fn table() -> Vec<(&'static str, String)> {
         ),
         ("initial_random (allocation-ucb)", INITIAL_RANDOM.describe()),
         ("beta_scale (allocation-ucb)", BETA_SCALE.describe()),
+        (
+            "misfit_beta.noise_variance (allocation-ucb)",
+            GP_NOISE_VARIANCE.describe(),
+        ),
+        (
+            "misfit_beta.beta_scale (allocation-ucb)",
+            BETA_SCALE.describe(),
+        ),
         ("max_rows (allocation-ucb)", MAX_ROWS.describe()),
         (
             "transfer_steps (allocation-ucb): each entry; number of entries",
