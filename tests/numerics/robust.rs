@@ -129,6 +129,7 @@ fn hopeless_refits_keep_the_previous_hyper_parameters() {
         phantom_origin: false,
         include_noise_in_std: false,
         refit: RefitSchedule::default(),
+        misfit_refit: None,
     };
     let mut maps = TraitRewardMaps::new(config, 1, 2).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(3);
