@@ -52,6 +52,7 @@ use crate::cancel::{self, Cancelled};
 use crate::domain::Allocation;
 use crate::gp::PriorMean;
 use crate::model::MapConfig;
+use crate::solver::constrained::AllowedBox;
 use crate::solver::{CoverPolicy, box_rows};
 
 /// Every constant of CMTAB; the defaults are the reference code's (`paper` preset).
@@ -709,7 +710,7 @@ impl Cmtab {
         }
     }
 
-    fn final_step(&self, ctx: &Context, rng: &mut ChaCha8Rng) -> Result<Proposal, StrategyError> {
+    fn final_step(&self, ctx: &Context) -> Result<Proposal, StrategyError> {
         let Phase::Final { candidates, .. } = &self.phase else {
             unreachable!("final_step outside the final phase")
         };
@@ -773,11 +774,33 @@ impl Cmtab {
             }
         }
         if best.1 == usize::MAX {
-            // No candidate satisfies the mission's rules: the allowed allocation the maps believe best.
+            // No candidate satisfies the mission's rules: the same index over every allowed
+            // allocation of the species box instead (exact).
+            let allowed = AllowedBox::new(ctx.constraints, ctx.team, ctx.available)?;
+            let x = Allocation::from_rows_unchecked(allowed.rows().to_vec())
+                .normalised_aggregate(ctx.team);
+            let (mut means, mut sds) = (Vec::with_capacity(m), Vec::with_capacity(m));
+            for task in 0..m {
+                let (mu, sd) = ctx.maps.predict(task, &x)?;
+                means.push(mu);
+                sds.push(sd);
+            }
+            let tables = ucb_scores(
+                &means,
+                &sds,
+                self.options.rescale,
+                self.options.beta_weight * beta,
+            );
+            let (_, rows) = allowed.best(tables)?.ok_or_else(|| {
+                StrategyError::Infeasible(
+                    "no allocation of the robots available satisfies the mission's constraints"
+                        .into(),
+                )
+            })?;
             return Ok(Proposal {
-                allocation: Allocation::from_rows_unchecked(believed_best(ctx, rng)?.rows),
+                allocation: Allocation::from_rows_unchecked(rows),
                 target: None,
-                reason: "final-believed".into(),
+                reason: "final-allowed".into(),
             });
         }
         Ok(Proposal {
@@ -820,7 +843,7 @@ impl Strategy for Cmtab {
                 if !fits {
                     self.enter_final_phase(ctx)?;
                 }
-                return self.final_step(ctx, rng);
+                return self.final_step(ctx);
             }
             match self.zoom_step(ctx)? {
                 Some(Ok(proposal)) => return Ok(proposal),
