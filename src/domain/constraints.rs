@@ -311,16 +311,6 @@ impl Constraints {
         &self.rules
     }
 
-    /// The same constraints without rule `index` (for finding which rules conflict).
-    pub fn without(&self, index: usize) -> Self {
-        let mut rules = self.rules.clone();
-        rules.remove(index);
-        Constraints {
-            n_tasks: self.n_tasks,
-            rules,
-        }
-    }
-
     /// Only the rules at `indices`.
     pub fn only(&self, indices: &[usize]) -> Self {
         Constraints {
@@ -347,24 +337,27 @@ impl Constraints {
         rules.all(|r| r.allows_row(row, &aggregate))
     }
 
-    /// Per species, the most robots task `m` may be given (of `counts`).
-    pub fn row_caps(&self, m: usize, counts: &[u32]) -> Vec<u32> {
-        let mut caps = counts.to_vec();
-        for rule in self.task_rules(m) {
-            if let Rule::SpeciesMax { species, value, .. } = *rule {
-                caps[species] = caps[species].min(value);
-            }
-        }
-        caps
-    }
-
-    /// The paths of the rules allocation `rows` of `team` breaks (`counts`: the robots that
-    /// `deploy_all` asks to be all deployed), in rule order.
-    pub fn violations(&self, rows: &[Vec<u32>], team: &Team, counts: &[u32]) -> Vec<String> {
-        let aggregates: Vec<Vec<f64>> = rows.iter().map(|r| team.aggregate_row(r)).collect();
+    /// The rules allocation `rows` of `team` breaks (`counts`: the robots that `deploy_all`
+    /// asks to be all deployed), in rule order, found as they are asked for.
+    fn broken<'a>(
+        &'a self,
+        rows: &'a [Vec<u32>],
+        team: &Team,
+        counts: &'a [u32],
+    ) -> impl Iterator<Item = &'a (Rule, String)> + 'a {
+        // Aggregates only when a trait requirement needs them.
+        let needs_aggregates = self
+            .rules
+            .iter()
+            .any(|(r, _)| matches!(r, Rule::MinTrait { .. }));
+        let aggregates: Vec<Vec<f64>> = if needs_aggregates {
+            rows.iter().map(|r| team.aggregate_row(r)).collect()
+        } else {
+            vec![Vec::new(); rows.len()]
+        };
         self.rules
             .iter()
-            .filter(|(rule, _)| match rule.task() {
+            .filter(move |(rule, _)| match rule.task() {
                 Some(m) => rows
                     .get(m)
                     .is_some_and(|row| !rule.allows_row(row, &aggregates[m])),
@@ -372,14 +365,20 @@ impl Constraints {
                     rows.iter().map(|r| u64::from(r[s])).sum::<u64>() != u64::from(n)
                 }),
             })
+    }
+
+    /// The paths of the rules allocation `rows` of `team` breaks (`counts`: the robots that
+    /// `deploy_all` asks to be all deployed), in rule order.
+    pub fn violations(&self, rows: &[Vec<u32>], team: &Team, counts: &[u32]) -> Vec<String> {
+        self.broken(rows, team, counts)
             .map(|(_, path)| path.clone())
             .collect()
     }
 
     /// Whether allocation `rows` of `team` satisfies every rule (`counts` as in
-    /// [`Constraints::violations`]).
+    /// [`Constraints::violations`]); stops at the first rule broken.
     pub fn allows(&self, rows: &[Vec<u32>], team: &Team, counts: &[u32]) -> bool {
-        self.violations(rows, team, counts).is_empty()
+        self.broken(rows, team, counts).next().is_none()
     }
 }
 
@@ -449,7 +448,6 @@ mod tests {
                 "constraints.tasks.debris.min_traits.payload"
             ]
         );
-        assert_eq!(c.row_caps(1, &[3, 2]), [0, 2]);
     }
 
     #[test]

@@ -5,7 +5,7 @@
 //!
 //! Per-task rules (robots, species bounds, trait requirements) decide which rows of the
 //! species box a task may take; `deploy_all` asks the tasks' rows to sum to the counts. Both
-//! enter the max-plus convolution ([`super::best_allowed_allocation`]): a row a task may not
+//! enter the max-plus convolution ([`super::best_allowed_allocation_cancellable`]): a row a task may not
 //! take is priced `-inf`, and `deploy_all` reads the convolution at the full team.
 
 use rand::RngExt;
@@ -399,7 +399,8 @@ pub(crate) mod tests {
                 let only = c.only(&idx);
                 prop_assert!(any_allowed(&only, &team, &counts).unwrap().is_none());
                 for k in 0..idx.len() {
-                    prop_assert!(any_allowed(&only.without(k), &team, &counts).unwrap().is_some());
+                    let others: Vec<usize> = idx.iter().copied().filter(|&i| i != idx[k]).collect();
+                    prop_assert!(any_allowed(&c.only(&others), &team, &counts).unwrap().is_some());
                 }
             }
             let mut rng = ChaCha8Rng::seed_from_u64(seed);

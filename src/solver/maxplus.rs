@@ -56,18 +56,6 @@ pub fn best_allocation(
     convolve(counts, reward, max_cost, false, || Ok(())).unwrap_or(None)
 }
 
-/// As [`best_allocation`] under rules: a row whose reward is `-inf` is not allowed for its task,
-/// and with `deploy_all` every robot of `counts` is given a task. `None` also when no
-/// allocation is allowed.
-pub fn best_allowed_allocation(
-    counts: &[u32],
-    reward: &[Vec<f64>],
-    max_cost: f64,
-    deploy_all: bool,
-) -> Option<(f64, Vec<Vec<u32>>)> {
-    convolve(counts, reward, max_cost, deploy_all, || Ok(())).unwrap_or(None)
-}
-
 /// As [`best_allocation`], stopping with `Err` once the current cancellation token fires.
 pub fn best_allocation_cancellable(
     counts: &[u32],
@@ -77,8 +65,9 @@ pub fn best_allocation_cancellable(
     convolve(counts, reward, max_cost, false, cancel::check)
 }
 
-/// As [`best_allowed_allocation`], stopping with `Err` once the current cancellation token
-/// fires.
+/// As [`best_allocation_cancellable`] under rules: a row whose reward is `-inf` is not allowed
+/// for its task, and with `deploy_all` every robot of `counts` is given a task. `None` also
+/// when no allocation is allowed.
 pub fn best_allowed_allocation_cancellable(
     counts: &[u32],
     reward: &[Vec<f64>],

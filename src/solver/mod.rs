@@ -38,8 +38,8 @@ use nalgebra::DMatrix;
 
 pub use brute::{BRUTE_MAX, allocation_count, brute_force};
 pub use maxplus::{
-    best_allocation, best_allocation_cancellable, best_allowed_allocation,
-    best_allowed_allocation_cancellable, box_rows, maxplus_cost,
+    best_allocation, best_allocation_cancellable, best_allowed_allocation_cancellable, box_rows,
+    maxplus_cost,
 };
 pub use transfer::{Pricer, SeparableMax, maximise_separable};
 

@@ -44,7 +44,10 @@ use nalgebra::DMatrix;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::common::{believed_best, beta_schedule, project, projectable, zooming_radius};
+use super::common::{
+    allowed_box, believed_best, beta_schedule, none_allowed, normalised_rows, project, projectable,
+    zooming_radius,
+};
 use super::{
     Arm, ArmChanges, Context, Observation, Proposal, Strategy, StrategyError, list_changes,
 };
@@ -52,7 +55,6 @@ use crate::cancel::{self, Cancelled};
 use crate::domain::Allocation;
 use crate::gp::PriorMean;
 use crate::model::MapConfig;
-use crate::solver::constrained::AllowedBox;
 use crate::solver::{CoverPolicy, box_rows};
 
 /// Every constant of CMTAB; the defaults are the reference code's (`paper` preset).
@@ -776,9 +778,8 @@ impl Cmtab {
         if best.1 == usize::MAX {
             // No candidate satisfies the mission's rules: the same index over every allowed
             // allocation of the species box instead (exact).
-            let allowed = AllowedBox::new(ctx.constraints, ctx.team, ctx.available)?;
-            let x = Allocation::from_rows_unchecked(allowed.rows().to_vec())
-                .normalised_aggregate(ctx.team);
+            let allowed = allowed_box(ctx)?;
+            let x = normalised_rows(ctx, allowed.rows());
             let (mut means, mut sds) = (Vec::with_capacity(m), Vec::with_capacity(m));
             for task in 0..m {
                 let (mu, sd) = ctx.maps.predict(task, &x)?;
@@ -791,12 +792,7 @@ impl Cmtab {
                 self.options.rescale,
                 self.options.beta_weight * beta,
             );
-            let (_, rows) = allowed.best(tables)?.ok_or_else(|| {
-                StrategyError::Infeasible(
-                    "no allocation of the robots available satisfies the mission's constraints"
-                        .into(),
-                )
-            })?;
+            let (_, rows) = allowed.best(tables)?.ok_or_else(none_allowed)?;
             return Ok(Proposal {
                 allocation: Allocation::from_rows_unchecked(rows),
                 target: None,

@@ -85,8 +85,15 @@ pub fn projectable(ctx: &Context, target: &DMatrix<f64>) -> Result<bool, Strateg
 }
 
 /// The box of the robots in `ctx.available` under the mission's rules.
-fn allowed_box(ctx: &Context) -> Result<AllowedBox, StrategyError> {
+pub(super) fn allowed_box(ctx: &Context) -> Result<AllowedBox, StrategyError> {
     Ok(AllowedBox::new(ctx.constraints, ctx.team, ctx.available)?)
+}
+
+/// What a search under the mission's rules answers when no allocation is allowed.
+pub(super) fn none_allowed() -> StrategyError {
+    StrategyError::Infeasible(
+        "no allocation of the robots available satisfies the mission's constraints".into(),
+    )
 }
 
 /// [`project`] under the mission's rules: the same objective (squared distance of the
@@ -129,7 +136,7 @@ fn project_allowed(
 }
 
 /// The normalised aggregates (rows x active traits) of task rows of the current team.
-fn normalised_rows(ctx: &Context, rows: &[Vec<u32>]) -> DMatrix<f64> {
+pub(super) fn normalised_rows(ctx: &Context, rows: &[Vec<u32>]) -> DMatrix<f64> {
     Allocation::from_rows_unchecked(rows.to_vec()).normalised_aggregate(ctx.team)
 }
 
@@ -219,11 +226,7 @@ pub fn maximise_over_allocations(
         let tables = (0..ctx.n_tasks)
             .map(|m| score(m, &x))
             .collect::<Result<Vec<_>, _>>()?;
-        let (total, rows) = allowed.best(tables)?.ok_or_else(|| {
-            StrategyError::Infeasible(
-                "no allocation of the robots available satisfies the mission's constraints".into(),
-            )
-        })?;
+        let (total, rows) = allowed.best(tables)?.ok_or_else(none_allowed)?;
         return Ok(SeparableMax {
             total,
             rows,
