@@ -42,10 +42,14 @@ for _ in $(seq 1 100); do
   sleep 0.1
 done
 
-# A fixed seed: the same requests every run (a failure reproduces).
+# A fixed seed: the same requests every run (a failure reproduces). One worker: schemathesis's
+# workers are threads, and CPython 3.11 before 3.11.8 keeps the AST constructor's recursion
+# counter per interpreter, so two threads parsing at once (Hypothesis describes lambdas with
+# `ast.parse`) fail with "SystemError: AST constructor recursion depth mismatch" (CPython
+# gh-106905), an error of the tool, not of the daemon.
 st run openapi.yaml --url "$url" -H "Authorization: Bearer $secret" \
   --checks not_a_server_error,response_schema_conformance,status_code_conformance \
-  --max-examples 50 --workers 2 --seed 20261215 "$@" || {
+  --max-examples 50 --workers 1 --seed 20261215 "$@" || {
   echo "schemathesis found failures; the daemon's log:" >&2
   tail -50 "$tmp/daemon.log" >&2
   exit 1
