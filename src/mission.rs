@@ -27,8 +27,8 @@ use crate::model::MapsHead;
 use crate::model::TraitRewardMaps;
 use crate::solver::constrained::{ConstrainedError, conflicts};
 use crate::strategy::{
-    Arm, ArmChanges, Context, Observation, Proposal, Strategy, StrategyError, StrategyHead,
-    StrategySpec, StrategyState, believed_best,
+    Arm, ArmChanges, Context, Observation, Proposal, SearchCache, Strategy, StrategyError,
+    StrategyHead, StrategySpec, StrategyState, believed_best,
 };
 
 /// Stream offsets: proposals use streams `0..`, model updates `2^40..`, the best-believed
@@ -385,6 +385,7 @@ impl Mission {
             horizon: config.horizon,
             maps: &maps,
             history: &history,
+            cache: SearchCache::default(),
         };
         let strategy = StrategyState::restore(&config.strategy, head.strategy, arms, &ctx)?;
         let mission = Mission {
@@ -535,6 +536,7 @@ impl Mission {
             horizon: self.config.horizon,
             maps: &self.maps,
             history: &self.history,
+            cache: SearchCache::default(),
         }
     }
 
@@ -657,6 +659,7 @@ impl Mission {
             horizon: self.config.horizon,
             maps: &self.maps,
             history: &self.history,
+            cache: SearchCache::default(),
         };
         self.strategy.observe(&ctx, &last);
         Ok(self.history.last().expect("just pushed"))

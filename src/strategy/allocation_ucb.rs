@@ -59,12 +59,15 @@ pub struct AllocationUcbOptions {
 /// A task whose fitted white-noise variance (standardised-reward units) exceeds
 /// `noise_variance` is modelled poorly (a threshold or a narrow peak its kernel smooths over):
 /// its confidence bound uses `beta_scale` instead of the strategy's, so the search explores
-/// where that task is uncertain rather than trusting its mean.
+/// where that task is uncertain rather than trusting its mean. The test applies from the
+/// `after`-th observation on (fits of a few points call smooth maps noisy too).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MisfitBeta {
     pub noise_variance: f64,
     pub beta_scale: f64,
+    #[serde(default)]
+    pub after: usize,
 }
 
 impl Default for AllocationUcbOptions {
@@ -167,8 +170,9 @@ impl Strategy for AllocationUcb {
             .map(|m| {
                 let scaled = match self.options.misfit_beta {
                     Some(misfit)
-                        if ctx.maps.gp(m).hyperparameters().noise_variance
-                            > misfit.noise_variance =>
+                        if ctx.history.len() >= misfit.after
+                            && ctx.maps.gp(m).hyperparameters().noise_variance
+                                > misfit.noise_variance =>
                     {
                         unscaled * misfit.beta_scale
                     }

@@ -45,11 +45,11 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::common::{
-    allowed_box, believed_best, beta_schedule, none_allowed, normalised_rows, project, projectable,
-    zooming_radius,
+    allowed_rows, believed_best, beta_schedule, none_allowed, project, projectable, zooming_radius,
 };
 use super::{
-    Arm, ArmChanges, Context, Observation, Proposal, Strategy, StrategyError, list_changes,
+    Arm, ArmChanges, Context, Observation, Proposal, SearchCache, Strategy, StrategyError,
+    list_changes,
 };
 use crate::cancel::{self, Cancelled};
 use crate::domain::Allocation;
@@ -600,6 +600,7 @@ impl Cmtab {
             let then = Context {
                 history,
                 available: &basis.available,
+                cache: SearchCache::default(),
                 ..*ctx
             };
             let candidates = Arc::new(cmtab.final_candidates(&then)?);
@@ -625,6 +626,7 @@ impl Cmtab {
         for history_len in (0..=ctx.history.len()).rev() {
             let then = Context {
                 history: &ctx.history[..history_len],
+                cache: SearchCache::default(),
                 ..*ctx
             };
             if self.final_candidates(&then)? == **candidates {
@@ -778,8 +780,7 @@ impl Cmtab {
         if best.1 == usize::MAX {
             // No candidate satisfies the mission's rules: the same index over every allowed
             // allocation of the species box instead (exact).
-            let allowed = allowed_box(ctx)?;
-            let x = normalised_rows(ctx, allowed.rows());
+            let (allowed, x) = allowed_rows(ctx)?;
             let (mut means, mut sds) = (Vec::with_capacity(m), Vec::with_capacity(m));
             for task in 0..m {
                 let (mu, sd) = ctx.maps.predict(task, &x)?;
@@ -1296,6 +1297,7 @@ mod tests {
                 horizon: 100,
                 maps,
                 history: &[],
+                cache: SearchCache::default(),
             }
         }
         let counts = team.counts();

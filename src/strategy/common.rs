@@ -84,9 +84,26 @@ pub fn projectable(ctx: &Context, target: &DMatrix<f64>) -> Result<bool, Strateg
     Ok(coverable(&problem, Some(PROJECTION_NODE_LIMIT))?)
 }
 
-/// The box of the robots in `ctx.available` under the mission's rules.
-pub(super) fn allowed_box(ctx: &Context) -> Result<AllowedBox, StrategyError> {
-    Ok(AllowedBox::new(ctx.constraints, ctx.team, ctx.available)?)
+/// The box of the robots in `ctx.available` under the mission's rules (built once per context).
+pub(super) fn allowed_box<'c>(ctx: &'c Context) -> Result<&'c AllowedBox, StrategyError> {
+    ctx.cache
+        .allowed
+        .get_or_init(|| AllowedBox::new(ctx.constraints, ctx.team, ctx.available))
+        .as_ref()
+        .map_err(|err| err.clone().into())
+}
+
+/// The allowed box and the normalised aggregates (rows x active traits) of its rows, in its
+/// order (built once per context).
+pub(super) fn allowed_rows<'c>(
+    ctx: &'c Context,
+) -> Result<(&'c AllowedBox, &'c DMatrix<f64>), StrategyError> {
+    let allowed = allowed_box(ctx)?;
+    let x = ctx
+        .cache
+        .normalised
+        .get_or_init(|| normalised_rows(ctx, allowed.rows()));
+    Ok((allowed, x))
 }
 
 /// What a search under the mission's rules answers when no allocation is allowed.
@@ -104,39 +121,43 @@ fn project_allowed(
     target: &DMatrix<f64>,
     cover: CoverPolicy,
 ) -> Result<Option<Allocation>, StrategyError> {
-    let allowed = allowed_box(ctx)?;
-    let x = normalised_rows(ctx, allowed.rows());
-    let mut near = Vec::with_capacity(ctx.n_tasks);
-    let mut covering = Vec::with_capacity(ctx.n_tasks);
-    for m in 0..ctx.n_tasks {
-        let (mut d, mut c) = (Vec::with_capacity(x.nrows()), Vec::with_capacity(x.nrows()));
-        for i in 0..x.nrows() {
-            let mut dist = 0.0;
-            let mut covers = true;
-            for k in 0..x.ncols() {
-                let gap = x[(i, k)] - target[(m, k)];
-                dist += gap * gap;
-                covers &= gap >= -COVER_TOL;
-            }
-            d.push(-dist);
-            c.push(if covers { -dist } else { f64::NEG_INFINITY });
-        }
-        near.push(d);
-        covering.push(c);
-    }
+    let (allowed, x) = allowed_rows(ctx)?;
+    // Per task and row: minus the squared distance, and the same only where the row covers.
+    let tables = |covering_only: bool| -> Vec<Vec<f64>> {
+        (0..ctx.n_tasks)
+            .map(|m| {
+                (0..x.nrows())
+                    .map(|i| {
+                        let mut dist = 0.0;
+                        let mut covers = true;
+                        for k in 0..x.ncols() {
+                            let gap = x[(i, k)] - target[(m, k)];
+                            dist += gap * gap;
+                            covers &= gap >= -COVER_TOL;
+                        }
+                        if covers || !covering_only {
+                            -dist
+                        } else {
+                            f64::NEG_INFINITY
+                        }
+                    })
+                    .collect()
+            })
+            .collect()
+    };
     let found = match cover {
-        CoverPolicy::Require => allowed.best(covering)?,
-        CoverPolicy::Prefer => match allowed.best(covering)? {
+        CoverPolicy::Require => allowed.best(tables(true))?,
+        CoverPolicy::Prefer => match allowed.best(tables(true))? {
             Some(found) => Some(found),
-            None => allowed.best(near)?,
+            None => allowed.best(tables(false))?,
         },
-        CoverPolicy::Ignore => allowed.best(near)?,
+        CoverPolicy::Ignore => allowed.best(tables(false))?,
     };
     Ok(found.map(|(_, rows)| Allocation::from_rows_unchecked(rows)))
 }
 
 /// The normalised aggregates (rows x active traits) of task rows of the current team.
-pub(super) fn normalised_rows(ctx: &Context, rows: &[Vec<u32>]) -> DMatrix<f64> {
+fn normalised_rows(ctx: &Context, rows: &[Vec<u32>]) -> DMatrix<f64> {
     Allocation::from_rows_unchecked(rows.to_vec()).normalised_aggregate(ctx.team)
 }
 
@@ -221,10 +242,9 @@ pub fn maximise_over_allocations(
 ) -> Result<SeparableMax, StrategyError> {
     if !ctx.constraints.is_empty() {
         // Under rules: exactly, over the allowed allocations of the species box.
-        let allowed = allowed_box(ctx)?;
-        let x = normalised_rows(ctx, allowed.rows());
+        let (allowed, x) = allowed_rows(ctx)?;
         let tables = (0..ctx.n_tasks)
-            .map(|m| score(m, &x))
+            .map(|m| score(m, x))
             .collect::<Result<Vec<_>, _>>()?;
         let (total, rows) = allowed.best(tables)?.ok_or_else(none_allowed)?;
         return Ok(SeparableMax {

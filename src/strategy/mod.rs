@@ -63,6 +63,23 @@ pub struct Context<'a> {
     pub horizon: usize,
     pub maps: &'a TraitRewardMaps,
     pub history: &'a [Observation],
+    /// What this context's searches under the rules share; a new context starts empty.
+    pub cache: SearchCache,
+}
+
+/// What the searches of one [`Context`] under the mission's rules share, built on first use:
+/// the allowed species box and the normalised aggregates of its rows. A context lives for one
+/// proposal or one observation, so its team, rules and available robots cannot change under it
+/// (a context with other robots available is a new context, with an empty cache).
+#[derive(Debug, Default)]
+pub struct SearchCache {
+    allowed: std::sync::OnceLock<
+        Result<
+            crate::solver::constrained::AllowedBox,
+            crate::solver::constrained::ConstrainedError,
+        >,
+    >,
+    normalised: std::sync::OnceLock<DMatrix<f64>>,
 }
 
 impl Context<'_> {
@@ -345,6 +362,11 @@ impl StrategySpec {
                         "misfit_beta.beta_scale",
                         misfit.beta_scale,
                         ranges::BETA_SCALE,
+                    )?;
+                    int(
+                        "misfit_beta.after",
+                        misfit.after as u64,
+                        ranges::INITIAL_RANDOM,
                     )?;
                 }
                 int("max_rows", o.max_rows as u64, ranges::MAX_ROWS)?;

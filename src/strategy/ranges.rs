@@ -380,6 +380,10 @@ pub fn table() -> Vec<(&'static str, String)> {
             "misfit_beta.beta_scale (allocation-ucb)",
             BETA_SCALE.describe(),
         ),
+        (
+            "misfit_beta.after (allocation-ucb)",
+            INITIAL_RANDOM.describe(),
+        ),
         ("max_rows (allocation-ucb)", MAX_ROWS.describe()),
         (
             "transfer_steps (allocation-ucb): each entry; number of entries",
