@@ -33,6 +33,24 @@ impl KernelKind {
     }
 }
 
+/// The kernel's correlation as a function of the scaled distance `r` (`r^2 = sum_k d_k^2 /
+/// l_k^2`): the squared exponential `exp(-r^2 / 2)` (infinitely smooth maps), or Matérn 5/2
+/// `(1 + s + s^2 / 3) exp(-s)` with `s = sqrt(5) r` (twice differentiable: sharper changes such
+/// as thresholds cost it less; BoTorch's default).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Smoothness {
+    #[default]
+    Rbf,
+    Matern52,
+}
+
+impl Smoothness {
+    fn is_rbf(&self) -> bool {
+        *self == Smoothness::Rbf
+    }
+}
+
 /// Closed box `[lower, upper]` for a positive hyper-parameter (searched in log space).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Bounds {
@@ -124,8 +142,11 @@ impl OptimizerSettings {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct GpConfig {
-    /// ARD or isotropic RBF.
+    /// ARD or isotropic length scales.
     pub kernel: KernelKind,
+    /// The correlation's shape (absent: the squared exponential).
+    #[serde(skip_serializing_if = "Smoothness::is_rbf")]
+    pub smoothness: Smoothness,
     /// Initial signal variance `c` (scikit-learn `ConstantKernel` value).
     pub signal_variance: f64,
     /// Box for `c`.
@@ -154,6 +175,7 @@ impl Default for GpConfig {
     fn default() -> Self {
         Self {
             kernel: KernelKind::Ard,
+            smoothness: Smoothness::Rbf,
             signal_variance: 1.0,
             signal_variance_bounds: Bounds::new(1e-5, 1e5),
             length_scale: 1.0,

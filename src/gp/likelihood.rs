@@ -12,9 +12,9 @@
 //! factorisation is an infinitely bad point, `-inf`, as in scikit-learn) and never mutate the
 //! data it is given.
 
-use super::KernelKind;
 use super::cholesky::{PackedCholesky, dot, row_start};
 use super::kernel::Kernel;
+use super::{KernelKind, Smoothness};
 
 /// `ln(2 pi)`.
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
@@ -30,6 +30,8 @@ pub(crate) struct LmlData<'a> {
     pub dim: usize,
     /// Kernel kind (decides the number of length scales).
     pub kind: KernelKind,
+    /// The correlation's shape.
+    pub smoothness: Smoothness,
     /// scikit-learn `alpha` added to the diagonal.
     pub alpha: f64,
 }
@@ -90,9 +92,13 @@ pub(crate) fn log_marginal_likelihood(
     let n = data.n();
     let dim = data.dim;
     debug_assert_eq!(theta.len(), data.n_params());
-    let kernel = ws
-        .kernel
-        .get_or_insert_with(|| Kernel::new(&super::Hyperparameters::from_theta(theta), dim));
+    let kernel = ws.kernel.get_or_insert_with(|| {
+        Kernel::new(
+            &super::Hyperparameters::from_theta(theta),
+            dim,
+            data.smoothness,
+        )
+    });
     kernel.set_from_theta(theta, dim);
     let c = kernel.signal_variance();
     let diag = kernel.diagonal(data.alpha, 0.0);
@@ -149,9 +155,10 @@ pub(crate) fn log_marginal_likelihood(
         let signal_row = &ws.signal[row..row + i];
         // Off-diagonal pairs count twice in the trace, cancelling the 1/2.
         for (j, ((&aj, &kinv), &sig)) in a[..i].iter().zip(kinv_row).zip(signal_row).enumerate() {
-            let kw = (ai * aj - kinv) * sig;
-            g_c += kw;
+            let pair = ai * aj - kinv;
+            g_c += pair * sig;
             let xj = data.point(j);
+            let kw = pair * kernel.length_scale_weight(xi, xj, sig);
             if m == 1 {
                 let mut r2 = 0.0;
                 for ((&p, &q), &w) in xi.iter().zip(xj).zip(inv_sq) {
@@ -229,7 +236,11 @@ mod tests {
     /// Dense reference LML with nalgebra.
     fn dense_lml(data: &LmlData<'_>, theta: &[f64]) -> f64 {
         let n = data.n();
-        let k = Kernel::new(&Hyperparameters::from_theta(theta), data.dim);
+        let k = Kernel::new(
+            &Hyperparameters::from_theta(theta),
+            data.dim,
+            data.smoothness,
+        );
         let km = DMatrix::from_fn(n, n, |i, j| {
             if i == j {
                 k.diagonal(data.alpha, 0.0)
@@ -261,6 +272,7 @@ mod tests {
             y: &y,
             dim: 2,
             kind: KernelKind::Isotropic,
+            smoothness: Smoothness::Rbf,
             alpha: 1e-10,
         };
         let theta = [2.0f64.ln(), 0.5f64.ln(), 0.1f64.ln()];
@@ -280,12 +292,18 @@ mod tests {
     #[test]
     fn matches_dense_reference() {
         let (x, y) = dataset(25, 3, 1);
-        for kind in [KernelKind::Ard, KernelKind::Isotropic] {
+        for (kind, smoothness) in [
+            (KernelKind::Ard, Smoothness::Rbf),
+            (KernelKind::Isotropic, Smoothness::Rbf),
+            (KernelKind::Ard, Smoothness::Matern52),
+            (KernelKind::Isotropic, Smoothness::Matern52),
+        ] {
             let data = LmlData {
                 x: &x,
                 y: &y,
                 dim: 3,
                 kind,
+                smoothness,
                 alpha: 1e-10,
             };
             let theta: Vec<f64> = match kind {
@@ -302,12 +320,18 @@ mod tests {
     #[test]
     fn gradient_matches_finite_differences() {
         let (x, y) = dataset(30, 3, 2);
-        for kind in [KernelKind::Ard, KernelKind::Isotropic] {
+        for (kind, smoothness) in [
+            (KernelKind::Ard, Smoothness::Rbf),
+            (KernelKind::Isotropic, Smoothness::Rbf),
+            (KernelKind::Ard, Smoothness::Matern52),
+            (KernelKind::Isotropic, Smoothness::Matern52),
+        ] {
             let data = LmlData {
                 x: &x,
                 y: &y,
                 dim: 3,
                 kind,
+                smoothness,
                 alpha: 1e-10,
             };
             let theta: Vec<f64> = match kind {
@@ -326,7 +350,11 @@ mod tests {
                 let down = log_marginal_likelihood(&data, &tp, &mut ws, None);
                 let fd = (up - down) / (2.0 * h);
                 let rel = (fd - g[p]).abs() / g[p].abs().max(1e-2);
-                assert!(rel < 1e-6, "{kind:?} p={p}: analytic {} vs fd {fd}", g[p]);
+                assert!(
+                    rel < 1e-6,
+                    "{kind:?} {smoothness:?} p={p}: analytic {} vs fd {fd}",
+                    g[p]
+                );
             }
         }
     }
@@ -339,6 +367,7 @@ mod tests {
             y: &y,
             dim: 2,
             kind: KernelKind::Ard,
+            smoothness: Smoothness::Rbf,
             alpha: 1e-10,
         };
         let theta = [0.0, -1.0, -0.5, -3.0];
@@ -346,7 +375,7 @@ mod tests {
         let mut g = vec![0.0; 4];
         log_marginal_likelihood(&data, &theta, &mut ws, Some(&mut g));
         let n = 15;
-        let k = Kernel::new(&Hyperparameters::from_theta(&theta), 2);
+        let k = Kernel::new(&Hyperparameters::from_theta(&theta), 2, Smoothness::Rbf);
         let km = DMatrix::from_fn(n, n, |i, j| {
             if i == j {
                 k.diagonal(1e-10, 0.0)
@@ -371,6 +400,7 @@ mod tests {
             y: &y,
             dim: 1,
             kind: KernelKind::Isotropic,
+            smoothness: Smoothness::Rbf,
             alpha: 0.0,
         };
         let mut ws = LmlWorkspace::new();

@@ -26,7 +26,7 @@ mod likelihood;
 mod model;
 mod optimize;
 
-pub use config::{Bounds, GpConfig, Hyperparameters, KernelKind, OptimizerSettings};
+pub use config::{Bounds, GpConfig, Hyperparameters, KernelKind, OptimizerSettings, Smoothness};
 pub use error::GpError;
 pub use model::{GaussianProcess, PriorMean};
 

@@ -91,7 +91,8 @@ enum Jitter {
     Exactly(f64),
 }
 
-/// Gaussian-process regressor with kernel `c * RBF(l) + White(s2)`, scikit-learn semantics.
+/// Gaussian-process regressor with kernel `c * RBF(l) + White(s2)` (or Matérn 5/2 in place of
+/// the RBF, see [`super::Smoothness`]), scikit-learn semantics.
 ///
 /// Build with [`Self::fit`] (optimise hyper-parameters), [`Self::with_hyperparameters`] (fixed)
 /// or [`Self::restore`] (fixed, with a recorded jitter). Zero observations are allowed for the
@@ -356,6 +357,7 @@ impl GaussianProcess {
             y: &z,
             dim,
             kind: config.kernel,
+            smoothness: config.smoothness,
             alpha: config.alpha,
         };
 
@@ -462,7 +464,7 @@ impl GaussianProcess {
             {
                 return Jitter::Exactly(jitter);
             }
-            let kernel = Kernel::new(hyper, dim);
+            let kernel = Kernel::new(hyper, dim, config.smoothness);
             let diagonal = kernel.diagonal(config.alpha, jitter);
             let a_row = |i: usize| {
                 let mut row = Vec::with_capacity(i + 1);
@@ -567,7 +569,7 @@ impl GaussianProcess {
     ) -> Result<Self, GpError> {
         hyper.validate(config.kernel, dim)?;
         let n = y.len();
-        let kernel = Kernel::new(&hyper, dim);
+        let kernel = Kernel::new(&hyper, dim, config.smoothness);
         let (chol, jitter) = match jitter {
             Jitter::Factored(j, chol) => (chol, j),
             Jitter::Exactly(j) => {
@@ -945,6 +947,7 @@ impl GaussianProcess {
             y: &z,
             dim: self.dim,
             kind: self.config.kernel,
+            smoothness: self.config.smoothness,
             alpha: self.config.alpha,
         };
         let theta = self.hyper.to_theta();
