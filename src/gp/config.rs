@@ -51,6 +51,25 @@ impl Smoothness {
     }
 }
 
+/// Where `normalize_y` centres the targets, i.e. the value the posterior mean returns to far
+/// from the data: their mean (scikit-learn), or their minimum (a pessimistic prior: where
+/// nothing was observed the map is believed as poor as the worst observation, and only the
+/// confidence bound makes it worth a trial; an adaptive search that samples mostly near its
+/// best allocation otherwise lifts the mean of everything it has not seen to nearly that best).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Centre {
+    #[default]
+    Mean,
+    Min,
+}
+
+impl Centre {
+    fn is_mean(&self) -> bool {
+        *self == Centre::Mean
+    }
+}
+
 /// Closed box `[lower, upper]` for a positive hyper-parameter (searched in log space).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Bounds {
@@ -161,6 +180,9 @@ pub struct GpConfig {
     pub noise_variance_bounds: Bounds,
     /// scikit-learn `normalize_y`: centre targets and divide by their population std.
     pub normalize_y: bool,
+    /// Where `normalize_y` centres (absent: the mean).
+    #[serde(skip_serializing_if = "Centre::is_mean")]
+    pub centre: Centre,
     /// Extra optimiser starts drawn log-uniformly inside the bounds.
     pub restarts: usize,
     /// Value added to the kernel diagonal (scikit-learn `alpha`), not a hyper-parameter.
@@ -183,6 +205,7 @@ impl Default for GpConfig {
             noise_variance: 1e-2,
             noise_variance_bounds: Bounds::new(1e-4, 1e-1),
             normalize_y: true,
+            centre: Centre::Mean,
             restarts: 0,
             alpha: 1e-10,
             max_jitter: 1e-4,

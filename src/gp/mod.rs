@@ -26,7 +26,9 @@ mod likelihood;
 mod model;
 mod optimize;
 
-pub use config::{Bounds, GpConfig, Hyperparameters, KernelKind, OptimizerSettings, Smoothness};
+pub use config::{
+    Bounds, Centre, GpConfig, Hyperparameters, KernelKind, OptimizerSettings, Smoothness,
+};
 pub use error::GpError;
 pub use model::{GaussianProcess, PriorMean};
 

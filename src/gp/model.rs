@@ -23,7 +23,7 @@ use super::cholesky::{PackedCholesky, dot, jitter_levels, row_start};
 use super::kernel::Kernel;
 use super::likelihood::{LmlData, LmlWorkspace, log_marginal_likelihood};
 use super::optimize::{Minimum, OptimizeError, minimize_in_box};
-use super::{GpConfig, GpError, Hyperparameters};
+use super::{Centre, GpConfig, GpError, Hyperparameters};
 use crate::cancel::{self, Cancelled};
 
 /// `ln(2 pi)`.
@@ -292,8 +292,8 @@ fn check_normalisation(mean: f64, std: f64) -> Result<(), GpError> {
 }
 
 /// `(mean, std)` used to normalise residuals (scikit-learn `normalize_y` semantics).
-fn normalisation(residuals: &[f64], normalize: bool) -> (f64, f64) {
-    if !normalize || residuals.is_empty() {
+fn normalisation(residuals: &[f64], config: &GpConfig) -> (f64, f64) {
+    if !config.normalize_y || residuals.is_empty() {
         return (0.0, 1.0);
     }
     let n = residuals.len() as f64;
@@ -304,11 +304,15 @@ fn normalisation(residuals: &[f64], normalize: bool) -> (f64, f64) {
         .sum::<f64>()
         / n;
     let std = var.sqrt();
+    let centre = match config.centre {
+        Centre::Mean => mean,
+        Centre::Min => residuals.iter().copied().fold(f64::INFINITY, f64::min),
+    };
     // scikit-learn's `_handle_zeros_in_scale`.
     if std < 10.0 * f64::EPSILON {
-        (mean, 1.0)
+        (centre, 1.0)
     } else {
-        (mean, std)
+        (centre, std)
     }
 }
 
@@ -349,7 +353,7 @@ impl GaussianProcess {
         let n = y.len();
         let prior_at_x = prior.values(&flat, n)?;
         let residuals: Vec<f64> = y.iter().zip(&prior_at_x).map(|(v, m)| v - m).collect();
-        let (mean, std) = normalisation(&residuals, config.normalize_y);
+        let (mean, std) = normalisation(&residuals, config);
         check_normalisation(mean, std)?;
         let z: Vec<f64> = residuals.iter().map(|r| (r - mean) / std).collect();
         let data = LmlData {
@@ -615,7 +619,7 @@ impl GaussianProcess {
             .zip(&self.prior_at_x)
             .map(|(v, m)| v - m)
             .collect();
-        let (mean, std) = normalisation(&residuals, self.config.normalize_y);
+        let (mean, std) = normalisation(&residuals, &self.config);
         let z: Vec<f64> = residuals.iter().map(|r| (r - mean) / std).collect();
         let mut w = z.clone();
         self.chol.solve_lower(&mut w);
@@ -651,7 +655,7 @@ impl GaussianProcess {
             .map(|(v, m)| v - m)
             .chain(std::iter::once(y - prior_value))
             .collect();
-        let (mean, std) = normalisation(&residuals, self.config.normalize_y);
+        let (mean, std) = normalisation(&residuals, &self.config);
         check_normalisation(mean, std)?;
         let n = self.n_observations();
         let mut row = Vec::with_capacity(n + 1);
@@ -1454,6 +1458,28 @@ mod tests {
         assert_eq!(gp.target_normalisation(), (4.0, 1.0));
         let (m, _) = gp.predict_one(&[0.3], false).unwrap();
         assert_eq!(m, 4.0);
+    }
+
+    #[test]
+    fn centring_at_the_minimum_returns_far_means_to_the_worst_target() {
+        let x = DMatrix::from_row_slice(3, 1, &[0.0, 0.1, 0.2]);
+        let y = [1.0, 2.0, 6.0];
+        let far = |centre: Centre| {
+            let config = GpConfig {
+                centre,
+                ..GpConfig::default()
+            };
+            let gp =
+                GaussianProcess::with_hyperparameters(&config, &x, &y, PriorMean::Zero, hyper(1))
+                    .unwrap();
+            (gp.target_normalisation(), gp.predict_one(&[50.0], false).unwrap().0)
+        };
+        let ((mean_centre, std), mean_far) = far(Centre::Mean);
+        assert_eq!(mean_centre, 3.0);
+        assert!((mean_far - 3.0).abs() < 1e-12);
+        let ((min_centre, min_std), min_far) = far(Centre::Min);
+        assert_eq!((min_centre, min_std), (1.0, std));
+        assert!((min_far - 1.0).abs() < 1e-12);
     }
 
     #[test]
