@@ -515,6 +515,10 @@ def main() -> int:
     ap.add_argument("--torch-threads", type=int, default=1,
                     help="torch intra-op threads of the GP sampler")
     ap.add_argument("--fresh", action="store_true", help="discard the runs already in OUT")
+    ap.add_argument("--redo", default="",
+                    help="comma-separated methods whose runs in OUT are discarded and run again "
+                         "(e.g. allocation-ucb after a change to cocoa; the peers' runs do not "
+                         "depend on it)")
     ap.add_argument("--report", action="store_true",
                     help="run nothing: rewrite summary.json, bur.svg and the tables from OUT/runs.csv")
     args = ap.parse_args()
@@ -546,6 +550,10 @@ def main() -> int:
     if args.fresh and runs_csv.exists():
         runs_csv.unlink()
     runs = load_runs(runs_csv)
+    redo = {m.strip() for m in args.redo.split(",") if m.strip()}
+    if redo - set(METHODS):
+        ap.error(f"--redo: unknown {sorted(redo - set(METHODS))} (one of {', '.join(METHODS)})")
+    runs = {k: v for k, v in runs.items() if k[0] not in redo}
     budgets = {v["budget"] for v in runs.values()}
     if args.report:
         if len(budgets) != 1:

@@ -1472,7 +1472,10 @@ mod tests {
             let gp =
                 GaussianProcess::with_hyperparameters(&config, &x, &y, PriorMean::Zero, hyper(1))
                     .unwrap();
-            (gp.target_normalisation(), gp.predict_one(&[50.0], false).unwrap().0)
+            (
+                gp.target_normalisation(),
+                gp.predict_one(&[50.0], false).unwrap().0,
+            )
         };
         let ((mean_centre, std), mean_far) = far(Centre::Mean);
         assert_eq!(mean_centre, 3.0);
