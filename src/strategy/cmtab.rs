@@ -783,7 +783,7 @@ impl Cmtab {
             let (allowed, x) = allowed_rows(ctx)?;
             let (mut means, mut sds) = (Vec::with_capacity(m), Vec::with_capacity(m));
             for task in 0..m {
-                let (mu, sd) = ctx.maps.predict(task, &x)?;
+                let (mu, sd) = ctx.maps.predict(task, x)?;
                 means.push(mu);
                 sds.push(sd);
             }
