@@ -122,6 +122,12 @@ impl Rule {
     }
 }
 
+/// Whether one of `rules` reads a row's trait aggregate (a trait requirement): the others
+/// decide from the robot counts alone, so the aggregate need not be computed for them.
+fn needs_aggregates<'r>(mut rules: impl Iterator<Item = &'r Rule>) -> bool {
+    rules.any(|r| matches!(r, Rule::MinTrait { .. }))
+}
+
 fn row_robots(row: &[u32]) -> u64 {
     row.iter().map(|&n| u64::from(n)).sum()
 }
@@ -329,12 +335,12 @@ impl Constraints {
 
     /// Whether task `m` may be given `row` (robots per species) of `team`.
     pub fn allows_row(&self, m: usize, row: &[u32], team: &Team) -> bool {
-        let mut rules = self.task_rules(m).peekable();
-        if rules.peek().is_none() {
-            return true;
-        }
-        let aggregate = team.aggregate_row(row);
-        rules.all(|r| r.allows_row(row, &aggregate))
+        let aggregate = if needs_aggregates(self.task_rules(m)) {
+            team.aggregate_row(row)
+        } else {
+            Vec::new()
+        };
+        self.task_rules(m).all(|r| r.allows_row(row, &aggregate))
     }
 
     /// The rules allocation `rows` of `team` breaks (`counts`: the robots that `deploy_all`
@@ -345,22 +351,17 @@ impl Constraints {
         team: &Team,
         counts: &'a [u32],
     ) -> impl Iterator<Item = &'a (Rule, String)> + 'a {
-        // Aggregates only when a trait requirement needs them.
-        let needs_aggregates = self
-            .rules
-            .iter()
-            .any(|(r, _)| matches!(r, Rule::MinTrait { .. }));
-        let aggregates: Vec<Vec<f64>> = if needs_aggregates {
-            rows.iter().map(|r| team.aggregate_row(r)).collect()
-        } else {
-            vec![Vec::new(); rows.len()]
-        };
+        // Aggregates only when a trait requirement needs them (no allocation otherwise: this
+        // runs once per candidate of CMTAB's final phase).
+        let aggregates: Option<Vec<Vec<f64>>> = needs_aggregates(self.rules.iter().map(|(r, _)| r))
+            .then(|| rows.iter().map(|r| team.aggregate_row(r)).collect());
         self.rules
             .iter()
             .filter(move |(rule, _)| match rule.task() {
-                Some(m) => rows
-                    .get(m)
-                    .is_some_and(|row| !rule.allows_row(row, &aggregates[m])),
+                Some(m) => rows.get(m).is_some_and(|row| {
+                    let aggregate = aggregates.as_ref().map_or(&[][..], |a| &a[m]);
+                    !rule.allows_row(row, aggregate)
+                }),
                 None => counts.iter().enumerate().any(|(s, &n)| {
                     rows.iter().map(|r| u64::from(r[s])).sum::<u64>() != u64::from(n)
                 }),

@@ -714,6 +714,35 @@ impl Cmtab {
         }
     }
 
+    /// The final phase's index of each task's points (`points[task]`, normalised rows):
+    /// `ucb_scores` of the task's posterior, with the reference's beta at the number of samples
+    /// so far.
+    fn final_scores(
+        &self,
+        ctx: &Context,
+        points: &[&DMatrix<f64>],
+    ) -> Result<Vec<Vec<f64>>, StrategyError> {
+        let mut means = Vec::with_capacity(points.len());
+        let mut sds = Vec::with_capacity(points.len());
+        for (task, x) in points.iter().enumerate() {
+            let (mu, sd) = ctx.maps.predict(task, x)?;
+            means.push(mu);
+            sds.push(sd);
+        }
+        let beta = beta_schedule(
+            ctx.history.len(),
+            ctx.horizon,
+            self.options.delta,
+            self.options.beta_d,
+        );
+        Ok(ucb_scores(
+            &means,
+            &sds,
+            self.options.rescale,
+            self.options.beta_weight * beta,
+        ))
+    }
+
     fn final_step(&self, ctx: &Context) -> Result<Proposal, StrategyError> {
         let Phase::Final { candidates, .. } = &self.phase else {
             unreachable!("final_step outside the final phase")
@@ -736,28 +765,11 @@ impl Cmtab {
                 }
             }
         }
-        let mut means = Vec::with_capacity(m);
-        let mut sds = Vec::with_capacity(m);
-        for (task, pts) in inputs.iter().enumerate() {
-            let dim = pts[0].len();
-            let x = DMatrix::from_fn(pts.len(), dim, |i, j| pts[i][j]);
-            let (mu, sd) = ctx.maps.predict(task, &x)?;
-            means.push(mu);
-            sds.push(sd);
-        }
-        // The reference uses beta at the number of samples so far in this phase.
-        let beta = beta_schedule(
-            ctx.history.len(),
-            ctx.horizon,
-            self.options.delta,
-            self.options.beta_d,
-        );
-        let scores = ucb_scores(
-            &means,
-            &sds,
-            self.options.rescale,
-            self.options.beta_weight * beta,
-        );
+        let points: Vec<DMatrix<f64>> = inputs
+            .iter()
+            .map(|pts| DMatrix::from_fn(pts.len(), pts[0].len(), |i, j| pts[i][j]))
+            .collect();
+        let scores = self.final_scores(ctx, &points.iter().collect::<Vec<_>>())?;
         let mut best = (f64::NEG_INFINITY, usize::MAX);
         for (c, allocation) in candidates.iter().enumerate() {
             if !ctx.constraints.is_empty()
@@ -781,18 +793,7 @@ impl Cmtab {
             // No candidate satisfies the mission's rules: the same index over every allowed
             // allocation of the species box instead (exact).
             let (allowed, x) = allowed_rows(ctx)?;
-            let (mut means, mut sds) = (Vec::with_capacity(m), Vec::with_capacity(m));
-            for task in 0..m {
-                let (mu, sd) = ctx.maps.predict(task, x)?;
-                means.push(mu);
-                sds.push(sd);
-            }
-            let tables = ucb_scores(
-                &means,
-                &sds,
-                self.options.rescale,
-                self.options.beta_weight * beta,
-            );
+            let tables = self.final_scores(ctx, &vec![x; m])?;
             let (_, rows) = allowed.best(tables)?.ok_or_else(none_allowed)?;
             return Ok(Proposal {
                 allocation: Allocation::from_rows_unchecked(rows),
