@@ -18,8 +18,11 @@ use nalgebra::DMatrix;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
+use std::sync::{Arc, Mutex};
+
 use crate::gp::{
-    Bounds, GaussianProcess, GpConfig, GpError, Hyperparameters, KernelKind, PriorMean,
+    BatchPosterior, Bounds, GaussianProcess, GpConfig, GpError, Hyperparameters, KernelKind,
+    PriorMean,
 };
 
 /// Largest diagonal jitter (normalised-`y` units) tried when an observation cannot be appended
@@ -115,7 +118,15 @@ pub struct TraitRewardMaps {
     /// Per-task prior mean (from demonstrations); empty means zero for every task.
     #[serde(default)]
     priors: Vec<PriorMean>,
+    /// Per task, the batch [`Self::predict_kept`] last answered (derived, shared by clones:
+    /// a kept batch is checked against the model before use, see [`crate::gp::BatchPosterior`]).
+    #[serde(skip)]
+    kept: Arc<KeptBatches>,
 }
+
+/// Per task, the last batch answered by [`TraitRewardMaps::predict_kept`].
+#[derive(Debug, Default)]
+struct KeptBatches(Mutex<Vec<Option<BatchPosterior>>>);
 
 impl TraitRewardMaps {
     /// Empty maps (only the phantom point, if configured) for `n_tasks` tasks in `dim` traits.
@@ -149,6 +160,7 @@ impl TraitRewardMaps {
             gps: vec![gp; n_tasks],
             fitted_at: vec![y.len(); n_tasks],
             priors: Vec::new(),
+            kept: Arc::default(),
         })
     }
 
@@ -391,6 +403,32 @@ impl TraitRewardMaps {
     ) -> Result<(Vec<f64>, Vec<f64>), GpError> {
         self.gps[m].predict(points, self.config.include_noise_in_std)
     }
+
+    /// [`Self::predict`] of a batch asked for again and again (the rows an exact allocation
+    /// search prices at every proposal): the solved part of the last such batch of each task is
+    /// kept and brought up to date, `O(n)` per point after an observation instead of `O(n^2)`
+    /// (see [`GaussianProcess::predict_kept`]; the same bits whether kept or not).
+    pub fn predict_kept(
+        &self,
+        m: usize,
+        points: &DMatrix<f64>,
+    ) -> Result<(Vec<f64>, Vec<f64>), GpError> {
+        let gp = &self.gps[m];
+        // Taken out while in use: a concurrent query of a clone computes its own.
+        let mut kept = {
+            let mut slots = self.kept.0.lock().unwrap_or_else(|e| e.into_inner());
+            slots.get_mut(m).and_then(Option::take)
+        };
+        let result = gp.predict_kept(points, self.config.include_noise_in_std, &mut kept);
+        if let Some(batch) = kept {
+            let mut slots = self.kept.0.lock().unwrap_or_else(|e| e.into_inner());
+            if slots.len() < self.gps.len() {
+                slots.resize_with(self.gps.len(), || None);
+            }
+            slots[m] = Some(batch);
+        }
+        result
+    }
 }
 
 /// What the engine head keeps of one Gaussian process: everything that is not its data.
@@ -578,6 +616,7 @@ impl TraitRewardMaps {
             gps,
             fitted_at: head.fitted_at.clone(),
             priors,
+            kept: Arc::default(),
         };
         Ok((maps, taken))
     }

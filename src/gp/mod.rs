@@ -18,6 +18,7 @@
 //! `likelihood` (LML and gradient), `optimize` (the `basin` adapter, swappable), `model`
 //! ([`GaussianProcess`], [`PriorMean`]), `error` ([`GpError`]).
 
+mod batch;
 mod cholesky;
 mod config;
 mod error;
@@ -26,6 +27,7 @@ mod likelihood;
 mod model;
 mod optimize;
 
+pub use batch::{BatchPosterior, MAX_KEPT_ENTRIES};
 pub use config::{
     Bounds, Centre, GpConfig, Hyperparameters, KernelKind, OptimizerSettings, Smoothness,
 };

@@ -71,7 +71,7 @@ impl PriorMean {
     }
 
     /// `m` at `count` row-major points of dimension `dim` (already validated).
-    fn values(&self, points: &[f64], count: usize) -> Result<Vec<f64>, Cancelled> {
+    pub(super) fn values(&self, points: &[f64], count: usize) -> Result<Vec<f64>, Cancelled> {
         match self {
             PriorMean::Zero => Ok(vec![0.0; count]),
             PriorMean::Constant(v) => Ok(vec![*v; count]),
@@ -188,7 +188,11 @@ impl TryFrom<Snapshot> for GaussianProcess {
     }
 }
 
-fn check_finite(values: &[f64], what: &'static str, offset: usize) -> Result<(), GpError> {
+pub(super) fn check_finite(
+    values: &[f64],
+    what: &'static str,
+    offset: usize,
+) -> Result<(), GpError> {
     match values.iter().position(|v| !v.is_finite()) {
         Some(index) => Err(GpError::NonFinite {
             what,
@@ -199,7 +203,7 @@ fn check_finite(values: &[f64], what: &'static str, offset: usize) -> Result<(),
 }
 
 /// Row-major copy of a (rows = points) matrix, checked finite.
-fn flatten(points: &DMatrix<f64>, what: &'static str) -> Result<Vec<f64>, GpError> {
+pub(super) fn flatten(points: &DMatrix<f64>, what: &'static str) -> Result<Vec<f64>, GpError> {
     let (n, d) = points.shape();
     let mut flat = Vec::with_capacity(n * d);
     for i in 0..n {
@@ -289,6 +293,11 @@ fn check_normalisation(mean: f64, std: f64) -> Result<(), GpError> {
             index: 0,
         })
     }
+}
+
+/// `(r - mean) / std` per residual.
+fn normalised(residuals: &[f64], mean: f64, std: f64) -> Vec<f64> {
+    residuals.iter().map(|r| (r - mean) / std).collect()
 }
 
 /// `(mean, std)` used to normalise residuals (scikit-learn `normalize_y` semantics).
@@ -620,7 +629,7 @@ impl GaussianProcess {
             .map(|(v, m)| v - m)
             .collect();
         let (mean, std) = normalisation(&residuals, &self.config);
-        let z: Vec<f64> = residuals.iter().map(|r| (r - mean) / std).collect();
+        let z = normalised(&residuals, mean, std);
         let mut w = z.clone();
         self.chol.solve_lower(&mut w);
         self.chol.solve_upper(&mut w);
@@ -739,7 +748,7 @@ impl GaussianProcess {
         Ok((mean, std))
     }
 
-    fn check_points(&self, points: &DMatrix<f64>) -> Result<(), GpError> {
+    pub(super) fn check_points(&self, points: &DMatrix<f64>) -> Result<(), GpError> {
         if points.ncols() != self.dim {
             return Err(GpError::DimensionMismatch {
                 what: "prediction point columns",
@@ -770,7 +779,7 @@ impl GaussianProcess {
 
     /// Mean and std from the accumulated `k*^T w` and `|L^-1 k*|^2` of one point.
     #[inline]
-    fn finish(&self, kw: f64, prior: f64, sq: Option<(f64, bool)>) -> (f64, f64) {
+    pub(super) fn finish(&self, kw: f64, prior: f64, sq: Option<(f64, bool)>) -> (f64, f64) {
         let mean = self.y_std * kw + self.y_mean + prior;
         let std = sq.map_or(0.0, |(sq, include_noise)| {
             let var = (self.kernel.prior_variance(include_noise) - sq).max(0.0);
@@ -994,6 +1003,32 @@ impl GaussianProcess {
     /// Copy of the inputs, one row per observation.
     pub fn x_train(&self) -> DMatrix<f64> {
         DMatrix::from_row_slice(self.n_observations(), self.dim, &self.x)
+    }
+
+    /// Training inputs, row-major (`n x dim`).
+    pub(super) fn inputs(&self) -> &[f64] {
+        &self.x
+    }
+
+    /// The training factor.
+    pub(super) fn factor_ref(&self) -> &PackedCholesky {
+        &self.chol
+    }
+
+    /// The kernel of the current hyper-parameters.
+    pub(super) fn kernel_ref(&self) -> &Kernel {
+        &self.kernel
+    }
+
+    /// The normalised residuals `z` the weights solve for.
+    pub(super) fn normalised_targets(&self) -> Vec<f64> {
+        let residuals: Vec<f64> = self
+            .y
+            .iter()
+            .zip(&self.prior_at_x)
+            .map(|(v, m)| v - m)
+            .collect();
+        normalised(&residuals, self.y_mean, self.y_std)
     }
 
     /// Raw targets.

@@ -43,9 +43,7 @@ pub fn maximise_separable<E>(
 where
     E: From<Cancelled>,
 {
-    const MAX_PAIRS: f64 = 5e8;
-    let rows: f64 = counts.iter().map(|&n| f64::from(n) + 1.0).product();
-    if rows <= max_rows as f64 && maxplus_cost(counts) * n_tasks as f64 <= MAX_PAIRS {
+    if searched_exactly(counts, n_tasks, max_rows) {
         let rows = box_rows(counts);
         let table = (0..n_tasks)
             .map(|m| {
@@ -64,6 +62,16 @@ where
         );
     }
     climb_allocation(counts, n_tasks, &starts()?, steps, 10_000, eval)
+}
+
+/// Largest convolution work (pairs of rows) of the exact search.
+const MAX_PAIRS: f64 = 5e8;
+
+/// Whether [`maximise_separable`] searches `counts` over `n_tasks` tasks exactly (pricing the
+/// whole species box, [`box_rows`], once per task) rather than by transfers.
+pub fn searched_exactly(counts: &[u32], n_tasks: usize, max_rows: usize) -> bool {
+    let rows: f64 = counts.iter().map(|&n| f64::from(n) + 1.0).product();
+    rows <= max_rows as f64 && maxplus_cost(counts) * n_tasks as f64 <= MAX_PAIRS
 }
 
 /// The best of the climbs from `starts`: `(total, rows)`. `eval(m, rows)` returns `f_m` at each

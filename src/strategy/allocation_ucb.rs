@@ -25,6 +25,10 @@
 //! search that samples mostly near its best allocation lifts the mean of everything unexplored
 //! to nearly that best, and each hyper-parameter refit then sent it on a far, poor allocation:
 //! half the regret on the paper's teams (see `docs/results/tuning/`).
+//! The exact search prices the same box rows at every proposal; their posterior is kept per
+//! task between proposals and, after an observation, only the new training row is solved
+//! (`TraitRewardMaps::predict_kept`: `O(n)` per row instead of `O(n^2)`, the same bits as from
+//! scratch), so an ask costs a full solve only after a hyper-parameter refit or a restart.
 //! It never proposes an allocation outside `ctx.available`.
 
 use rand_chacha::ChaCha8Rng;
@@ -32,7 +36,9 @@ use serde::{Deserialize, Serialize};
 
 use nalgebra::DMatrix;
 
-use super::common::{EXACT_MAX_ROWS, TRANSFER_STEPS, maximise_over_allocations, transfer_starts};
+use super::common::{
+    EXACT_MAX_ROWS, Rows, TRANSFER_STEPS, maximise_over_allocations, transfer_starts,
+};
 use super::{Context, Proposal, RandomAllocation, Strategy, StrategyError};
 use crate::domain::Allocation;
 use crate::gp::{Bounds, Centre, GpConfig, GpError, KernelKind, Smoothness};
@@ -194,8 +200,11 @@ impl Strategy for AllocationUcb {
                 scaled.max(0.0).sqrt()
             })
             .collect();
-        let ucb = |task: usize, x: &DMatrix<f64>| -> Result<Vec<f64>, StrategyError> {
-            let (mu, sd) = ctx.maps.predict(task, x)?;
+        let ucb = |task: usize, x: &DMatrix<f64>, rows: Rows| -> Result<Vec<f64>, StrategyError> {
+            let (mu, sd) = match rows {
+                Rows::Box => ctx.maps.predict_kept(task, x)?,
+                Rows::Neighbours => ctx.maps.predict(task, x)?,
+            };
             let w = weights[task];
             let values: Vec<f64> = mu.iter().zip(&sd).map(|(m, s)| m + w * s).collect();
             if let Some(index) = values.iter().position(|v| !v.is_finite()) {

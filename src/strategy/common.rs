@@ -11,7 +11,7 @@ use crate::domain::Allocation;
 use crate::solver::constrained::AllowedBox;
 use crate::solver::{
     COVER_TOL, CoalitionProblem, CoverPolicy, SeparableMax, SolveOptions, SolverError, coverable,
-    maximise_separable, solve,
+    maximise_separable, searched_exactly, solve,
 };
 
 /// Robots moved at once by the transfer search.
@@ -227,8 +227,19 @@ fn clamp(mut rows: Vec<Vec<u32>>, available: &[u32]) -> Vec<Vec<u32>> {
     rows
 }
 
+/// Which rows a [`TaskScore`] is asked to price.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Rows {
+    /// Every row of the species box, or of the allowed box under rules: the same rows at every
+    /// proposal while the team, the robots available and the rules stay the same (worth
+    /// keeping per-batch work for, see [`crate::model::TraitRewardMaps::predict_kept`]).
+    Box,
+    /// Rows around a transfer search's current allocation.
+    Neighbours,
+}
+
 /// A per-task score of normalised aggregates (rows) of the current team.
-pub type TaskScore<'a> = dyn Fn(usize, &DMatrix<f64>) -> Result<Vec<f64>, StrategyError> + 'a;
+pub type TaskScore<'a> = dyn Fn(usize, &DMatrix<f64>, Rows) -> Result<Vec<f64>, StrategyError> + 'a;
 
 /// The allocation within `ctx.available` maximising `sum_m score(m, normalised rows)`: exact
 /// over the species box when it has at most `max_rows` rows, else by transfers of `steps`
@@ -244,7 +255,7 @@ pub fn maximise_over_allocations(
         // Under rules: exactly, over the allowed allocations of the species box.
         let (allowed, x) = allowed_rows(ctx)?;
         let tables = (0..ctx.n_tasks)
-            .map(|m| score(m, x))
+            .map(|m| score(m, x, Rows::Box))
             .collect::<Result<Vec<_>, _>>()?;
         let (total, rows) = allowed.best(tables)?.ok_or_else(none_allowed)?;
         return Ok(SeparableMax {
@@ -255,6 +266,11 @@ pub fn maximise_over_allocations(
     }
     // The exact search prices the same box rows for every task: normalise them once (keyed by
     // content, so a new batch that merely reuses an old one's memory is never mistaken for it).
+    let kind = if searched_exactly(ctx.available, ctx.n_tasks, max_rows) {
+        Rows::Box
+    } else {
+        Rows::Neighbours
+    };
     let mut last: Option<(Allocation, DMatrix<f64>)> = None;
     let mut eval = |task: usize, rows: &[Vec<u32>]| {
         if last.as_ref().is_none_or(|(seen, _)| seen.rows() != rows) {
@@ -262,7 +278,7 @@ pub fn maximise_over_allocations(
             let x = seen.normalised_aggregate(ctx.team);
             last = Some((seen, x));
         }
-        score(task, &last.as_ref().expect("just set").1)
+        score(task, &last.as_ref().expect("just set").1, kind)
     };
     maximise_separable(
         ctx.available,
@@ -283,7 +299,7 @@ pub fn believed_best(ctx: &Context, rng: &mut ChaCha8Rng) -> Result<SeparableMax
         EXACT_MAX_ROWS,
         &TRANSFER_STEPS,
         || transfer_starts(ctx, None, 2, rng),
-        &|task, x| Ok(ctx.maps.gp(task).predict_mean(x)?),
+        &|task, x, _| Ok(ctx.maps.gp(task).predict_mean(x)?),
     )
 }
 
