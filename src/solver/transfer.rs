@@ -9,6 +9,8 @@
 //! all `(M + 1)^2 S |steps|` moves; after a move only the two tasks it touched are re-priced.
 //! From each start the best move is applied until none gains; the best end point over all starts
 //! is returned. It is a local method (no optimality proof): callers give it several starts.
+//! The climbs run in parallel (each start's climb is the same computation on any thread, and the
+//! best is chosen in start order, so the result does not depend on the threads).
 //! Both searches poll the cancellation token ([`crate::cancel`]): once per task priced, per cell
 //! of the exact convolution, per climb and per move; a cancelled search returns `Err`.
 
@@ -16,8 +18,9 @@ use super::maxplus::best_allocation_cancellable;
 use super::{box_rows, maxplus_cost};
 use crate::cancel::{self, Cancelled};
 
-/// Prices rows of one task: `eval(m, rows)` is `f_m` at each row (species counts).
-pub type Pricer<'a, E> = dyn FnMut(usize, &[Vec<u32>]) -> Result<Vec<f64>, E> + 'a;
+/// Prices rows of one task: `eval(m, rows)` is `f_m` at each row (species counts). Shared by
+/// the climbs, which run in parallel.
+pub type Pricer<'a, E> = dyn Fn(usize, &[Vec<u32>]) -> Result<Vec<f64>, E> + Sync + 'a;
 
 /// What [`maximise_separable`] found.
 #[derive(Debug, Clone, PartialEq)]
@@ -38,10 +41,10 @@ pub fn maximise_separable<E>(
     max_rows: usize,
     starts: impl FnOnce() -> Result<Vec<Vec<Vec<u32>>>, E>,
     steps: &[u32],
-    eval: &mut Pricer<'_, E>,
+    eval: &Pricer<'_, E>,
 ) -> Result<Option<SeparableMax>, E>
 where
-    E: From<Cancelled>,
+    E: From<Cancelled> + Send,
 {
     if searched_exactly(counts, n_tasks, max_rows) {
         let rows = box_rows(counts);
@@ -83,18 +86,27 @@ pub(crate) fn climb_allocation<E>(
     starts: &[Vec<Vec<u32>>],
     steps: &[u32],
     max_moves: usize,
-    eval: &mut Pricer<'_, E>,
+    eval: &Pricer<'_, E>,
 ) -> Result<Option<SeparableMax>, E>
 where
-    E: From<Cancelled>,
+    E: From<Cancelled> + Send,
 {
+    use rayon::prelude::*;
+    cancel::check()?;
+    let token = cancel::current();
+    let ends = starts
+        .par_iter()
+        .filter(|start| feasible(counts, n_tasks, start))
+        .map(|start| {
+            let run = || climb(counts, start.clone(), steps, max_moves, eval);
+            match &token {
+                Some(token) => token.scope(run),
+                None => run(),
+            }
+        })
+        .collect::<Result<Vec<_>, E>>()?;
     let mut best: Option<SeparableMax> = None;
-    for start in starts {
-        cancel::check()?;
-        if !feasible(counts, n_tasks, start) {
-            continue;
-        }
-        let (total, rows) = climb(counts, start.clone(), steps, max_moves, eval)?;
+    for (total, rows) in ends {
         if best.as_ref().is_none_or(|b| total > b.total) {
             best = Some(SeparableMax {
                 total,
@@ -126,7 +138,7 @@ fn price<E>(
     row: &[u32],
     counts: &[u32],
     steps: &[u32],
-    eval: &mut Pricer<'_, E>,
+    eval: &Pricer<'_, E>,
 ) -> Result<Prices, E> {
     let n_species = counts.len();
     // Batch: the row itself, then per species and step the give and the take rows that exist.
@@ -168,7 +180,7 @@ fn climb<E>(
     mut rows: Vec<Vec<u32>>,
     steps: &[u32],
     max_moves: usize,
-    eval: &mut Pricer<'_, E>,
+    eval: &Pricer<'_, E>,
 ) -> Result<(f64, Vec<Vec<u32>>), E>
 where
     E: From<Cancelled>,
@@ -258,14 +270,13 @@ mod tests {
     fn a_cancelled_search_returns_the_cancellation() {
         let token = crate::cancel::Cancel::new();
         token.cancel();
-        let mut eval = |_: usize, batch: &[Vec<u32>]| -> Result<Vec<f64>, TestError> {
+        let eval = |_: usize, batch: &[Vec<u32>]| -> Result<Vec<f64>, TestError> {
             Ok(vec![1.0; batch.len()])
         };
-        let r =
-            token.scope(|| maximise_separable(&[3, 3], 2, 1_000, || Ok(vec![]), &[1], &mut eval));
+        let r = token.scope(|| maximise_separable(&[3, 3], 2, 1_000, || Ok(vec![]), &[1], &eval));
         assert_eq!(r.unwrap_err(), TestError::Cancelled);
-        let r = token
-            .scope(|| climb_allocation(&[3, 3], 2, &[vec![vec![0, 0]; 2]], &[1], 10, &mut eval));
+        let r =
+            token.scope(|| climb_allocation(&[3, 3], 2, &[vec![vec![0, 0]; 2]], &[1], 10, &eval));
         assert_eq!(r.unwrap_err(), TestError::Cancelled);
     }
 
@@ -295,9 +306,9 @@ mod tests {
             .map(|m| rows.iter().map(|r| f(m, r)).collect())
             .collect();
         let (exact, _) = best_allocation(&counts, &table, f64::INFINITY).unwrap();
-        let mut calls = 0;
-        let mut eval = |m: usize, batch: &[Vec<u32>]| -> Result<Vec<f64>, TestError> {
-            calls += batch.len();
+        let calls = std::sync::atomic::AtomicUsize::new(0);
+        let eval = |m: usize, batch: &[Vec<u32>]| -> Result<Vec<f64>, TestError> {
+            calls.fetch_add(batch.len(), std::sync::atomic::Ordering::Relaxed);
             Ok(batch.iter().map(|r| f(m, r)).collect())
         };
         let empty = vec![vec![0; 3]; 3];
@@ -305,7 +316,7 @@ mod tests {
             total: value,
             rows: found,
             exact: proven,
-        } = climb_allocation(&counts, 3, &[empty], &[1, 2], 100, &mut eval)
+        } = climb_allocation(&counts, 3, &[empty], &[1, 2], 100, &eval)
             .unwrap()
             .unwrap();
         assert!(!proven, "a climb proves nothing");
@@ -316,8 +327,9 @@ mod tests {
         let recomputed: f64 = found.iter().enumerate().map(|(m, r)| f(m, r)).sum();
         assert!((recomputed - value).abs() < 1e-9);
         assert!(
-            calls < 3 * rows.len(),
-            "priced {calls} rows, the box has {}",
+            calls.load(std::sync::atomic::Ordering::Relaxed) < 3 * rows.len(),
+            "priced {} rows, the box has {}",
+            calls.load(std::sync::atomic::Ordering::Relaxed),
             3 * rows.len()
         );
     }
@@ -327,7 +339,7 @@ mod tests {
         let counts = [3, 3];
         let want = vec![vec![3.0, 0.0], vec![0.0, 3.0]];
         let f = bump(&want);
-        let mut eval = |m: usize, batch: &[Vec<u32>]| -> Result<Vec<f64>, TestError> {
+        let eval = |m: usize, batch: &[Vec<u32>]| -> Result<Vec<f64>, TestError> {
             Ok(batch.iter().map(|r| f(m, r)).collect())
         };
         let good = vec![vec![3, 0], vec![0, 3]];
@@ -340,14 +352,14 @@ mod tests {
             &[infeasible.clone(), good.clone()],
             &[1],
             10,
-            &mut eval,
+            &eval,
         )
         .unwrap()
         .unwrap();
         assert_eq!(rows, good);
         assert!((value - 20.0).abs() < 1e-12);
         assert!(
-            climb_allocation(&counts, 2, &[infeasible], &[1], 10, &mut eval)
+            climb_allocation(&counts, 2, &[infeasible], &[1], 10, &eval)
                 .unwrap()
                 .is_none()
         );
@@ -358,11 +370,11 @@ mod tests {
         let counts = [4, 3, 5];
         let want = vec![vec![2.0, 1.0, 3.0], vec![1.5, 2.0, 1.0]];
         let f = bump(&want);
-        let mut eval = |m: usize, batch: &[Vec<u32>]| -> Result<Vec<f64>, TestError> {
+        let eval = |m: usize, batch: &[Vec<u32>]| -> Result<Vec<f64>, TestError> {
             Ok(batch.iter().map(|r| f(m, r)).collect())
         };
         let mut started = false;
-        let exact = maximise_separable(&counts, 2, 1_000, || Ok(vec![]), &[1], &mut eval)
+        let exact = maximise_separable(&counts, 2, 1_000, || Ok(vec![]), &[1], &eval)
             .unwrap()
             .unwrap();
         assert!(exact.exact);
@@ -375,7 +387,7 @@ mod tests {
                 Ok(vec![vec![vec![0; 3]; 2]])
             },
             &[1],
-            &mut eval,
+            &eval,
         )
         .unwrap()
         .unwrap();
@@ -385,9 +397,9 @@ mod tests {
 
     #[test]
     fn errors_from_the_evaluator_propagate() {
-        let mut eval =
+        let eval =
             |_: usize, _: &[Vec<u32>]| -> Result<Vec<f64>, TestError> { Err(TestError::Model) };
-        let r = climb_allocation(&[1], 1, &[vec![vec![0]]], &[1], 5, &mut eval);
+        let r = climb_allocation(&[1], 1, &[vec![vec![0]]], &[1], 5, &eval);
         assert_eq!(r.unwrap_err(), TestError::Model);
     }
 }

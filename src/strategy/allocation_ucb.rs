@@ -7,8 +7,9 @@
 //! - *exactly* by max-plus convolution over the species box (`solver::best_allocation`) when a
 //!   task's box has at most `max_rows` rows (the paper's teams: at most 14,641);
 //! - otherwise by steepest-ascent robot transfers (`solver::climb_allocation`) from several
-//!   starts: the empty allocation (a greedy build), the previous proposal, the best observed
-//!   allocation and `random_starts` uniform random ones; the best end point wins.
+//!   starts, climbed in parallel: the empty allocation (a greedy build), the previous proposal,
+//!   the best observed allocation and `random_starts` uniform random ones; the best end point
+//!   wins (the first in that order among equals, whatever the threads).
 //!
 //! `beta_t` follows Srinivas et al.'s finite-domain rule `2 ln(|D| t^2 pi^2 / (6 delta))`,
 //! scaled by `beta_scale` (the theory's constant is known to over-explore in practice); the

@@ -239,7 +239,8 @@ pub enum Rows {
 }
 
 /// A per-task score of normalised aggregates (rows) of the current team.
-pub type TaskScore<'a> = dyn Fn(usize, &DMatrix<f64>, Rows) -> Result<Vec<f64>, StrategyError> + 'a;
+pub type TaskScore<'a> =
+    dyn Fn(usize, &DMatrix<f64>, Rows) -> Result<Vec<f64>, StrategyError> + Sync + 'a;
 
 /// The allocation within `ctx.available` maximising `sum_m score(m, normalised rows)`: exact
 /// over the species box when it has at most `max_rows` rows, else by transfers of `steps`
@@ -264,31 +265,20 @@ pub fn maximise_over_allocations(
             exact: true,
         });
     }
-    // The exact search prices the same box rows for every task: normalise them once (keyed by
-    // content, so a new batch that merely reuses an old one's memory is never mistaken for it).
-    let kind = if searched_exactly(ctx.available, ctx.n_tasks, max_rows) {
-        Rows::Box
-    } else {
-        Rows::Neighbours
-    };
-    let mut last: Option<(Allocation, DMatrix<f64>)> = None;
-    let mut eval = |task: usize, rows: &[Vec<u32>]| {
-        if last.as_ref().is_none_or(|(seen, _)| seen.rows() != rows) {
-            let seen = Allocation::from_rows_unchecked(rows.to_vec());
-            let x = seen.normalised_aggregate(ctx.team);
-            last = Some((seen, x));
+    // The exact search prices the same box rows for every task: normalise them once; the
+    // transfer search's climbs (in parallel) price their own neighbour rows.
+    let exact = searched_exactly(ctx.available, ctx.n_tasks, max_rows);
+    let box_x = std::sync::OnceLock::new();
+    let eval = |task: usize, rows: &[Vec<u32>]| {
+        if exact {
+            let x = box_x.get_or_init(|| normalised_rows(ctx, rows));
+            score(task, x, Rows::Box)
+        } else {
+            score(task, &normalised_rows(ctx, rows), Rows::Neighbours)
         }
-        score(task, &last.as_ref().expect("just set").1, kind)
     };
-    maximise_separable(
-        ctx.available,
-        ctx.n_tasks,
-        max_rows,
-        starts,
-        steps,
-        &mut eval,
-    )?
-    .ok_or_else(|| StrategyError::Infeasible("no allocation to choose from".into()))
+    maximise_separable(ctx.available, ctx.n_tasks, max_rows, starts, steps, &eval)?
+        .ok_or_else(|| StrategyError::Infeasible("no allocation to choose from".into()))
 }
 
 /// The allocation within `ctx.available` whose predicted total (sum of the maps' posterior
