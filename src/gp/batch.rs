@@ -17,6 +17,8 @@
 
 use super::model::{GaussianProcess, PriorMean};
 use super::{GpConfig, GpError, Hyperparameters};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
 use crate::cancel::{self, Cancelled};
 
 /// Points per tile: tiles are solved in parallel, and a point's arithmetic does not depend on
@@ -26,6 +28,18 @@ const TILE: usize = 64;
 /// Largest `observations x points` kept for one model (16 MiB of solved rows); larger batches
 /// are answered the same way without being kept.
 pub const MAX_KEPT_ENTRIES: usize = 1 << 21;
+
+/// Largest number of solved entries kept by the whole process (512 MiB): past it, batches are
+/// answered the same way without being kept, until kept ones are dropped.
+pub const MAX_KEPT_TOTAL: usize = 1 << 26;
+
+/// Entries held by every kept batch of the process (see [`BatchPosterior::counted`]).
+static KEPT_TOTAL: AtomicUsize = AtomicUsize::new(0);
+
+/// Entries the kept batches of the process hold now.
+pub fn kept_total() -> usize {
+    KEPT_TOTAL.load(Ordering::Relaxed)
+}
 
 /// What the solved rows of a kept batch were computed from (besides the leading inputs).
 #[derive(Debug, Clone, PartialEq)]
@@ -54,7 +68,7 @@ struct GpPriorKey {
 }
 
 /// A batch of points and its solved rows `V` (see the module docs).
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct BatchPosterior {
     key: ModelKey,
     /// Training inputs of the rows solved (`rows x dim`).
@@ -65,12 +79,51 @@ pub struct BatchPosterior {
     /// Per tile of [`TILE`] points: rows `0..rows` of `V`, row-major (`rows x width`).
     tiles: Vec<Vec<f64>>,
     prior: (PriorKey, Vec<f64>),
+    /// Entries this batch has added to the process's count ([`kept_total`]).
+    counted: usize,
 }
 
 impl BatchPosterior {
     /// Entries of `V` held.
     pub fn entries(&self) -> usize {
         self.tiles.iter().map(Vec::len).sum()
+    }
+
+    /// Counts this batch's entries in the process's total if they fit in [`MAX_KEPT_ENTRIES`]
+    /// and [`MAX_KEPT_TOTAL`]; `None` (the batch dropped) if not.
+    fn keep(mut self) -> Option<Self> {
+        let entries = self.entries();
+        if entries > MAX_KEPT_ENTRIES {
+            return None;
+        }
+        let grow = entries.saturating_sub(self.counted);
+        let total = KEPT_TOTAL.fetch_add(grow, Ordering::Relaxed) + grow;
+        self.counted += grow;
+        if total > MAX_KEPT_TOTAL {
+            return None;
+        }
+        Some(self)
+    }
+}
+
+impl Clone for BatchPosterior {
+    /// A copy, kept only once it is counted (see [`BatchPosterior::keep`]).
+    fn clone(&self) -> Self {
+        BatchPosterior {
+            key: self.key.clone(),
+            x: self.x.clone(),
+            points: self.points.clone(),
+            count: self.count,
+            tiles: self.tiles.clone(),
+            prior: self.prior.clone(),
+            counted: 0,
+        }
+    }
+}
+
+impl Drop for BatchPosterior {
+    fn drop(&mut self) {
+        KEPT_TOTAL.fetch_sub(self.counted, Ordering::Relaxed);
     }
 }
 
@@ -100,7 +153,8 @@ impl GaussianProcess {
     /// [`Self::predict`] of a batch that is asked for again (e.g. the same allocation rows at
     /// every proposal): `kept` holds what the previous query of this batch solved, is brought up
     /// to date (or rebuilt when it belongs to another model or batch) and is left holding this
-    /// query's (`None` when the batch is larger than [`MAX_KEPT_ENTRIES`] allows). The result
+    /// query's (`None` when the batch is larger than [`MAX_KEPT_ENTRIES`] allows, or the
+    /// process keeps [`MAX_KEPT_TOTAL`] entries already). The result
     /// does not depend on `kept`: same bits from scratch or kept. It equals [`Self::predict`]
     /// up to rounding (the batch path sums in its own order).
     pub fn predict_kept(
@@ -130,6 +184,7 @@ impl GaussianProcess {
                 points: flat,
                 count,
                 prior: (PriorKey::Zero, Vec::new()),
+                counted: 0,
             },
         };
         let from = batch.x.len() / self.dim().max(1);
@@ -174,9 +229,7 @@ impl GaussianProcess {
         super::model::check_finite(&mean, "predicted means", 0)?;
         super::model::check_finite(&std, "predicted standard deviations", 0)?;
         debug_assert_eq!(batch.entries(), n * count);
-        if n.saturating_mul(count) <= MAX_KEPT_ENTRIES {
-            *kept = Some(batch);
-        }
+        *kept = batch.keep();
         Ok((mean, std))
     }
 
@@ -474,6 +527,25 @@ mod tests {
         for p in 0..70 {
             assert!((first.0[p] - plain.0[p]).abs() < 1e-9 * (1.0 + plain.0[p].abs()));
         }
+    }
+
+    /// A kept batch counts its entries in the process's total (growing as rows are added), a
+    /// copy counts nothing until it is kept itself.
+    #[test]
+    fn kept_batches_are_counted_once() {
+        let dim = 2;
+        let (x, y) = data(30, dim, 9);
+        let mut gp = model(&x, &y, PriorMean::Zero);
+        let points = grid(50, dim);
+        let mut kept = None;
+        gp.predict_kept(&points, false, &mut kept).unwrap();
+        assert_eq!(kept.as_ref().unwrap().counted, 30 * 50);
+        gp.push(&[0.3, 0.4], 0.5).unwrap();
+        gp.predict_kept(&points, false, &mut kept).unwrap();
+        let batch = kept.unwrap();
+        assert_eq!(batch.counted, 31 * 50);
+        assert_eq!(batch.clone().counted, 0);
+        assert!(kept_total() >= batch.counted);
     }
 
     /// Batches too large to keep are answered without being kept.

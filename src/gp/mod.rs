@@ -27,7 +27,7 @@ mod likelihood;
 mod model;
 mod optimize;
 
-pub use batch::{BatchPosterior, MAX_KEPT_ENTRIES};
+pub use batch::{BatchPosterior, MAX_KEPT_ENTRIES, MAX_KEPT_TOTAL, kept_total};
 pub use config::{
     Bounds, Centre, GpConfig, Hyperparameters, KernelKind, OptimizerSettings, Smoothness,
 };

@@ -29,6 +29,7 @@ pub struct Metrics {
     latency: Family<Labels, Histogram, fn() -> Histogram>,
     suggest: Histogram,
     engine_jobs: Gauge,
+    kept_posteriors: Gauge,
 }
 
 impl Default for Metrics {
@@ -65,12 +66,19 @@ impl Metrics {
             "Engine jobs (suggestions, refits, model reads) running now, including cancelled ones still stopping",
             engine_jobs.clone(),
         );
+        let kept_posteriors = Gauge::default();
+        registry.register(
+            "cocoa_kept_posterior_bytes",
+            "Bytes of box posteriors the engines keep between suggestions (at most 512 MiB)",
+            kept_posteriors.clone(),
+        );
         Metrics {
             registry: Mutex::new(registry),
             requests,
             latency,
             suggest,
             engine_jobs,
+            kept_posteriors,
         }
     }
 
@@ -81,6 +89,9 @@ impl Metrics {
     }
 
     pub fn render(&self) -> String {
+        let bytes = crate::gp::kept_total().saturating_mul(std::mem::size_of::<f64>());
+        self.kept_posteriors
+            .set(i64::try_from(bytes).unwrap_or(i64::MAX));
         let mut out = String::new();
         encode(&mut out, &self.registry.lock().expect("registry lock")).expect("metrics encode");
         out

@@ -441,6 +441,34 @@ async fn metrics_say_the_format_they_write() {
     assert!(text.contains("cocoa_engine_jobs_running"));
 }
 
+/// The box posteriors allocation-ucb keeps between asks are reported, in bytes.
+#[tokio::test]
+async fn metrics_report_the_kept_box_posteriors() {
+    let app = spawn_app().await;
+    let problem = crate::helpers::paper_problem();
+    let id = app
+        .new_mission(&crate::helpers::mission_body(&problem, "allocation-ucb", 4))
+        .await;
+    for _ in 0..5 {
+        let trial = app.ask(id).await;
+        let rewards = crate::helpers::rewards_of(&problem, &trial);
+        app.observe(id, trial["number"].as_i64().unwrap(), &json!(rewards))
+            .await;
+    }
+    let (status, text) = app.get("/metrics").await;
+    assert_eq!(status, 200);
+    let bytes: f64 = text
+        .lines()
+        .find_map(|l| l.strip_prefix("cocoa_kept_posterior_bytes "))
+        .expect("the gauge")
+        .trim()
+        .parse()
+        .expect("a number");
+    // At least this mission's: 3 tasks x 960 box rows x (observations + phantom) x 8 bytes.
+    assert!(bytes >= (3 * 960 * 5 * 8) as f64, "{bytes}");
+    app.stop().await;
+}
+
 #[tokio::test]
 async fn model_points_outside_the_range_are_refused() {
     let app = spawn_app().await;
