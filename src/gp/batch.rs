@@ -26,7 +26,8 @@ use crate::cancel::{self, Cancelled};
 const TILE: usize = 64;
 
 /// Largest `observations x points` kept for one model (16 MiB of solved rows); larger batches
-/// are answered the same way without being kept.
+/// are answered by [`GaussianProcess::predict`] (a choice made from the sizes alone, so the
+/// same query always takes the same arithmetic).
 pub const MAX_KEPT_ENTRIES: usize = 1 << 21;
 
 /// Largest number of solved entries kept by the whole process (512 MiB): past it, batches are
@@ -89,13 +90,10 @@ impl BatchPosterior {
         self.tiles.iter().map(Vec::len).sum()
     }
 
-    /// Counts this batch's entries in the process's total if they fit in [`MAX_KEPT_ENTRIES`]
-    /// and [`MAX_KEPT_TOTAL`]; `None` (the batch dropped) if not.
+    /// Counts this batch's entries in the process's total if they fit in [`MAX_KEPT_TOTAL`];
+    /// `None` (the batch dropped) if not.
     fn keep(mut self) -> Option<Self> {
         let entries = self.entries();
-        if entries > MAX_KEPT_ENTRIES {
-            return None;
-        }
         let grow = entries.saturating_sub(self.counted);
         let total = KEPT_TOTAL.fetch_add(grow, Ordering::Relaxed) + grow;
         self.counted += grow;
@@ -153,10 +151,10 @@ impl GaussianProcess {
     /// [`Self::predict`] of a batch that is asked for again (e.g. the same allocation rows at
     /// every proposal): `kept` holds what the previous query of this batch solved, is brought up
     /// to date (or rebuilt when it belongs to another model or batch) and is left holding this
-    /// query's (`None` when the batch is larger than [`MAX_KEPT_ENTRIES`] allows, or the
-    /// process keeps [`MAX_KEPT_TOTAL`] entries already). The result
+    /// query's (`None` when the process keeps [`MAX_KEPT_TOTAL`] entries already). The result
     /// does not depend on `kept`: same bits from scratch or kept. It equals [`Self::predict`]
-    /// up to rounding (the batch path sums in its own order).
+    /// up to rounding (the batch path sums in its own order), and is [`Self::predict`]'s for
+    /// batches of more than [`MAX_KEPT_ENTRIES`] solved entries.
     pub fn predict_kept(
         &self,
         points: &nalgebra::DMatrix<f64>,
@@ -167,6 +165,10 @@ impl GaussianProcess {
         let flat = super::model::flatten(points, "prediction points")?;
         let count = points.nrows();
         let n = self.n_observations();
+        if n.saturating_mul(count) > MAX_KEPT_ENTRIES {
+            *kept = None;
+            return self.predict(points, include_noise);
+        }
         let key = model_key(self);
         let reusable = kept.take().filter(|b| {
             b.key == key
@@ -548,7 +550,7 @@ mod tests {
         assert!(kept_total() >= batch.counted);
     }
 
-    /// Batches too large to keep are answered without being kept.
+    /// Batches too large to keep are answered by the plain prediction, without being kept.
     #[test]
     fn large_batches_are_not_kept() {
         let dim = 1;
@@ -556,8 +558,9 @@ mod tests {
         let gp = model(&x, &y, PriorMean::Zero);
         let points = grid(MAX_KEPT_ENTRIES / 40 + 1, dim);
         let mut kept = None;
-        gp.predict_kept(&points, false, &mut kept).unwrap();
+        let answer = gp.predict_kept(&points, false, &mut kept).unwrap();
         assert!(kept.is_none());
+        assert_eq!(answer, gp.predict(&points, false).unwrap());
         let small = grid(100, dim);
         gp.predict_kept(&small, false, &mut kept).unwrap();
         assert_eq!(kept.unwrap().entries(), 40 * 100);
