@@ -25,6 +25,9 @@ use crate::cancel::{self, Cancelled};
 /// the tile it is in.
 const TILE: usize = 64;
 
+/// Training rows solved between cancellation checks.
+const SOLVE_BLOCK: usize = 32;
+
 /// Largest `observations x points` kept for one model (16 MiB of solved rows); larger batches
 /// are answered by [`GaussianProcess::predict`] (a choice made from the sizes alone, so the
 /// same query always takes the same arithmetic).
@@ -72,7 +75,7 @@ struct GpPriorKey {
 #[derive(Debug)]
 pub struct BatchPosterior {
     key: ModelKey,
-    /// Training inputs of the rows solved (`rows x dim`).
+    /// Training inputs of the rows solved (`rows x dim`, checked as a prefix of the model's).
     x: Vec<f64>,
     /// The batch (`count x dim`, row-major).
     points: Vec<f64>,
@@ -88,6 +91,11 @@ impl BatchPosterior {
     /// Entries of `V` held.
     pub fn entries(&self) -> usize {
         self.tiles.iter().map(Vec::len).sum()
+    }
+
+    /// Training rows of `V` solved.
+    fn rows(&self) -> usize {
+        self.entries().checked_div(self.count).unwrap_or(0)
     }
 
     /// Counts this batch's entries in the process's total if they fit in [`MAX_KEPT_TOTAL`];
@@ -174,8 +182,8 @@ impl GaussianProcess {
             b.key == key
                 && b.count == count
                 && b.points == flat
-                && b.x.len() <= self.inputs().len()
-                && b.x == self.inputs()[..b.x.len()]
+                && b.rows() <= n
+                && b.x == self.inputs()[..b.rows() * self.dim()]
         });
         let mut batch = match reusable {
             Some(batch) => batch,
@@ -189,7 +197,7 @@ impl GaussianProcess {
                 counted: 0,
             },
         };
-        let from = batch.x.len() / self.dim().max(1);
+        let from = batch.rows();
         self.extend_rows(&mut batch, from)?;
         batch.x.clear();
         batch.x.extend_from_slice(self.inputs());
@@ -210,12 +218,11 @@ impl GaussianProcess {
             let (acc, sq) = (&mut acc[..width], &mut sq[..width]);
             acc.fill(0.0);
             sq.fill(0.0);
-            if width > 0 {
-                for (row, &bi) in tile.chunks_exact(width).zip(&b) {
-                    for ((a, s), &v) in acc.iter_mut().zip(sq.iter_mut()).zip(row) {
-                        *a += v * bi;
-                        *s += v * v;
-                    }
+            // Every tile holds at least one point.
+            for (row, &bi) in tile.chunks_exact(width).zip(&b) {
+                for ((a, s), &v) in acc.iter_mut().zip(sq.iter_mut()).zip(row) {
+                    *a += v * bi;
+                    *s += v * v;
                 }
             }
             for p in 0..width {
@@ -262,10 +269,9 @@ impl GaussianProcess {
             })
     }
 
-    /// Appends rows `from..n` of `V` for the `width` points of one tile: row `i` is
-    /// `(k*_i - sum_{k<i} L_ik v_k) / L_ii`, subtracted in `k` order (the order of
-    /// `PackedCholesky::solve_lower_many`) whether the row is solved alone or in a block of
-    /// four with its neighbours ([`solve_four_rows`], which keeps the block in registers).
+    /// Appends rows `from..n` of `V` for the `width` points of one tile: the cross-kernel rows,
+    /// then forward substitution ([`PackedCholesky::solve_lower_rows`], the operations of a
+    /// from-scratch solve for every row), a block of rows between cancellation checks.
     fn solve_tile_rows(
         &self,
         points: &[f64],
@@ -275,109 +281,21 @@ impl GaussianProcess {
         n: usize,
     ) -> Result<(), Cancelled> {
         let dim = self.dim();
-        let chol = self.factor_ref();
         let x = self.inputs();
         let kernel = self.kernel_ref();
         tile.reserve((n - from) * width);
         for i in from..n {
             let xi = &x[i * dim..(i + 1) * dim];
-            if dim == 0 {
-                tile.extend(std::iter::repeat_n(kernel.signal(xi, xi), width));
-            } else {
-                tile.extend(points.chunks_exact(dim).map(|p| kernel.signal(xi, p)));
-            }
+            tile.extend((0..width).map(|p| kernel.signal(xi, &points[p * dim..(p + 1) * dim])));
         }
         let mut i = from;
         while i < n {
             cancel::check()?;
-            if n - i >= 4 {
-                let rows = [
-                    chol.row(i),
-                    chol.row(i + 1),
-                    chol.row(i + 2),
-                    chol.row(i + 3),
-                ];
-                solve_four_rows(tile, width, i, rows);
-                i += 4;
-            } else {
-                solve_row(tile, width, i, chol.row(i));
-                i += 1;
-            }
+            let end = (i + SOLVE_BLOCK).min(n);
+            self.factor_ref().solve_lower_rows(tile, width, i..end);
+            i = end;
         }
         Ok(())
-    }
-}
-
-/// Solves row `i` of a tile in place (rows `0..i` solved): `t -= L_ik v_k` for `k` in order,
-/// then `t /= L_ii`.
-fn solve_row(tile: &mut [f64], width: usize, i: usize, li: &[f64]) {
-    let (done, rest) = tile.split_at_mut(i * width);
-    let target = &mut rest[..width];
-    for (k, &lik) in li[..i].iter().enumerate() {
-        let src = &done[k * width..(k + 1) * width];
-        for (t, &s) in target.iter_mut().zip(src) {
-            *t -= lik * s;
-        }
-    }
-    let d = li[i];
-    for t in target.iter_mut() {
-        *t /= d;
-    }
-}
-
-/// Solves rows `i0..i0 + 4` of a tile in place (rows `0..i0` solved), `rows` their factor
-/// rows: the same operations per entry as four [`solve_row`] calls, four points at a time.
-fn solve_four_rows(tile: &mut [f64], width: usize, i0: usize, rows: [&[f64]; 4]) {
-    let mut p = 0;
-    while p + 4 <= width {
-        solve_four_rows_at::<4>(tile, width, i0, rows, p);
-        p += 4;
-    }
-    while p < width {
-        solve_four_rows_at::<1>(tile, width, i0, rows, p);
-        p += 1;
-    }
-}
-
-/// [`solve_four_rows`] for the `P` points from `p`.
-#[inline(always)]
-fn solve_four_rows_at<const P: usize>(
-    tile: &mut [f64],
-    width: usize,
-    i0: usize,
-    rows: [&[f64]; 4],
-    p: usize,
-) {
-    let (done, rest) = tile.split_at_mut(i0 * width);
-    let mut acc = [[0.0; P]; 4];
-    for (r, a) in acc.iter_mut().enumerate() {
-        a.copy_from_slice(&rest[r * width + p..r * width + p + P]);
-    }
-    for k in 0..i0 {
-        let src = &done[k * width + p..k * width + p + P];
-        for (a, row) in acc.iter_mut().zip(rows) {
-            let lk = row[k];
-            for (t, &s) in a.iter_mut().zip(src) {
-                *t -= lk * s;
-            }
-        }
-    }
-    for r in 0..4 {
-        let (solved, current) = acc.split_at_mut(r);
-        let a = &mut current[0];
-        for (j, s) in solved.iter().enumerate() {
-            let lk = rows[r][i0 + j];
-            for (t, &v) in a.iter_mut().zip(s) {
-                *t -= lk * v;
-            }
-        }
-        let d = rows[r][i0 + r];
-        for t in a.iter_mut() {
-            *t /= d;
-        }
-    }
-    for (r, a) in acc.iter().enumerate() {
-        rest[r * width + p..r * width + p + P].copy_from_slice(a);
     }
 }
 

@@ -14,6 +14,8 @@
 //! `solve_lower_rows_blocked` does large batches with GEMM updates (SIMD via `nalgebra`),
 //! equal to rounding; `solve_lower`/`solve_upper` serve the weights `K^-1 z`.
 
+use std::ops::Range;
+
 use nalgebra::DMatrix;
 
 /// Training indices per block of [`PackedCholesky::solve_lower_rows_blocked`].
@@ -343,22 +345,33 @@ impl PackedCholesky {
     /// side solved alone gives the same bits as in a batch.
     pub(crate) fn solve_lower_many(&self, b: &mut [f64], width: usize) {
         debug_assert_eq!(b.len(), self.n * width);
+        self.solve_lower_rows(b, width, 0..self.n);
+    }
+
+    /// Rows `rows` of [`Self::solve_lower_many`], in place, once rows `0..rows.start` of `b` are
+    /// solved: row `i` is `(b_i - sum_{k<i} L_ik v_k) / L_ii`, subtracted in `k` order. So a row
+    /// solved later (after the factor grew, say) has the bits it would have had solved with the
+    /// others. Rows go four at a time, the block kept in registers four columns at a time, with
+    /// the same operations per entry.
+    pub(crate) fn solve_lower_rows(&self, b: &mut [f64], width: usize, rows: Range<usize>) {
+        debug_assert!(rows.end <= self.n && b.len() >= rows.end * width);
         if width == 0 {
             return;
         }
-        for i in 0..self.n {
-            let li = self.row(i);
-            let (done, rest) = b.split_at_mut(i * width);
-            let target = &mut rest[..width];
-            for (k, &lik) in li[..i].iter().enumerate() {
-                let src = &done[k * width..(k + 1) * width];
-                for (t, &s) in target.iter_mut().zip(src) {
-                    *t -= lik * s;
-                }
-            }
-            let d = li[i];
-            for t in target.iter_mut() {
-                *t /= d;
+        let mut i = rows.start;
+        while i < rows.end {
+            if rows.end - i >= 4 {
+                let block = [
+                    self.row(i),
+                    self.row(i + 1),
+                    self.row(i + 2),
+                    self.row(i + 3),
+                ];
+                solve_four_rows(b, width, i, block);
+                i += 4;
+            } else {
+                solve_row(b, width, i, self.row(i));
+                i += 1;
             }
         }
     }
@@ -423,6 +436,79 @@ impl PackedCholesky {
                 *zk -= lik * xi;
             }
         }
+    }
+}
+
+/// Solves row `i` of `b` (`width` columns) in place (rows `0..i` solved): `t -= L_ik v_k` for
+/// `k` in order, then `t /= L_ii`.
+fn solve_row(b: &mut [f64], width: usize, i: usize, li: &[f64]) {
+    let (done, rest) = b.split_at_mut(i * width);
+    let target = &mut rest[..width];
+    for (k, &lik) in li[..i].iter().enumerate() {
+        let src = &done[k * width..(k + 1) * width];
+        for (t, &s) in target.iter_mut().zip(src) {
+            *t -= lik * s;
+        }
+    }
+    let d = li[i];
+    for t in target.iter_mut() {
+        *t /= d;
+    }
+}
+
+/// Solves rows `i0..i0 + 4` of `b` in place (rows `0..i0` solved), `rows` their factor
+/// rows: the same operations per entry as four [`solve_row`] calls, four points at a time.
+fn solve_four_rows(b: &mut [f64], width: usize, i0: usize, rows: [&[f64]; 4]) {
+    let mut p = 0;
+    while p + 4 <= width {
+        solve_four_rows_at::<4>(b, width, i0, rows, p);
+        p += 4;
+    }
+    while p < width {
+        solve_four_rows_at::<1>(b, width, i0, rows, p);
+        p += 1;
+    }
+}
+
+/// [`solve_four_rows`] for the `P` points from `p`.
+#[inline(always)]
+fn solve_four_rows_at<const P: usize>(
+    b: &mut [f64],
+    width: usize,
+    i0: usize,
+    rows: [&[f64]; 4],
+    p: usize,
+) {
+    let (done, rest) = b.split_at_mut(i0 * width);
+    let mut acc = [[0.0; P]; 4];
+    for (r, a) in acc.iter_mut().enumerate() {
+        a.copy_from_slice(&rest[r * width + p..r * width + p + P]);
+    }
+    for k in 0..i0 {
+        let src = &done[k * width + p..k * width + p + P];
+        for (a, row) in acc.iter_mut().zip(rows) {
+            let lk = row[k];
+            for (t, &s) in a.iter_mut().zip(src) {
+                *t -= lk * s;
+            }
+        }
+    }
+    for r in 0..4 {
+        let (solved, current) = acc.split_at_mut(r);
+        let a = &mut current[0];
+        for (j, s) in solved.iter().enumerate() {
+            let lk = rows[r][i0 + j];
+            for (t, &v) in a.iter_mut().zip(s) {
+                *t -= lk * v;
+            }
+        }
+        let d = rows[r][i0 + r];
+        for t in a.iter_mut() {
+            *t /= d;
+        }
+    }
+    for (r, a) in acc.iter().enumerate() {
+        rest[r * width + p..r * width + p + P].copy_from_slice(a);
     }
 }
 
