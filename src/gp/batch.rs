@@ -113,7 +113,7 @@ impl BatchPosterior {
 }
 
 impl Clone for BatchPosterior {
-    /// A copy, kept only once it is counted (see [`BatchPosterior::keep`]).
+    /// A copy, which counts nothing in the process's total until it is kept itself.
     fn clone(&self) -> Self {
         BatchPosterior {
             key: self.key.clone(),
