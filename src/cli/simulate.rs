@@ -258,6 +258,16 @@ pub fn read_strategy_file(path: &std::path::Path) -> anyhow::Result<Vec<(String,
                 .and_then(|o| o.remove("label"))
                 .and_then(|l| l.as_str().map(str::to_string))
                 .with_context(|| format!("{}[{i}]: needs a string \"label\"", path.display()))?;
+            let name = entry.get("name").and_then(|n| n.as_str()).unwrap_or("");
+            let options = entry.get("options").cloned();
+            let entry = match entry
+                .as_object()
+                .map(|o| o.keys().all(|k| k == "name" || k == "options"))
+            {
+                // Options left out take the strategy's defaults, as the service's do.
+                Some(true) => StrategySpec::tagged_with_defaults(name, options),
+                _ => entry,
+            };
             let spec: StrategySpec = serde_json::from_value(entry)
                 .with_context(|| format!("{}[{i}] ({label})", path.display()))?;
             Ok((label, spec))

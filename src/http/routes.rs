@@ -230,7 +230,6 @@ pub async fn create_mission(
             ),
         ));
     }
-    let mut tagged = serde_json::json!({"name": name});
     if let Some(options) = &body.strategy_options
         && !options.is_object()
     {
@@ -239,19 +238,17 @@ pub async fn create_mission(
             "strategy_options: must be an object",
         ));
     }
-    if let Some(options) = body.strategy_options {
-        if name == "random" && options != serde_json::json!({}) {
-            return Err(ApiError::invalid(
-                "strategy_options",
-                "strategy_options: random takes no options",
-            ));
-        }
-        if name != "random" {
-            tagged["options"] = options;
-        }
-    } else if name != "random" {
-        tagged["options"] = serde_json::json!({});
+    if name == "random"
+        && let Some(options) = &body.strategy_options
+        && *options != serde_json::json!({})
+    {
+        return Err(ApiError::invalid(
+            "strategy_options",
+            "strategy_options: random takes no options",
+        ));
     }
+    let options = body.strategy_options.filter(|_| name != "random");
+    let tagged = StrategySpec::tagged_with_defaults(&name, options);
     let strategy: StrategySpec = serde_path_to_error::deserialize(tagged).map_err(|e| {
         let path = e.path().to_string();
         let field = format!(

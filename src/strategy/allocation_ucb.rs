@@ -12,8 +12,9 @@
 //!   wins (the first in that order among equals, whatever the threads).
 //!
 //! `beta_t` follows Srinivas et al.'s finite-domain rule `2 ln(|D| t^2 pi^2 / (6 delta))`,
-//! scaled by `beta_scale` (the theory's constant is known to over-explore in practice); the
-//! first `initial_random` trials are uniform random allocations. Maps: ARD Matérn 5/2 + white
+//! scaled by `beta_scale` (the theory's constant is known to over-explore in practice), and by
+//! a larger scale over the first observations ([`EarlyBeta`]); the first `initial_random`
+//! trials are uniform random allocations. Maps: ARD Matérn 5/2 + white
 //! noise, latent std, hyper-parameters refit on schedule, length scales bounded below by 0.1 of
 //! the team's totals (a map that changes faster than that cannot be learnt from a few hundred
 //! trials, and letting the fit collapse onto the noise costs far more regret than it gains),
@@ -67,6 +68,12 @@ pub struct AllocationUcbOptions {
     /// [`MisfitBeta`]); absent: one `beta_scale` for all.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub misfit_beta: Option<MisfitBeta>,
+    /// A larger `beta_scale` for the first trials, tapering to the strategy's (see
+    /// [`EarlyBeta`]); absent: one `beta_scale` throughout. Absent from options written before
+    /// it existed, so a missing field is `None` (the missions those options belong to keep
+    /// their proposals), not the default's value.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub early_beta: Option<EarlyBeta>,
     pub maps: MapConfig,
 }
 
@@ -84,6 +91,47 @@ pub struct MisfitBeta {
     pub after: usize,
 }
 
+/// Exploration bought early, while it is cheap: `beta_scale` before the `until`-th observation,
+/// then falling linearly over `taper` observations to the strategy's `beta_scale`. Early
+/// trials earn little whatever they do, and a narrow peak or a threshold found then is
+/// exploited for the rest of the mission; found late, it has cost every trial before. It also
+/// takes away most late excursions: a map explored early has no far region left whose
+/// uncertainty the growing `beta_t` would send a trial to after a refit.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EarlyBeta {
+    pub beta_scale: f64,
+    pub until: usize,
+    #[serde(default)]
+    pub taper: usize,
+}
+
+impl EarlyBeta {
+    /// The `beta_scale` at observation `t` when the strategy's is `base`.
+    pub fn scale_at(&self, t: usize, base: f64) -> f64 {
+        if t < self.until {
+            self.beta_scale
+        } else if t < self.until + self.taper {
+            let f = (t - self.until) as f64 / self.taper as f64;
+            self.beta_scale + f * (base - self.beta_scale)
+        } else {
+            base
+        }
+    }
+}
+
+/// The default early phase: `beta_scale` 0.2 for the first 40 observations, back to the
+/// default's over the next 60 (chosen on the training set and the paper's teams:
+/// `docs/results/tuning/`).
+pub const DEFAULT_EARLY_BETA: EarlyBeta = EarlyBeta {
+    beta_scale: 0.2,
+    until: 40,
+    taper: 60,
+};
+
+/// The default number of uniform random allocations first.
+pub const DEFAULT_INITIAL_RANDOM: usize = 10;
+
 /// The default `beta_scale` (chosen on the training set and the paper's teams:
 /// `docs/results/tuning/`).
 pub const DEFAULT_BETA_SCALE: f64 = 0.07;
@@ -91,13 +139,14 @@ pub const DEFAULT_BETA_SCALE: f64 = 0.07;
 impl Default for AllocationUcbOptions {
     fn default() -> Self {
         AllocationUcbOptions {
-            initial_random: 3,
+            initial_random: DEFAULT_INITIAL_RANDOM,
             delta: 0.1,
             beta_scale: DEFAULT_BETA_SCALE,
             max_rows: EXACT_MAX_ROWS,
             transfer_steps: TRANSFER_STEPS.to_vec(),
             random_starts: 2,
             misfit_beta: None,
+            early_beta: Some(DEFAULT_EARLY_BETA),
             maps: MapConfig {
                 gp: GpConfig {
                     kernel: KernelKind::Ard,
@@ -186,19 +235,24 @@ impl Strategy for AllocationUcb {
             )
         };
         // Per task: sqrt(beta), with the misfit scale for tasks modelled poorly.
+        let t = ctx.history.len();
+        let base = match self.options.early_beta {
+            Some(early) => early.scale_at(t, self.options.beta_scale),
+            None => self.options.beta_scale,
+        };
         let weights: Vec<f64> = (0..ctx.n_tasks)
             .map(|m| {
-                let scaled = match self.options.misfit_beta {
+                let scale = match self.options.misfit_beta {
                     Some(misfit)
-                        if ctx.history.len() >= misfit.after
+                        if t >= misfit.after
                             && ctx.maps.gp(m).hyperparameters().noise_variance
                                 > misfit.noise_variance =>
                     {
-                        unscaled * misfit.beta_scale
+                        misfit.beta_scale.max(base)
                     }
-                    _ => unscaled * self.options.beta_scale,
+                    _ => base,
                 };
-                scaled.max(0.0).sqrt()
+                (unscaled * scale).max(0.0).sqrt()
             })
             .collect();
         let ucb = |task: usize, x: &DMatrix<f64>, rows: Rows| -> Result<Vec<f64>, StrategyError> {
@@ -291,6 +345,26 @@ mod tests {
             s.beta_ln(10, ln_allocation_count_for(&huge, 256))
                 .is_finite()
         );
+    }
+
+    #[test]
+    fn early_beta_holds_then_tapers_linearly_to_the_base() {
+        let early = EarlyBeta {
+            beta_scale: 0.5,
+            until: 40,
+            taper: 60,
+        };
+        assert_eq!(early.scale_at(0, 0.07), 0.5);
+        assert_eq!(early.scale_at(39, 0.07), 0.5);
+        assert_eq!(early.scale_at(40, 0.07), 0.5);
+        assert!((early.scale_at(70, 0.07) - (0.5 + 0.5 * (0.07 - 0.5))).abs() < 1e-15);
+        assert!(early.scale_at(99, 0.07) > 0.07 && early.scale_at(99, 0.07) < 0.08);
+        assert_eq!(early.scale_at(100, 0.07), 0.07);
+        assert_eq!(early.scale_at(10_000, 0.07), 0.07);
+        // No taper: a step.
+        let step = EarlyBeta { taper: 0, ..early };
+        assert_eq!(step.scale_at(39, 0.07), 0.5);
+        assert_eq!(step.scale_at(40, 0.07), 0.07);
     }
 
     #[test]

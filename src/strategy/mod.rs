@@ -23,7 +23,10 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-pub use allocation_ucb::{AllocationUcb, AllocationUcbOptions, MisfitBeta};
+pub use allocation_ucb::{
+    AllocationUcb, AllocationUcbOptions, DEFAULT_EARLY_BETA, DEFAULT_INITIAL_RANDOM, EarlyBeta,
+    MisfitBeta,
+};
 pub use baselines::{Fd, FdOptions, Ia, IaOptions, RandomAllocation, Us, UsOptions};
 pub use cmtab::{Cmtab, CmtabOptions, Projection, RescaleOver};
 pub use common::{PROJECTION_NODE_LIMIT, believed_best, beta_schedule, project, zooming_radius};
@@ -170,6 +173,35 @@ impl StrategySpec {
             "random" => StrategySpec::Random,
             _ => return None,
         })
+    }
+
+    /// `{"name": name, "options": ..}` ready to deserialise, the options a caller left out
+    /// taken from the strategy's defaults field by field (a `maps` object given replaces the
+    /// default's whole). What is stored then spells out every option, so a field added later
+    /// with a default of its own (read as absent from options stored before it) never changes
+    /// an existing mission. Unknown names and non-object options are left for the
+    /// deserialiser to refuse.
+    pub fn tagged_with_defaults(
+        name: &str,
+        options: Option<serde_json::Value>,
+    ) -> serde_json::Value {
+        let mut tagged = serde_json::json!({ "name": name });
+        let defaults = Self::by_name(name)
+            .and_then(|spec| serde_json::to_value(spec).ok())
+            .and_then(|mut v| v.get_mut("options").map(serde_json::Value::take));
+        match (defaults, options) {
+            (
+                Some(serde_json::Value::Object(mut merged)),
+                Some(serde_json::Value::Object(given)),
+            ) => {
+                merged.extend(given);
+                tagged["options"] = serde_json::Value::Object(merged);
+            }
+            (Some(defaults), None) => tagged["options"] = defaults,
+            (_, Some(given)) => tagged["options"] = given,
+            (None, None) => {}
+        }
+        tagged
     }
 
     pub fn name(&self) -> &'static str {
@@ -368,6 +400,15 @@ impl StrategySpec {
                         misfit.after as u64,
                         ranges::INITIAL_RANDOM,
                     )?;
+                }
+                if let Some(early) = &o.early_beta {
+                    real(
+                        "early_beta.beta_scale",
+                        early.beta_scale,
+                        ranges::BETA_SCALE,
+                    )?;
+                    int("early_beta.until", early.until as u64, ranges::EARLY_TRIALS)?;
+                    int("early_beta.taper", early.taper as u64, ranges::EARLY_TRIALS)?;
                 }
                 int("max_rows", o.max_rows as u64, ranges::MAX_ROWS)?;
                 int(
@@ -702,6 +743,59 @@ mod tests {
     use super::*;
     use crate::domain::SpeciesSpec;
     use crate::gp::{Bounds, GpConfig};
+
+    fn allocation_ucb(value: serde_json::Value) -> AllocationUcbOptions {
+        match serde_json::from_value(value).expect("deserialises") {
+            StrategySpec::AllocationUcb(o) => o,
+            other => panic!("not allocation-ucb: {other:?}"),
+        }
+    }
+
+    /// Options left out take the strategy's defaults field by field, while options stored
+    /// before a field existed (read directly) keep it absent, so their missions keep their
+    /// proposals.
+    #[test]
+    fn options_left_out_take_the_defaults_and_stored_options_keep_their_fields() {
+        let defaults = AllocationUcbOptions::default();
+        assert!(defaults.early_beta.is_some());
+        let none = allocation_ucb(StrategySpec::tagged_with_defaults("allocation-ucb", None));
+        assert_eq!(none, defaults);
+        let partial = allocation_ucb(StrategySpec::tagged_with_defaults(
+            "allocation-ucb",
+            Some(serde_json::json!({"beta_scale": 0.2})),
+        ));
+        assert_eq!(partial.beta_scale, 0.2);
+        assert_eq!(partial.early_beta, defaults.early_beta);
+        assert_eq!(partial.initial_random, defaults.initial_random);
+        let off = allocation_ucb(StrategySpec::tagged_with_defaults(
+            "allocation-ucb",
+            Some(serde_json::json!({"early_beta": null})),
+        ));
+        assert_eq!(off.early_beta, None);
+        // Options stored before `early_beta` existed: every other field spelled out.
+        let mut stored =
+            serde_json::to_value(StrategySpec::AllocationUcb(defaults.clone())).unwrap();
+        stored["options"]
+            .as_object_mut()
+            .unwrap()
+            .remove("early_beta");
+        assert_eq!(allocation_ucb(stored).early_beta, None);
+        // What is stored now round-trips.
+        let stored = serde_json::to_value(StrategySpec::AllocationUcb(defaults.clone())).unwrap();
+        assert_eq!(allocation_ucb(stored), defaults);
+        // Random has no options; an unknown name is left for the deserialiser to refuse.
+        assert_eq!(
+            StrategySpec::tagged_with_defaults("random", None),
+            serde_json::json!({"name": "random"})
+        );
+        assert!(
+            serde_json::from_value::<StrategySpec>(StrategySpec::tagged_with_defaults(
+                "nope",
+                Some(serde_json::json!({}))
+            ))
+            .is_err()
+        );
+    }
 
     fn refused(spec: &StrategySpec, tasks: usize, traits: usize) -> (String, String) {
         spec.check(tasks, traits).expect_err("should be refused")

@@ -171,6 +171,8 @@ pub const FINAL_MAX_CANDIDATES: IntRange = IntRange::new(1, 1_000_000);
 
 /// Uniform random trials before the model is trusted.
 pub const INITIAL_RANDOM: IntRange = IntRange::new(0, 100_000);
+/// Observations counted by `early_beta.until` and `early_beta.taper`.
+pub const EARLY_TRIALS: IntRange = IntRange::new(0, 100_000);
 /// Multiplier of Srinivas et al.'s `beta_t`.
 pub const BETA_SCALE: RealRange = RealRange::closed(0.0, 1e3);
 /// Largest per-task species box searched exactly.
@@ -383,6 +385,14 @@ pub fn table() -> Vec<(&'static str, String)> {
         (
             "misfit_beta.after (allocation-ucb)",
             INITIAL_RANDOM.describe(),
+        ),
+        (
+            "early_beta.beta_scale (allocation-ucb)",
+            BETA_SCALE.describe(),
+        ),
+        (
+            "early_beta.until, early_beta.taper (allocation-ucb)",
+            EARLY_TRIALS.describe(),
         ),
         ("max_rows (allocation-ucb)", MAX_ROWS.describe()),
         (

@@ -449,7 +449,9 @@ async fn metrics_report_the_kept_box_posteriors() {
     let id = app
         .new_mission(&crate::helpers::mission_body(&problem, "allocation-ucb", 4))
         .await;
-    for _ in 0..5 {
+    // The random first trials, then two asks the box posteriors answer.
+    let observed = cocoa::strategy::DEFAULT_INITIAL_RANDOM + 2;
+    for _ in 0..observed {
         let trial = app.ask(id).await;
         let rewards = crate::helpers::rewards_of(&problem, &trial);
         app.observe(id, trial["number"].as_i64().unwrap(), &json!(rewards))
@@ -464,8 +466,9 @@ async fn metrics_report_the_kept_box_posteriors() {
         .trim()
         .parse()
         .expect("a number");
-    // At least this mission's: 3 tasks x 960 box rows x (observations + phantom) x 8 bytes.
-    assert!(bytes >= (3 * 960 * 5 * 8) as f64, "{bytes}");
+    // At least this mission's: 3 tasks x 960 box rows x (observations + phantom) x 8 bytes,
+    // kept at the last ask (one observation before the last).
+    assert!(bytes >= (3 * 960 * observed * 8) as f64, "{bytes}");
     app.stop().await;
 }
 

@@ -302,7 +302,7 @@ fn allocation_ucb_searches_teams_too_large_for_the_exact_search_by_transfers() {
     };
     let (best, trail) = run("allocation-ucb", 3);
     assert!(
-        trail[3..]
+        trail[cocoa::strategy::DEFAULT_INITIAL_RANDOM..]
             .iter()
             .all(|(_, reason)| reason == "ucb-transfer")
     );
