@@ -235,22 +235,24 @@ impl Strategy for AllocationUcb {
             )
         };
         // Per task: sqrt(beta), with the misfit scale for tasks modelled poorly.
+        // During the early phase a misfit task takes the larger of the two scales; without
+        // one, the scales are exactly those of the options before the early phase existed.
         let t = ctx.history.len();
-        let base = match self.options.early_beta {
-            Some(early) => early.scale_at(t, self.options.beta_scale),
-            None => self.options.beta_scale,
-        };
+        let early = self
+            .options
+            .early_beta
+            .map(|early| early.scale_at(t, self.options.beta_scale));
         let weights: Vec<f64> = (0..ctx.n_tasks)
             .map(|m| {
-                let scale = match self.options.misfit_beta {
-                    Some(misfit)
-                        if t >= misfit.after
-                            && ctx.maps.gp(m).hyperparameters().noise_variance
-                                > misfit.noise_variance =>
-                    {
-                        misfit.beta_scale.max(base)
-                    }
-                    _ => base,
+                let misfit = self.options.misfit_beta.filter(|misfit| {
+                    t >= misfit.after
+                        && ctx.maps.gp(m).hyperparameters().noise_variance > misfit.noise_variance
+                });
+                let scale = match (misfit, early) {
+                    (Some(misfit), Some(early)) => misfit.beta_scale.max(early),
+                    (Some(misfit), None) => misfit.beta_scale,
+                    (None, Some(early)) => early,
+                    (None, None) => self.options.beta_scale,
                 };
                 (unscaled * scale).max(0.0).sqrt()
             })
