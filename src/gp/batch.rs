@@ -46,7 +46,7 @@ pub fn kept_total() -> usize {
 }
 
 /// What the solved rows of a kept batch were computed from (besides the leading inputs).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 struct ModelKey {
     config: GpConfig,
     hyper: Hyperparameters,
@@ -54,8 +54,27 @@ struct ModelKey {
     dim: usize,
 }
 
+impl ModelKey {
+    fn of(gp: &GaussianProcess) -> Self {
+        ModelKey {
+            config: gp.config().clone(),
+            hyper: gp.hyperparameters().clone(),
+            jitter: gp.jitter(),
+            dim: gp.dim(),
+        }
+    }
+
+    /// Whether `gp` has these settings (compared in place: nothing is copied per query).
+    fn matches(&self, gp: &GaussianProcess) -> bool {
+        self.config == *gp.config()
+            && self.hyper == *gp.hyperparameters()
+            && self.jitter == gp.jitter()
+            && self.dim == gp.dim()
+    }
+}
+
 /// The prior mean's values at the batch, with what they were computed from.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 enum PriorKey {
     Zero,
     Constant(f64),
@@ -63,12 +82,42 @@ enum PriorKey {
 }
 
 /// What a demonstration prior's values are computed from.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 struct GpPriorKey {
     key: ModelKey,
     x: Vec<f64>,
     y: Vec<f64>,
     prior: PriorKey,
+}
+
+impl PriorKey {
+    fn of(prior: &PriorMean) -> Self {
+        match prior {
+            PriorMean::Zero => PriorKey::Zero,
+            PriorMean::Constant(v) => PriorKey::Constant(*v),
+            PriorMean::Gp(gp) => PriorKey::Gp(Box::new(GpPriorKey {
+                key: ModelKey::of(gp),
+                x: gp.inputs().to_vec(),
+                y: gp.y_train().to_vec(),
+                prior: PriorKey::of(gp.prior_mean()),
+            })),
+        }
+    }
+
+    /// Whether `prior` is the one this key was made of (compared in place).
+    fn matches(&self, prior: &PriorMean) -> bool {
+        match (self, prior) {
+            (PriorKey::Zero, PriorMean::Zero) => true,
+            (PriorKey::Constant(a), PriorMean::Constant(b)) => a == b,
+            (PriorKey::Gp(key), PriorMean::Gp(gp)) => {
+                key.key.matches(gp)
+                    && key.x == gp.inputs()
+                    && key.y == gp.y_train()
+                    && key.prior.matches(gp.prior_mean())
+            }
+            _ => false,
+        }
+    }
 }
 
 /// A batch of points and its solved rows `V` (see the module docs).
@@ -133,28 +182,6 @@ impl Drop for BatchPosterior {
     }
 }
 
-fn model_key(gp: &GaussianProcess) -> ModelKey {
-    ModelKey {
-        config: gp.config().clone(),
-        hyper: gp.hyperparameters().clone(),
-        jitter: gp.jitter(),
-        dim: gp.dim(),
-    }
-}
-
-fn prior_key(prior: &PriorMean) -> PriorKey {
-    match prior {
-        PriorMean::Zero => PriorKey::Zero,
-        PriorMean::Constant(v) => PriorKey::Constant(*v),
-        PriorMean::Gp(gp) => PriorKey::Gp(Box::new(GpPriorKey {
-            key: model_key(gp),
-            x: gp.inputs().to_vec(),
-            y: gp.y_train().to_vec(),
-            prior: prior_key(gp.prior_mean()),
-        })),
-    }
-}
-
 impl GaussianProcess {
     /// [`Self::predict`] of a batch that is asked for again (e.g. the same allocation rows at
     /// every proposal): `kept` holds what the previous query of this batch solved, is brought up
@@ -177,9 +204,8 @@ impl GaussianProcess {
             *kept = None;
             return self.predict(points, include_noise);
         }
-        let key = model_key(self);
         let reusable = kept.take().filter(|b| {
-            b.key == key
+            b.key.matches(self)
                 && b.count == count
                 && b.points == flat
                 && b.rows() <= n
@@ -188,7 +214,7 @@ impl GaussianProcess {
         let mut batch = match reusable {
             Some(batch) => batch,
             None => BatchPosterior {
-                key,
+                key: ModelKey::of(self),
                 x: Vec::new(),
                 tiles: vec![Vec::new(); count.div_ceil(TILE)],
                 points: flat,
@@ -199,12 +225,13 @@ impl GaussianProcess {
         };
         let from = batch.rows();
         self.extend_rows(&mut batch, from)?;
-        batch.x.clear();
-        batch.x.extend_from_slice(self.inputs());
-        let prior = prior_key(self.prior_mean());
-        if batch.prior.0 != prior || batch.prior.1.len() != count {
+        // The inputs held are a prefix of the model's: only the new rows' are appended.
+        batch
+            .x
+            .extend_from_slice(&self.inputs()[from * self.dim()..]);
+        if !batch.prior.0.matches(self.prior_mean()) || batch.prior.1.len() != count {
             let values = self.prior_mean().values(&batch.points, count)?;
-            batch.prior = (prior, values);
+            batch.prior = (PriorKey::of(self.prior_mean()), values);
         }
         // b = L^-1 z, then per point v^T b and |v|^2, summed in row order.
         let mut b = self.normalised_targets();

@@ -358,6 +358,13 @@ pub fn mission_body(problem: &cocoa::sim::Problem, strategy: &str, seed: u64) ->
     })
 }
 
+/// The value of the sample `name` (no labels) in a `/metrics` text.
+pub fn metric(text: &str, name: &str) -> Option<f64> {
+    text.lines()
+        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' '))
+        .and_then(|v| v.trim().parse().ok())
+}
+
 /// The expected rewards of a trial's allocation under the problem's ground truth.
 pub fn rewards_of(problem: &cocoa::sim::Problem, trial: &serde_json::Value) -> Vec<f64> {
     let rows: Vec<Vec<u32>> = serde_json::from_value(trial["allocation"].clone()).unwrap();

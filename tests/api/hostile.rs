@@ -459,13 +459,8 @@ async fn metrics_report_the_kept_box_posteriors() {
     }
     let (status, text) = app.get("/metrics").await;
     assert_eq!(status, 200);
-    let bytes: f64 = text
-        .lines()
-        .find_map(|l| l.strip_prefix("cocoa_kept_posterior_bytes "))
-        .expect("the gauge")
-        .trim()
-        .parse()
-        .expect("a number");
+    let bytes =
+        crate::helpers::metric(&text, "cocoa_kept_posterior_bytes").expect("the gauge, a number");
     // At least this mission's: 3 tasks x 960 box rows x (observations + phantom) x 8 bytes,
     // kept at the last ask (one observation before the last).
     assert!(bytes >= (3 * 960 * observed * 8) as f64, "{bytes}");

@@ -115,10 +115,7 @@ async fn engine_jobs_running(client: &reqwest::Client, base: &str) -> f64 {
         return 0.0;
     };
     let text = response.text().await.unwrap_or_default();
-    text.lines()
-        .find_map(|l| l.strip_prefix("cocoa_engine_jobs_running "))
-        .and_then(|v| v.trim().parse().ok())
-        .unwrap_or(0.0)
+    crate::helpers::metric(&text, "cocoa_engine_jobs_running").unwrap_or(0.0)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
