@@ -1796,7 +1796,10 @@ components:
             `species` (by species name: `min`, `max`; `max` 0 = never on that task) and `min_traits`
             (by trait name: the least raw aggregate the task needs); `deploy_all`: no robot idle.
             Refused (400) when a name is unknown, a minimum is above its maximum, or no allocation of
-            the team satisfies the rules together (the error names the rules in conflict).
+            the team satisfies the rules together (the error names the rules in conflict). On a team
+            too large to enumerate, the rules are an integer program; also refused when tasks times
+            species exceed 4096, or when its search neither finds an allowed allocation nor proves
+            there is none within 5,000 relaxations.
         horizon:
           type:
           - integer

@@ -25,7 +25,7 @@ use crate::domain::{
 use crate::gp::{GpError, PriorMean};
 use crate::model::MapsHead;
 use crate::model::TraitRewardMaps;
-use crate::solver::constrained::{ConstrainedError, conflicts};
+use crate::solver::constrained::{AllowedResult, ConstrainedError, conflicts};
 use crate::strategy::{
     Arm, ArmChanges, Context, Observation, Proposal, SearchCache, Strategy, StrategyError,
     StrategyHead, StrategySpec, StrategyState, believed_best,
@@ -142,14 +142,63 @@ pub struct Mission {
     /// Demonstrations warm-starting the maps (see [`Mission::add_demonstrations`]).
     #[serde(default)]
     demonstrations: Arc<Vec<Demonstration>>,
-    /// `config.constraints` resolved against `team` (derived; rebuilt whenever either changes).
+    /// `config.constraints` resolved against `team`, with the searches of their allowed
+    /// allocations (derived; rebuilt whenever either changes).
     #[serde(skip)]
-    constraints: Arc<Constraints>,
+    constraints: Arc<Rules>,
+}
+
+/// A mission's rules resolved against its team, and the searches of the allowed allocations
+/// built for them so far (by robots available, the last [`Rules::KEPT`]). A search depends on
+/// the rules, the team and the robots alone, so every proposal of the same robots can start
+/// from it; it lives and dies with the rules (a team change resolves new rules) and is shared by
+/// an engine's clones. The enumerated box of a small team and the allowed allocation a large
+/// team's integer program found are then computed once, not at every proposal.
+#[derive(Debug, Default)]
+struct Rules {
+    constraints: Constraints,
+    searches: std::sync::Mutex<Vec<(Vec<u32>, Arc<AllowedResult>)>>,
+}
+
+impl Rules {
+    /// Searches kept, for as many sets of robots available.
+    const KEPT: usize = 4;
+
+    fn new(constraints: Constraints) -> Arc<Self> {
+        Arc::new(Rules {
+            constraints,
+            searches: std::sync::Mutex::default(),
+        })
+    }
+
+    /// The search kept for `available`, if any.
+    fn search(&self, available: &[u32]) -> Option<Arc<AllowedResult>> {
+        let kept = self.searches.lock().unwrap_or_else(|e| e.into_inner());
+        kept.iter()
+            .find(|(robots, _)| robots == available)
+            .map(|(_, search)| Arc::clone(search))
+    }
+
+    /// Keeps a search built for `available` (not a cancelled one: it may succeed next time).
+    fn keep(&self, available: &[u32], search: Arc<AllowedResult>) {
+        if matches!(*search, Err(ConstrainedError::Cancelled(_))) {
+            return;
+        }
+        let mut kept = self.searches.lock().unwrap_or_else(|e| e.into_inner());
+        if kept.iter().any(|(robots, _)| robots == available) {
+            return;
+        }
+        if kept.len() >= Self::KEPT {
+            kept.remove(0);
+        }
+        kept.push((available.to_vec(), search));
+    }
 }
 
 /// `spec` resolved against `tasks` and `team`, refused when a name or bound is invalid
-/// (`constraints.tasks...` names it), when the team is too large to search under rules, or
-/// when no allocation of the whole team satisfies the rules together (the error names a
+/// (`constraints.tasks...` names it), when the tasks and species are too many to search under
+/// rules or a large team's search can neither find an allowed allocation nor prove there is
+/// none within its limit, or when no allocation of the whole team satisfies the rules together (the error names a
 /// smallest set of rules in conflict).
 pub fn resolve_constraints(
     spec: &ConstraintsSpec,
@@ -198,7 +247,7 @@ impl Mission {
         let state = strategy.build();
         let maps =
             TraitRewardMaps::new(state.map_config(), tasks.len(), team.active_traits().len())?;
-        let constraints = Arc::new(Constraints::none(tasks.len()));
+        let constraints = Rules::new(Constraints::none(tasks.len()));
         Ok(Mission {
             config: MissionConfig {
                 tasks,
@@ -222,19 +271,20 @@ impl Mission {
     /// The same mission under `spec` (see [`resolve_constraints`]); before any trial or later,
     /// every later proposal satisfies them.
     pub fn with_constraints(mut self, spec: ConstraintsSpec) -> Result<Self, MissionError> {
-        self.constraints = Arc::new(resolve_constraints(&spec, &self.config.tasks, &self.team)?);
+        self.constraints = Rules::new(resolve_constraints(&spec, &self.config.tasks, &self.team)?);
         self.config.constraints = spec;
         Ok(self)
     }
 
     /// The mission's rules, resolved against its current team.
     pub fn constraints(&self) -> &Constraints {
-        &self.constraints
+        &self.constraints.constraints
     }
 
     /// The paths of the rules `allocation` (of the current team) breaks.
     pub fn violations(&self, allocation: &Allocation) -> Vec<String> {
         self.constraints
+            .constraints
             .violations(allocation.rows(), &self.team, &self.team.counts())
     }
 
@@ -372,14 +422,14 @@ impl Mission {
         )?;
         let counts = team.counts();
         // A stored spec resolved when it was stored; it must again (else the record is bad).
-        let constraints = Arc::new(Constraints::resolve(
+        let constraints = Rules::new(Constraints::resolve(
             &config.constraints,
             &config.tasks,
             &team,
         )?);
         let ctx = Context {
             team: &team,
-            constraints: &constraints,
+            constraints: &constraints.constraints,
             available: &counts,
             n_tasks,
             horizon: config.horizon,
@@ -412,7 +462,7 @@ impl Mission {
                 field: "state".into(),
                 reason: format!("unreadable engine state: {e}"),
             })?;
-        mission.constraints = Arc::new(Constraints::resolve(
+        mission.constraints = Rules::new(Constraints::resolve(
             &mission.config.constraints,
             &mission.config.tasks,
             &mission.team,
@@ -526,17 +576,25 @@ impl Mission {
         )?)
     }
 
-    /// The strategies' view of this engine with `available` robots per species.
+    /// The strategies' view of this engine with `available` robots per species (with the
+    /// search of the allowed allocations kept for them, if any).
     fn context<'a>(&'a self, available: &'a [u32]) -> Context<'a> {
         Context {
             team: &self.team,
-            constraints: &self.constraints,
+            constraints: &self.constraints.constraints,
             available,
             n_tasks: self.config.tasks.len(),
             horizon: self.config.horizon,
             maps: &self.maps,
             history: &self.history,
-            cache: SearchCache::default(),
+            cache: SearchCache::with_allowed(self.constraints.search(available)),
+        }
+    }
+
+    /// Keeps the search of the allowed allocations a context built, for the next ones.
+    fn keep_search(&self, ctx: &Context) {
+        if let Some(search) = ctx.cache.allowed() {
+            self.constraints.keep(ctx.available, search);
         }
     }
 
@@ -572,7 +630,9 @@ impl Mission {
         // Propose on a copy of the strategy's state, so that a failed (e.g. cancelled) ask
         // leaves the mission exactly as it was.
         let mut strategy = self.strategy.clone();
-        let proposal = strategy.propose(&ctx, &mut rng)?;
+        let proposal = strategy.propose(&ctx, &mut rng);
+        self.keep_search(&ctx);
+        let proposal = proposal?;
         debug_assert!(proposal.allocation.fits(available));
         let aggregate = rows_of(&proposal.allocation.aggregate(&self.team));
         let predicted = self.predict_allocation(&proposal.allocation)?;
@@ -653,7 +713,7 @@ impl Mission {
         // Field by field (not `self.context`): the strategy is borrowed mutably beside it.
         let ctx = Context {
             team: &self.team,
-            constraints: &self.constraints,
+            constraints: &self.constraints.constraints,
             available: &counts,
             n_tasks: self.config.tasks.len(),
             horizon: self.config.horizon,
@@ -690,7 +750,7 @@ impl Mission {
             });
         }
         let spec = constraints.unwrap_or_else(|| self.config.constraints.clone());
-        let constraints = Arc::new(resolve_constraints(&spec, &self.config.tasks, &team)?);
+        let constraints = Rules::new(resolve_constraints(&spec, &self.config.tasks, &team)?);
         let mut rng = self.rng(UPDATE_STREAM + self.updates);
         let maps = self.rebuilt_maps(&team, &self.demonstrations, &mut rng)?;
         self.updates += 1;
@@ -731,6 +791,7 @@ mod tests {
 
     use super::*;
     use crate::domain::{DemonstrationSpec, SpeciesSpec};
+    use crate::solver::constrained::tests::large_team;
 
     fn species(counts: [u32; 3]) -> Vec<SpeciesSpec> {
         [
@@ -897,6 +958,98 @@ mod tests {
         let mut r = record(&m, &BTreeMap::new());
         r.head.strategy = StrategyHead::Us;
         assert!(Mission::restore(r).is_err());
+    }
+
+    /// Teams whose species box is far too large to enumerate: the rules go to the integer
+    /// program, and every strategy's proposals, and the model's best allocation, still satisfy
+    /// them; a set nothing satisfies is refused naming its rules.
+    #[test]
+    fn every_strategy_keeps_to_rules_on_teams_too_large_to_enumerate() {
+        // 8 species of 15 robots on 6 tasks; 6 species of 8 robots on 3 tasks (with 2 traits,
+        // small enough for CMTAB's and US's coarse sets).
+        let shapes = [
+            (
+                large_team(8, 15, 4),
+                6,
+                serde_json::json!({
+                    "tasks": {
+                        "m0": {"min_robots": 10, "max_robots": 20, "species": {"s1": {"max": 0}}},
+                        "m3": {"min_traits": {"t2": 60}, "species": {"s4": {"min": 3}}},
+                        "m5": {"max_robots": 5}
+                    },
+                    "deploy_all": true
+                }),
+            ),
+            (
+                large_team(6, 8, 2),
+                3,
+                serde_json::json!({
+                    "tasks": {
+                        "m0": {"min_robots": 4, "max_robots": 12, "species": {"s2": {"max": 0}}},
+                        "m1": {"min_traits": {"t1": 30}},
+                        "m2": {"species": {"s0": {"min": 2, "max": 5}}}
+                    }
+                }),
+            ),
+        ];
+        let mut ran = Vec::new();
+        for (team, n_tasks, spec) in shapes {
+            let spec: ConstraintsSpec = serde_json::from_value(spec).unwrap();
+            let tasks: Vec<String> = (0..n_tasks).map(|m| format!("m{m}")).collect();
+            let names: Vec<Name> = tasks.iter().map(|t| Name::parse(t, "t").unwrap()).collect();
+            let c = Constraints::resolve(&spec, &names, &team).unwrap();
+            let counts = team.counts();
+            assert!(
+                crate::solver::constrained::AllowedBox::new(&c, &team, &counts).is_err(),
+                "the box is small enough to enumerate"
+            );
+            for name in crate::strategy::StrategySpec::NAMES {
+                let strategy = crate::strategy::StrategySpec::by_name(name).unwrap();
+                let Ok(mission) = Mission::new(&tasks, team.clone(), 30, 5, strategy) else {
+                    continue; // a strategy refusing the team's shape (its set-up budget)
+                };
+                let mut mission = mission.with_constraints(spec.clone()).unwrap();
+                for _ in 0..12 {
+                    let suggestion = mission.ask().unwrap();
+                    let rows = suggestion.proposal.allocation.rows().to_vec();
+                    assert!(
+                        c.allows(&rows, &team, &counts),
+                        "{name} proposed {rows:?}, breaking {:?}",
+                        c.violations(&rows, &team, &counts)
+                    );
+                    let r = rewards(&rows);
+                    mission.tell(rows, &r).unwrap();
+                }
+                let (_, best) = mission.best_believed().unwrap();
+                assert!(
+                    c.allows(best.rows(), &team, &counts),
+                    "{name}: best {best:?}"
+                );
+                ran.push(name);
+            }
+        }
+        for name in crate::strategy::StrategySpec::NAMES {
+            assert!(ran.contains(&name), "{name} did not run: {ran:?}");
+        }
+        let team = large_team(8, 15, 4);
+        let tasks: Vec<String> = (0..6).map(|m| format!("m{m}")).collect();
+        // 6 tasks x 25 robots each is more than the 120 robots.
+        let tight: ConstraintsSpec = serde_json::from_value(serde_json::json!({
+            "tasks": {"m0": {"min_robots": 25}, "m1": {"min_robots": 25}, "m2": {"min_robots": 25},
+                      "m3": {"min_robots": 25}, "m4": {"min_robots": 25}, "m5": {"max_robots": 0}},
+            "deploy_all": true
+        }))
+        .unwrap();
+        let strategy = crate::strategy::StrategySpec::by_name("random").unwrap();
+        let mission = Mission::new(&tasks, team.clone(), 30, 5, strategy).unwrap();
+        let Err(MissionError::Invalid { field, reason }) = mission.with_constraints(tight) else {
+            panic!("rules nothing satisfies were accepted")
+        };
+        assert_eq!(field, "constraints");
+        assert!(
+            reason.contains("constraints.tasks.m0.min_robots"),
+            "{reason}"
+        );
     }
 
     proptest::proptest! {

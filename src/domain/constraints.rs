@@ -91,7 +91,7 @@ pub enum Rule {
 
 /// Relative slack of a trait requirement: an aggregate within `1e-9` of the requirement (in
 /// relative terms) meets it, so that sums such as `3 x 0.1` meet `0.3`.
-const TRAIT_SLACK: f64 = 1e-9;
+pub const TRAIT_SLACK: f64 = 1e-9;
 
 impl Rule {
     /// The task the rule is about (`None`: the mission's `deploy_all`).

@@ -22,7 +22,9 @@ mod team;
 mod trial;
 
 pub use allocation::Allocation;
-pub use constraints::{Constraints, ConstraintsSpec, Rule, SpeciesBoundsSpec, TaskRulesSpec};
+pub use constraints::{
+    Constraints, ConstraintsSpec, Rule, SpeciesBoundsSpec, TRAIT_SLACK, TaskRulesSpec,
+};
 pub use demo_csv::parse_demonstrations_csv;
 pub use demonstration::{Demonstration, DemonstrationSpec};
 pub use error::DomainError;

@@ -1,33 +1,136 @@
-//! Searches over the allocations a mission's rules allow ([`Constraints`]), on teams whose
-//! per-task species box the exact searches enumerate: the best allowed allocation of a
-//! separable reward, whether any allocation is allowed, which rules conflict when none is, and
-//! uniform sampling among the allowed allocations.
+//! Searches over the allocations a mission's rules allow ([`Constraints`]): the best allowed
+//! allocation of a separable reward, whether any allocation is allowed, which rules conflict
+//! when none is, and sampling among the allowed allocations.
 //!
-//! Per-task rules (robots, species bounds, trait requirements) decide which rows of the
-//! species box a task may take; `deploy_all` asks the tasks' rows to sum to the counts. Both
-//! enter the max-plus convolution ([`super::best_allowed_allocation_cancellable`]): a row a task may not
-//! take is priced `-inf`, and `deploy_all` reads the convolution at the full team.
+//! Two representations, chosen by size ([`AllowedSearch`]):
+//! - [`AllowedBox`], when the per-task species box is small enough to enumerate: per-task rules
+//!   (robots, species bounds, trait requirements) decide which rows of the box a task may take;
+//!   `deploy_all` asks the tasks' rows to sum to the counts. Both enter the max-plus convolution
+//!   ([`super::best_allowed_allocation_cancellable`]): a row a task may not take is priced
+//!   `-inf`, and `deploy_all` reads the convolution at the full team. Exact, and sampling is
+//!   exactly uniform.
+//! - [`RuleProgram`] beyond that: the rules as linear constraints of an integer program, solved
+//!   by branch and bound over convex relaxations within a node limit, and a Markov chain for
+//!   sampling (see [`super::rules`]).
 
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 
 use super::best_allowed_allocation_cancellable;
 use super::maxplus::{BestAllocation, box_rows, maxplus_cost};
+use super::rules::{MAX_VARIABLES, RuleProgram};
 use crate::cancel::Cancelled;
 use crate::domain::{Constraints, Team};
 
 /// Most (row, sub-row) pairs one search over the species box may visit.
 pub const MAX_PAIRS: f64 = 5e8;
 
+/// Relaxations one search for an allowed allocation of a large team may solve (when a mission
+/// or a team change is checked, and once per proposal context).
+pub const FEASIBILITY_NODES: u64 = 5_000;
+
+/// Relaxations one projection under rules of a large team may solve.
+pub const PROJECTION_NODES: u64 = 300;
+
 /// Why a constrained search could not run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ConstrainedError {
     #[error(
-        "the team's species box is too large to search exactly under constraints ({pairs:.3e} steps; at most {MAX_PAIRS:.0e})"
+        "the team is too large to search exactly under constraints ({pairs:.3e} steps; at most {MAX_PAIRS:.0e})"
     )]
     TooLarge { pairs: f64 },
+    #[error(
+        "the tasks and species are too many to search under constraints ({variables} task-species pairs; at most {MAX_VARIABLES})"
+    )]
+    TooManyVariables { variables: usize },
+    #[error(
+        "no allocation satisfying the constraints was found within {nodes} relaxations, and none was proven impossible; loosen the rules"
+    )]
+    Undecided { nodes: u64 },
     #[error(transparent)]
     Cancelled(#[from] Cancelled),
+}
+
+/// Steps of the sampling chain of a large team: enough to move every robot many times.
+fn chain_steps(counts: &[u32], n_tasks: usize) -> usize {
+    let robots: u64 = counts.iter().map(|&n| u64::from(n)).sum();
+    let moves = 20 * (robots + (n_tasks * counts.len()) as u64);
+    moves.min(200_000) as usize
+}
+
+/// What building an [`AllowedSearch`] gave.
+pub type AllowedResult = Result<AllowedSearch, ConstrainedError>;
+
+/// The allocations some robots may take under a mission's rules, in the representation their
+/// size affords (see the module documentation).
+#[derive(Debug, Clone)]
+pub enum AllowedSearch {
+    /// The species box, enumerated.
+    Box(AllowedBox),
+    /// The integer program, with one allowed allocation (`None`: proven that none exists).
+    Program {
+        program: Box<RuleProgram>,
+        start: Option<Vec<Vec<u32>>>,
+    },
+}
+
+impl AllowedSearch {
+    /// The search of the `counts` robots under `constraints`: the box when it is small enough,
+    /// else the program, which then looks for one allowed allocation at once (refused when it
+    /// neither finds one nor proves that none exists within [`FEASIBILITY_NODES`]).
+    pub fn new(
+        constraints: &Constraints,
+        team: &Team,
+        counts: &[u32],
+    ) -> Result<Self, ConstrainedError> {
+        match AllowedBox::new(constraints, team, counts) {
+            Ok(b) => Ok(AllowedSearch::Box(b)),
+            Err(ConstrainedError::TooLarge { .. }) => {
+                let variables = constraints.n_tasks() * counts.len();
+                if variables > MAX_VARIABLES {
+                    return Err(ConstrainedError::TooManyVariables { variables });
+                }
+                let program = RuleProgram::new(constraints, team, counts);
+                let found = program.any(FEASIBILITY_NODES)?;
+                if found.rows.is_none() && !found.proven {
+                    return Err(ConstrainedError::Undecided {
+                        nodes: FEASIBILITY_NODES,
+                    });
+                }
+                Ok(AllowedSearch::Program {
+                    program: Box::new(program),
+                    start: found.rows,
+                })
+            }
+            Err(other) => Err(other),
+        }
+    }
+
+    /// One allowed allocation, if any.
+    pub fn any(&self) -> Result<Option<Vec<Vec<u32>>>, Cancelled> {
+        match self {
+            AllowedSearch::Box(b) => {
+                let tables = vec![vec![0.0; b.rows().len()]; b.allowed.len()];
+                Ok(b.best(tables)?.map(|(_, rows)| rows))
+            }
+            AllowedSearch::Program { start, .. } => Ok(start.clone()),
+        }
+    }
+
+    /// An allowed allocation drawn at random: uniformly over the box, by the chain of
+    /// [`RuleProgram::sample`] on the program; `None` when none is allowed.
+    pub fn sample(&self, rng: &mut ChaCha8Rng) -> Result<Option<Vec<Vec<u32>>>, Cancelled> {
+        match self {
+            AllowedSearch::Box(b) => b.sample(rng),
+            AllowedSearch::Program { program, start } => match start {
+                Some(start) => {
+                    let steps = chain_steps(program.counts(), start.len());
+                    Ok(Some(program.sample(start, steps, rng)?))
+                }
+                None => Ok(None),
+            },
+        }
+    }
 }
 
 /// The species box of some robots with, per task, the rows its rules allow: what every search
@@ -178,7 +281,8 @@ pub fn best_allowed(
     Ok(b.best(tables)?)
 }
 
-/// One allowed allocation of the `counts` robots, if any.
+/// One allowed allocation of the `counts` robots, if any (see [`AllowedSearch::new`] for when
+/// a large team is refused instead).
 pub fn any_allowed(
     constraints: &Constraints,
     team: &Team,
@@ -187,12 +291,14 @@ pub fn any_allowed(
     if constraints.is_empty() {
         return Ok(Some(vec![vec![0; counts.len()]; constraints.n_tasks()]));
     }
-    Ok(best_allowed(constraints, team, counts, |_, _| 0.0)?.map(|(_, rows)| rows))
+    Ok(AllowedSearch::new(constraints, team, counts)?.any()?)
 }
 
 /// The paths of a smallest-by-deletion set of rules that no allocation of the `counts` robots
 /// satisfies together (each of them needed for the conflict: without any one, the others admit
-/// an allocation); empty when some allocation is allowed.
+/// an allocation); empty when some allocation is allowed. On a large team a rule whose removal
+/// the search cannot decide within its node limit is kept: the set named still admits no
+/// allocation, though it may then not be the smallest.
 pub fn conflicts(
     constraints: &Constraints,
     team: &Team,
@@ -207,10 +313,10 @@ pub fn conflicts(
     while i < kept.len() {
         let mut trial = kept.clone();
         trial.remove(i);
-        if any_allowed(&constraints.only(&trial), team, counts)?.is_none() {
-            kept = trial;
-        } else {
-            i += 1;
+        match any_allowed(&constraints.only(&trial), team, counts) {
+            Ok(None) => kept = trial,
+            Ok(Some(_)) | Err(ConstrainedError::Undecided { .. }) => i += 1,
+            Err(other) => return Err(other),
         }
     }
     Ok(kept
@@ -219,15 +325,15 @@ pub fn conflicts(
         .collect())
 }
 
-/// An allowed allocation of the `counts` robots drawn uniformly among all allowed ones (see
-/// [`AllowedBox::sample`]); `None` when none is allowed.
+/// An allowed allocation of the `counts` robots drawn at random (see
+/// [`AllowedSearch::sample`]); `None` when none is allowed.
 pub fn sample_allowed(
     constraints: &Constraints,
     team: &Team,
     counts: &[u32],
     rng: &mut ChaCha8Rng,
 ) -> Result<Option<Vec<Vec<u32>>>, ConstrainedError> {
-    Ok(AllowedBox::new(constraints, team, counts)?.sample(rng)?)
+    Ok(AllowedSearch::new(constraints, team, counts)?.sample(rng)?)
 }
 
 /// Every row `r <= top` (species 0 fastest).
@@ -413,8 +519,34 @@ pub(crate) mod tests {
         }
     }
 
-    #[test]
-    fn samples_are_uniform_among_the_allowed() {
+    /// A team of `n_species` species of `count` robots with `n_traits` traits (named `s0..`,
+    /// `t0..`), for searches beyond the enumerations.
+    pub(crate) fn large_team(n_species: usize, count: u32, n_traits: usize) -> Team {
+        let species: Vec<SpeciesSpec> = (0..n_species)
+            .map(|s| SpeciesSpec {
+                name: format!("s{s}"),
+                count,
+                traits: (0..n_traits)
+                    .map(|u| f64::from(((s * 7 + u * 3) % 5) as u32 + 1))
+                    .collect(),
+            })
+            .collect();
+        let traits: Vec<String> = (0..n_traits).map(|u| format!("t{u}")).collect();
+        Team::new(&traits, &species).unwrap()
+    }
+
+    /// `spec` resolved against `team` and tasks `m0..m{n_tasks - 1}`.
+    pub(crate) fn resolved(team: &Team, n_tasks: usize, spec: serde_json::Value) -> Constraints {
+        let tasks: Vec<Name> = (0..n_tasks)
+            .map(|m| Name::parse(&format!("m{m}"), "t").unwrap())
+            .collect();
+        let spec: ConstraintsSpec = serde_json::from_value(spec).unwrap();
+        Constraints::resolve(&spec, &tasks, team).unwrap()
+    }
+
+    /// Two species of two robots, two tasks and rules that leave several allocations allowed:
+    /// the team, its rules and the allowed allocations.
+    pub(crate) fn small_case() -> (Team, Constraints, Vec<Vec<Vec<u32>>>) {
         let team = Team::new(
             &["t"],
             &[
@@ -440,28 +572,32 @@ pub(crate) mod tests {
         .unwrap();
         let c = Constraints::resolve(&spec, &tasks, &team).unwrap();
         let counts = team.counts();
-        let allowed: Vec<Vec<Vec<u32>>> = all_allocations(&counts, 2)
+        let allowed = all_allocations(&counts, 2)
             .into_iter()
             .filter(|a| c.allows(a, &team, &counts))
             .collect();
+        (team, c, allowed)
+    }
+
+    /// Draws `200 x |allowed|` allocations and checks that every allowed one comes up, as
+    /// often as uniform draws would (chi-square with `|allowed| - 1` degrees of freedom; three
+    /// times its mean is far beyond any quantile used).
+    pub(crate) fn assert_uniform(
+        allowed: &[Vec<Vec<u32>>],
+        mut draw: impl FnMut() -> Vec<Vec<u32>>,
+    ) {
         let mut seen: HashMap<Vec<Vec<u32>>, usize> = HashMap::new();
-        let mut rng = ChaCha8Rng::seed_from_u64(7);
         let draws = 200 * allowed.len();
         for _ in 0..draws {
-            *seen
-                .entry(
-                    sample_allowed(&c, &team, &counts, &mut rng)
-                        .unwrap()
-                        .unwrap(),
-                )
-                .or_default() += 1;
+            let rows = draw();
+            assert!(allowed.contains(&rows), "{rows:?} is not allowed");
+            *seen.entry(rows).or_default() += 1;
         }
         assert_eq!(
             seen.len(),
             allowed.len(),
             "every allowed allocation is drawn"
         );
-        // Chi-square with len-1 degrees of freedom; 3x the mean is far beyond any quantile used.
         let expected = draws as f64 / allowed.len() as f64;
         let chi2: f64 = seen
             .values()
@@ -472,6 +608,18 @@ pub(crate) mod tests {
             "chi2 {chi2} over {} cells",
             allowed.len()
         );
+    }
+
+    #[test]
+    fn samples_are_uniform_among_the_allowed() {
+        let (team, c, allowed) = small_case();
+        let counts = team.counts();
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        assert_uniform(&allowed, || {
+            sample_allowed(&c, &team, &counts, &mut rng)
+                .unwrap()
+                .unwrap()
+        });
     }
 
     #[test]

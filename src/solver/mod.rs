@@ -29,6 +29,7 @@ mod heuristic;
 mod lns;
 mod maxplus;
 mod relax;
+pub mod rules;
 mod table;
 mod transfer;
 
@@ -41,7 +42,7 @@ pub use maxplus::{
     best_allocation, best_allocation_cancellable, best_allowed_allocation_cancellable, box_rows,
     maxplus_cost,
 };
-pub use transfer::{Pricer, SeparableMax, maximise_separable, searched_exactly};
+pub use transfer::{Pricer, SeparableMax, climb_allocation, maximise_separable, searched_exactly};
 
 /// Coverage tolerance in normalised units: `(XQ)_mu >= Y*_mu - COVER_TOL * T_u` counts as covered.
 pub const COVER_TOL: f64 = 1e-9;

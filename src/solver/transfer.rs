@@ -64,7 +64,7 @@ where
             }),
         );
     }
-    climb_allocation(counts, n_tasks, &starts()?, steps, 10_000, eval)
+    climb_allocation(counts, n_tasks, &starts()?, steps, 10_000, true, eval)
 }
 
 /// Largest convolution work (pairs of rows) of the exact search.
@@ -79,13 +79,16 @@ pub fn searched_exactly(counts: &[u32], n_tasks: usize, max_rows: usize) -> bool
 
 /// The best of the climbs from `starts`: `(total, rows)`. `eval(m, rows)` returns `f_m` at each
 /// row (species counts) of task `m`. Every start must be feasible; infeasible ones are skipped.
-/// `max_moves` bounds the moves of one climb.
-pub(crate) fn climb_allocation<E>(
+/// `max_moves` bounds the moves of one climb. Without `use_idle` robots only move between tasks
+/// (every robot stays deployed). A row priced `-inf` is never entered: a start whose rows are
+/// all finite climbs through finite rows only, and a start with a `-inf` row is skipped.
+pub fn climb_allocation<E>(
     counts: &[u32],
     n_tasks: usize,
     starts: &[Vec<Vec<u32>>],
     steps: &[u32],
     max_moves: usize,
+    use_idle: bool,
     eval: &Pricer<'_, E>,
 ) -> Result<Option<SeparableMax>, E>
 where
@@ -98,7 +101,7 @@ where
         .par_iter()
         .filter(|start| feasible(counts, n_tasks, start))
         .map(|start| {
-            let run = || climb(counts, start.clone(), steps, max_moves, eval);
+            let run = || climb(counts, start.clone(), steps, max_moves, use_idle, eval);
             match &token {
                 Some(token) => token.scope(run),
                 None => run(),
@@ -106,7 +109,7 @@ where
         })
         .collect::<Result<Vec<_>, E>>()?;
     let mut best: Option<SeparableMax> = None;
-    for (total, rows) in ends {
+    for (total, rows) in ends.into_iter().filter(|(total, _)| total.is_finite()) {
         if best.as_ref().is_none_or(|b| total > b.total) {
             best = Some(SeparableMax {
                 total,
@@ -180,6 +183,7 @@ fn climb<E>(
     mut rows: Vec<Vec<u32>>,
     steps: &[u32],
     max_moves: usize,
+    use_idle: bool,
     eval: &Pricer<'_, E>,
 ) -> Result<(f64, Vec<Vec<u32>>), E>
 where
@@ -190,6 +194,11 @@ where
     let mut prices = (0..n_tasks)
         .map(|m| price(m, &rows[m], counts, steps, eval))
         .collect::<Result<Vec<_>, E>>()?;
+    if prices.iter().any(|p| !p.value.is_finite()) {
+        return Ok((f64::NEG_INFINITY, rows));
+    }
+    // The places robots move between: the tasks, then (index n_tasks) the idle pool.
+    let places = if use_idle { n_tasks + 1 } else { n_tasks };
     let mut idle: Vec<u32> = (0..n_species)
         .map(|s| counts[s] - rows.iter().map(|r| r[s]).sum::<u32>())
         .collect();
@@ -213,12 +222,12 @@ where
                         prices[b].take[s][j]
                     }
                 };
-                for a in 0..=n_tasks {
+                for a in 0..places {
                     let g = give(a);
                     if g == f64::NEG_INFINITY {
                         continue;
                     }
-                    for b in (0..=n_tasks).filter(|&b| b != a) {
+                    for b in (0..places).filter(|&b| b != a) {
                         let gain = g + take(b);
                         if best.is_none_or(|(bg, ..)| gain > bg) {
                             best = Some((gain, s, j, a, b));
@@ -275,8 +284,8 @@ mod tests {
         };
         let r = token.scope(|| maximise_separable(&[3, 3], 2, 1_000, || Ok(vec![]), &[1], &eval));
         assert_eq!(r.unwrap_err(), TestError::Cancelled);
-        let r =
-            token.scope(|| climb_allocation(&[3, 3], 2, &[vec![vec![0, 0]; 2]], &[1], 10, &eval));
+        let r = token
+            .scope(|| climb_allocation(&[3, 3], 2, &[vec![vec![0, 0]; 2]], &[1], 10, true, &eval));
         assert_eq!(r.unwrap_err(), TestError::Cancelled);
     }
 
@@ -316,7 +325,7 @@ mod tests {
             total: value,
             rows: found,
             exact: proven,
-        } = climb_allocation(&counts, 3, &[empty], &[1, 2], 100, &eval)
+        } = climb_allocation(&counts, 3, &[empty], &[1, 2], 100, true, &eval)
             .unwrap()
             .unwrap();
         assert!(!proven, "a climb proves nothing");
@@ -331,6 +340,59 @@ mod tests {
             "priced {} rows, the box has {}",
             calls.load(std::sync::atomic::Ordering::Relaxed),
             3 * rows.len()
+        );
+    }
+
+    #[test]
+    fn without_the_idle_pool_every_robot_stays_deployed_and_forbidden_rows_are_never_entered() {
+        // The reward wants few robots, so an unrestricted climb would idle some of them.
+        let counts = [3, 2];
+        let f = |m: usize, r: &[u32]| -> f64 {
+            -(f64::from(r[0]) - 0.5 * m as f64).powi(2) - f64::from(r[1]).powi(2)
+        };
+        // Task 1 may never take more than one robot of species 0 (priced -inf).
+        let forbidden = |m: usize, r: &[u32]| m == 1 && r[0] > 1;
+        let eval = |m: usize, batch: &[Vec<u32>]| -> Result<Vec<f64>, TestError> {
+            Ok(batch
+                .iter()
+                .map(|r| {
+                    if forbidden(m, r) {
+                        f64::NEG_INFINITY
+                    } else {
+                        f(m, r)
+                    }
+                })
+                .collect())
+        };
+        let start = vec![vec![3, 0], vec![0, 2]];
+        let SeparableMax { total, rows, .. } =
+            climb_allocation(&counts, 2, &[start], &[1], 100, false, &eval)
+                .unwrap()
+                .unwrap();
+        for s in 0..2 {
+            assert_eq!(
+                rows.iter().map(|r| r[s]).sum::<u32>(),
+                counts[s],
+                "{rows:?}"
+            );
+        }
+        assert!(!forbidden(1, &rows[1]), "{rows:?}");
+        // The best fully deployed allocation task 1 may take (by enumeration).
+        let mut best = f64::NEG_INFINITY;
+        for a in 0..=3u32 {
+            for b in 0..=2u32 {
+                let rows = [vec![a, b], vec![3 - a, 2 - b]];
+                if !forbidden(1, &rows[1]) {
+                    best = best.max(f(0, &rows[0]) + f(1, &rows[1]));
+                }
+            }
+        }
+        assert!((total - best).abs() < 1e-12, "{total} vs {best}");
+        // A start with a forbidden row is skipped.
+        let bad = vec![vec![0, 0], vec![3, 2]];
+        assert_eq!(
+            climb_allocation(&counts, 2, &[bad], &[1], 100, false, &eval).unwrap(),
+            None
         );
     }
 
@@ -352,6 +414,7 @@ mod tests {
             &[infeasible.clone(), good.clone()],
             &[1],
             10,
+            true,
             &eval,
         )
         .unwrap()
@@ -359,7 +422,7 @@ mod tests {
         assert_eq!(rows, good);
         assert!((value - 20.0).abs() < 1e-12);
         assert!(
-            climb_allocation(&counts, 2, &[infeasible], &[1], 10, &eval)
+            climb_allocation(&counts, 2, &[infeasible], &[1], 10, true, &eval)
                 .unwrap()
                 .is_none()
         );
@@ -399,7 +462,7 @@ mod tests {
     fn errors_from_the_evaluator_propagate() {
         let eval =
             |_: usize, _: &[Vec<u32>]| -> Result<Vec<f64>, TestError> { Err(TestError::Model) };
-        let r = climb_allocation(&[1], 1, &[vec![vec![0]]], &[1], 5, &eval);
+        let r = climb_allocation(&[1], 1, &[vec![vec![0]]], &[1], 5, true, &eval);
         assert_eq!(r.unwrap_err(), TestError::Model);
     }
 }

@@ -21,7 +21,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::cmtab::{coarse_tuples, ucb_scores};
-use super::common::{allowed_box, beta_schedule, none_allowed, project, zooming_radius};
+use super::common::{allowed_search, beta_schedule, none_allowed, project, zooming_radius};
 use super::{Arm, ArmChanges, Context, Proposal, Strategy, StrategyError, list_changes};
 use crate::domain::Allocation;
 use crate::model::MapConfig;
@@ -459,7 +459,7 @@ impl Strategy for RandomAllocation {
     fn propose(&mut self, ctx: &Context, rng: &mut ChaCha8Rng) -> Result<Proposal, StrategyError> {
         if !ctx.constraints.is_empty() {
             // Under rules: uniformly among the allowed allocations.
-            let rows = allowed_box(ctx)?.sample(rng)?.ok_or_else(none_allowed)?;
+            let rows = allowed_search(ctx)?.sample(rng)?.ok_or_else(none_allowed)?;
             return Ok(Proposal {
                 allocation: Allocation::from_rows_unchecked(rows),
                 target: None,

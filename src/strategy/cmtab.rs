@@ -45,7 +45,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::common::{
-    allowed_rows, believed_best, beta_schedule, none_allowed, project, projectable, zooming_radius,
+    EXACT_MAX_ROWS, TRANSFER_STEPS, allowed_search, believed_best, beta_schedule, box_aggregates,
+    maximise_over_allocations, none_allowed, project, projectable, transfer_starts, zooming_radius,
 };
 use super::{
     Arm, ArmChanges, Context, Observation, Proposal, SearchCache, Strategy, StrategyError,
@@ -55,6 +56,7 @@ use crate::cancel::{self, Cancelled};
 use crate::domain::Allocation;
 use crate::gp::PriorMean;
 use crate::model::MapConfig;
+use crate::solver::constrained::AllowedSearch;
 use crate::solver::{CoverPolicy, box_rows};
 
 /// Every constant of CMTAB; the defaults are the reference code's (`paper` preset).
@@ -743,7 +745,25 @@ impl Cmtab {
         ))
     }
 
-    fn final_step(&self, ctx: &Context) -> Result<Proposal, StrategyError> {
+    /// [`Self::final_scores`] of one task's points, not rescaled.
+    fn final_index(
+        &self,
+        ctx: &Context,
+        task: usize,
+        x: &DMatrix<f64>,
+    ) -> Result<Vec<f64>, StrategyError> {
+        let (mu, sd) = ctx.maps.predict(task, x)?;
+        let beta = beta_schedule(
+            ctx.history.len(),
+            ctx.horizon,
+            self.options.delta,
+            self.options.beta_d,
+        );
+        let scores = ucb_scores(&[mu], &[sd], false, self.options.beta_weight * beta);
+        Ok(scores.into_iter().next().unwrap_or_default())
+    }
+
+    fn final_step(&self, ctx: &Context, rng: &mut ChaCha8Rng) -> Result<Proposal, StrategyError> {
         let Phase::Final { candidates, .. } = &self.phase else {
             unreachable!("final_step outside the final phase")
         };
@@ -790,11 +810,27 @@ impl Cmtab {
             }
         }
         if best.1 == usize::MAX {
-            // No candidate satisfies the mission's rules: the same index over every allowed
-            // allocation of the species box instead (exact).
-            let (allowed, x) = allowed_rows(ctx)?;
-            let tables = self.final_scores(ctx, &vec![x; m])?;
-            let (_, rows) = allowed.best(tables)?.ok_or_else(none_allowed)?;
+            // No candidate satisfies the mission's rules: the same index over the allowed
+            // allocations instead: exact over the allowed box; on a large team by transfers
+            // through allowed allocations, where the index is not rescaled (its neighbour
+            // batches are no common set to rescale over).
+            let rows = match allowed_search(ctx)? {
+                AllowedSearch::Box(allowed) => {
+                    let x = box_aggregates(ctx, allowed);
+                    let tables = self.final_scores(ctx, &vec![x; m])?;
+                    allowed.best(tables)?.ok_or_else(none_allowed)?.1
+                }
+                AllowedSearch::Program { .. } => {
+                    maximise_over_allocations(
+                        ctx,
+                        EXACT_MAX_ROWS,
+                        &TRANSFER_STEPS,
+                        || transfer_starts(ctx, None, 2, rng),
+                        &|task, x, _| self.final_index(ctx, task, x),
+                    )?
+                    .rows
+                }
+            };
             return Ok(Proposal {
                 allocation: Allocation::from_rows_unchecked(rows),
                 target: None,
@@ -841,7 +877,7 @@ impl Strategy for Cmtab {
                 if !fits {
                     self.enter_final_phase(ctx)?;
                 }
-                return self.final_step(ctx);
+                return self.final_step(ctx, rng);
             }
             match self.zoom_step(ctx)? {
                 Some(Ok(proposal)) => return Ok(proposal),

@@ -8,10 +8,10 @@ use std::f64::consts::PI;
 
 use super::{Context, RandomAllocation, Strategy, StrategyError};
 use crate::domain::Allocation;
-use crate::solver::constrained::AllowedBox;
+use crate::solver::constrained::{AllowedBox, AllowedSearch, PROJECTION_NODES};
 use crate::solver::{
-    COVER_TOL, CoalitionProblem, CoverPolicy, SeparableMax, SolveOptions, SolverError, coverable,
-    maximise_separable, searched_exactly, solve,
+    COVER_TOL, CoalitionProblem, CoverPolicy, SeparableMax, SolveOptions, SolverError,
+    climb_allocation, coverable, maximise_separable, searched_exactly, solve,
 };
 
 /// Robots moved at once by the transfer search.
@@ -84,26 +84,25 @@ pub fn projectable(ctx: &Context, target: &DMatrix<f64>) -> Result<bool, Strateg
     Ok(coverable(&problem, Some(PROJECTION_NODE_LIMIT))?)
 }
 
-/// The box of the robots in `ctx.available` under the mission's rules (built once per context).
-pub(super) fn allowed_box<'c>(ctx: &'c Context) -> Result<&'c AllowedBox, StrategyError> {
+/// The allocations of the robots in `ctx.available` the mission's rules allow (built once per
+/// context): the enumerated box, or the integer program on a large team.
+pub(super) fn allowed_search<'c>(ctx: &'c Context) -> Result<&'c AllowedSearch, StrategyError> {
     ctx.cache
         .allowed
-        .get_or_init(|| AllowedBox::new(ctx.constraints, ctx.team, ctx.available))
+        .get_or_init(|| {
+            std::sync::Arc::new(AllowedSearch::new(ctx.constraints, ctx.team, ctx.available))
+        })
+        .as_ref()
         .as_ref()
         .map_err(|err| err.clone().into())
 }
 
-/// The allowed box and the normalised aggregates (rows x active traits) of its rows, in its
-/// order (built once per context).
-pub(super) fn allowed_rows<'c>(
-    ctx: &'c Context,
-) -> Result<(&'c AllowedBox, &'c DMatrix<f64>), StrategyError> {
-    let allowed = allowed_box(ctx)?;
-    let x = ctx
-        .cache
+/// The normalised aggregates (rows x active traits) of an allowed box's rows, in its order
+/// (built once per context).
+pub(super) fn box_aggregates<'c>(ctx: &'c Context, allowed: &AllowedBox) -> &'c DMatrix<f64> {
+    ctx.cache
         .normalised
-        .get_or_init(|| normalised_rows(ctx, allowed.rows()));
-    Ok((allowed, x))
+        .get_or_init(|| normalised_rows(ctx, allowed.rows()))
 }
 
 /// What a search under the mission's rules answers when no allocation is allowed.
@@ -114,14 +113,39 @@ pub(super) fn none_allowed() -> StrategyError {
 }
 
 /// [`project`] under the mission's rules: the same objective (squared distance of the
-/// normalised aggregates to the target, covering allocations first as `cover` says), which is
-/// separable over tasks, minimised exactly over the allowed allocations of the species box.
+/// normalised aggregates to the target, covering allocations first as `cover` says), minimised
+/// over the allowed allocations: exactly over the species box (the objective is separable over
+/// tasks), or by the rules' integer program on a large team (within [`PROJECTION_NODES`]
+/// relaxations; an allowed allocation is always returned unless `cover` requires one).
 fn project_allowed(
     ctx: &Context,
     target: &DMatrix<f64>,
     cover: CoverPolicy,
 ) -> Result<Option<Allocation>, StrategyError> {
-    let (allowed, x) = allowed_rows(ctx)?;
+    let allowed = match allowed_search(ctx)? {
+        AllowedSearch::Box(allowed) => allowed,
+        AllowedSearch::Program { program, start } => {
+            let Some(start) = start else {
+                return Ok(None);
+            };
+            let totals = ctx.team.active_totals();
+            let raw = ctx.team.active_q();
+            let q = DMatrix::from_fn(raw.nrows(), raw.ncols(), |s, k| raw[(s, k)] / totals[k]);
+            let nearest = |cover: bool| -> Result<Option<Vec<Vec<u32>>>, StrategyError> {
+                Ok(program.nearest(&q, target, cover, PROJECTION_NODES)?.rows)
+            };
+            let rows = match cover {
+                CoverPolicy::Require => nearest(true)?,
+                CoverPolicy::Prefer => match nearest(true)? {
+                    Some(rows) => Some(rows),
+                    None => Some(nearest(false)?.unwrap_or_else(|| start.clone())),
+                },
+                CoverPolicy::Ignore => Some(nearest(false)?.unwrap_or_else(|| start.clone())),
+            };
+            return Ok(rows.map(Allocation::from_rows_unchecked));
+        }
+    };
+    let x = box_aggregates(ctx, allowed);
     // Per task and row: minus the squared distance, and the same only where the row covers.
     let tables = |covering_only: bool| -> Vec<Vec<f64>> {
         (0..ctx.n_tasks)
@@ -244,7 +268,9 @@ pub type TaskScore<'a> =
 
 /// The allocation within `ctx.available` maximising `sum_m score(m, normalised rows)`: exact
 /// over the species box when it has at most `max_rows` rows, else by transfers of `steps`
-/// robots from `starts()`.
+/// robots from `starts()`. Under rules: exact over the allowed box, or on a large team by
+/// transfers through allowed allocations only (from the allowed ones among `starts()` and the
+/// program's own; without the idle pool under `deploy_all`).
 pub fn maximise_over_allocations(
     ctx: &Context,
     max_rows: usize,
@@ -253,17 +279,46 @@ pub fn maximise_over_allocations(
     score: &TaskScore<'_>,
 ) -> Result<SeparableMax, StrategyError> {
     if !ctx.constraints.is_empty() {
-        // Under rules: exactly, over the allowed allocations of the species box.
-        let (allowed, x) = allowed_rows(ctx)?;
-        let tables = (0..ctx.n_tasks)
-            .map(|m| score(m, x, Rows::Box))
-            .collect::<Result<Vec<_>, _>>()?;
-        let (total, rows) = allowed.best(tables)?.ok_or_else(none_allowed)?;
-        return Ok(SeparableMax {
-            total,
-            rows,
-            exact: true,
-        });
+        return match allowed_search(ctx)? {
+            AllowedSearch::Box(allowed) => {
+                // Exactly, over the allowed allocations of the species box.
+                let x = box_aggregates(ctx, allowed);
+                let tables = (0..ctx.n_tasks)
+                    .map(|m| score(m, x, Rows::Box))
+                    .collect::<Result<Vec<_>, _>>()?;
+                let (total, rows) = allowed.best(tables)?.ok_or_else(none_allowed)?;
+                Ok(SeparableMax {
+                    total,
+                    rows,
+                    exact: true,
+                })
+            }
+            AllowedSearch::Program { program, start } => {
+                let start = start.as_ref().ok_or_else(none_allowed)?;
+                let mut starts = starts()?;
+                starts.push(start.clone());
+                starts.retain(|rows| program.allows(rows));
+                let eval = |task: usize, rows: &[Vec<u32>]| {
+                    let mut values = score(task, &normalised_rows(ctx, rows), Rows::Neighbours)?;
+                    for (value, row) in values.iter_mut().zip(rows) {
+                        if !program.allows_row(task, row) {
+                            *value = f64::NEG_INFINITY;
+                        }
+                    }
+                    Ok::<_, StrategyError>(values)
+                };
+                climb_allocation(
+                    ctx.available,
+                    ctx.n_tasks,
+                    &starts,
+                    steps,
+                    10_000,
+                    !program.deploy_all(),
+                    &eval,
+                )?
+                .ok_or_else(none_allowed)
+            }
+        };
     }
     // The exact search prices the same box rows for every task: normalise them once; the
     // transfer search's climbs (in parallel) price their own neighbour rows.

@@ -35,7 +35,8 @@ use crate::domain::{Allocation, Constraints, Team};
 use crate::gp::GpError;
 use crate::model::{MapConfig, TraitRewardMaps};
 use crate::solver::SolverError;
-use crate::solver::constrained::ConstrainedError;
+use crate::solver::constrained::{AllowedResult, ConstrainedError};
+use std::sync::Arc;
 
 /// One observed trial as the engine records it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -66,23 +67,39 @@ pub struct Context<'a> {
     pub horizon: usize,
     pub maps: &'a TraitRewardMaps,
     pub history: &'a [Observation],
-    /// What this context's searches under the rules share; a new context starts empty.
+    /// What this context's searches under the rules share; a new context starts empty or with
+    /// a search of the allowed allocations built before for the same rules, team and robots.
     pub cache: SearchCache,
 }
 
 /// What the searches of one [`Context`] under the mission's rules share, built on first use:
-/// the allowed species box and the normalised aggregates of its rows. A context lives for one
-/// proposal or one observation, so its team, rules and available robots cannot change under it
-/// (a context with other robots available is a new context, with an empty cache).
+/// the search of the allowed allocations (the enumerated box, or a large team's integer
+/// program with one allowed allocation) and the normalised aggregates of the box's rows. A
+/// context lives for one proposal or one observation, so its team, rules and available robots
+/// cannot change under it (a context with other robots available is a new context). The search
+/// depends on those alone, so an engine may hand one built for an earlier context to a new one
+/// ([`SearchCache::with_allowed`]).
 #[derive(Debug, Default)]
 pub struct SearchCache {
-    allowed: std::sync::OnceLock<
-        Result<
-            crate::solver::constrained::AllowedBox,
-            crate::solver::constrained::ConstrainedError,
-        >,
-    >,
+    allowed: std::sync::OnceLock<Arc<AllowedResult>>,
     normalised: std::sync::OnceLock<DMatrix<f64>>,
+}
+
+impl SearchCache {
+    /// A cache that starts from a search of the allowed allocations built before for the same
+    /// rules, team and robots available (it depends on nothing else), if any.
+    pub fn with_allowed(allowed: Option<Arc<AllowedResult>>) -> Self {
+        let cache = SearchCache::default();
+        if let Some(allowed) = allowed {
+            let _ = cache.allowed.set(allowed);
+        }
+        cache
+    }
+
+    /// The search of the allowed allocations this cache holds, if one was built or given.
+    pub fn allowed(&self) -> Option<Arc<AllowedResult>> {
+        self.allowed.get().cloned()
+    }
 }
 
 impl Context<'_> {

@@ -1,6 +1,7 @@
 //! Missions with rules: every suggestion of every strategy satisfies them, the model's best
 //! allocation too, rules in conflict are refused naming them, external trials that break them
-//! are kept and say which, and a team change carries or replaces them.
+//! are kept and say which, and a team change carries or replaces them; a team too large to
+//! enumerate takes rules too (its integer program).
 
 use serde_json::{Value, json};
 
@@ -251,5 +252,75 @@ async fn a_team_change_keeps_or_replaces_the_rules_and_a_refused_one_changes_not
         .map(|s| allocation.iter().map(|r| r[s]).sum())
         .collect();
     assert_eq!(deployed, [7, 3, 5], "every robot out: {allocation:?}");
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn a_team_too_large_to_enumerate_takes_rules_too() {
+    // 8 species of 15 robots on 8 tasks: a per-task species box of 16^8 rows, so the rules go
+    // to their integer program.
+    let app = spawn_app().await;
+    let species: Vec<Value> = (0..8)
+        .map(|s| {
+            json!({"name": format!("s{s}"), "count": 15,
+                   "traits": (0..4).map(|u| ((s * 7 + u * 3) % 5 + 1) as f64).collect::<Vec<_>>()})
+        })
+        .collect();
+    let tasks: Vec<String> = (1..=8).map(|m| format!("task-{m}")).collect();
+    let spec = json!({
+        "tasks": {
+            "task-1": {"min_robots": 10, "max_robots": 20, "species": {"s1": {"max": 0}}},
+            "task-4": {"min_traits": {"t2": 60.0}, "species": {"s4": {"min": 3}}},
+            "task-8": {"max_robots": 5}
+        },
+        "deploy_all": true
+    });
+    let body = json!({"name": "large", "tasks": tasks, "traits": ["t0", "t1", "t2", "t3"],
+                      "species": species, "strategy": "allocation-ucb", "horizon": 100,
+                      "seed": 4, "constraints": spec});
+    let id = app.new_mission(&body).await;
+    let team = cocoa::domain::Team::new(
+        &["t0", "t1", "t2", "t3"],
+        &serde_json::from_value::<Vec<cocoa::domain::SpeciesSpec>>(json!(species)).unwrap(),
+    )
+    .unwrap();
+    let names: Vec<Name> = tasks
+        .iter()
+        .map(|t| Name::parse(t, "tasks").unwrap())
+        .collect();
+    let c = Constraints::resolve(&serde_json::from_value(spec).unwrap(), &names, &team).unwrap();
+    let counts = team.counts();
+    for _ in 0..20 {
+        let trial = app.ask(id).await;
+        let allocation = rows(&trial["allocation"]);
+        assert!(
+            c.allows(&allocation, &team, &counts),
+            "{allocation:?} breaks {:?}",
+            c.violations(&allocation, &team, &counts)
+        );
+        // A reward that likes three robots per task.
+        let rewards: Vec<f64> = allocation
+            .iter()
+            .map(|r| -(f64::from(r.iter().sum::<u32>()) - 3.0).powi(2))
+            .collect();
+        app.observe(id, trial["number"].as_i64().unwrap(), &json!(rewards))
+            .await;
+    }
+    let best = rows(&app.model(id, "").await["best_allocation"]);
+    assert!(c.allows(&best, &team, &counts), "{best:?}");
+    // Rules nothing satisfies on that team are refused naming them: 5 x 25 > 120 robots.
+    let mut refused = body.clone();
+    refused["constraints"] = json!({"tasks": {
+        "task-1": {"min_robots": 25}, "task-2": {"min_robots": 25}, "task-3": {"min_robots": 25},
+        "task-4": {"min_robots": 25}, "task-5": {"min_robots": 25}}});
+    let (status, problem) = app.post("/v1/missions", &refused).await;
+    assert_eq!(status, 400, "{problem}");
+    let detail = problem.to_string();
+    for m in 1..=5 {
+        assert!(
+            detail.contains(&format!("constraints.tasks.task-{m}.min_robots")),
+            "{detail}"
+        );
+    }
     app.stop().await;
 }
