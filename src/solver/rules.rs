@@ -11,15 +11,17 @@
 //!
 //! [`RuleProgram::nearest`] minimises the squared distance of the normalised aggregates to a
 //! target (the projection of CMTAB and its kin), optionally among covering allocations only, by
-//! depth-first branch and bound over convex QP relaxations (clarabel). Node bounds never trust
-//! the solver: they are the Lagrangian value of the dual vector it returns, which weak duality
+//! depth-first branch and bound over convex QP relaxations (clarabel), from a first allowed
+//! allocation built greedily when the greedy build manages. Node bounds never trust the
+//! solver: they are the Lagrangian value of the dual vector it returns, which weak duality
 //! makes a lower bound for any multipliers (free for equalities, clamped at zero for
 //! inequalities); the same vector with the objective's multipliers dropped is a Farkas
 //! certificate when its value is positive. A candidate allocation is accepted only after the
 //! exact check of [`Constraints::allows`] (integer arithmetic and the rules' own trait slack).
-//! The search is deterministic for a node limit (fixed branching order, no clock); it reports
-//! whether it finished (`proven`): a proven empty answer means no allocation satisfies the
-//! rules.
+//! The best allocation found is then polished by moves and exchanges of robots among allowed
+//! allocations. The search is deterministic for a node limit (fixed branching order, no
+//! clock); it reports whether it finished (`proven`): a proven empty answer means no allocation
+//! satisfies the rules.
 //!
 //! [`RuleProgram::sample`] draws among the allowed allocations by a Metropolis chain from an
 //! allowed one: single-robot moves between tasks and the idle pool, and exchanges of two robots
@@ -44,6 +46,9 @@ use crate::domain::{Constraints, Rule, TRAIT_SLACK, Team};
 
 /// Most integer variables (tasks x species) a rule program takes.
 pub const MAX_VARIABLES: usize = 4096;
+
+/// Most candidate steps one polish of an incumbent may price (about a second of work).
+const POLISH_EVALUATIONS: u64 = 2_000_000;
 
 /// One linear requirement `sum_s coef_s x_ms >= rhs` on task `task`.
 #[derive(Debug, Clone)]
@@ -226,6 +231,16 @@ impl RuleProgram {
             best.as_ref()
                 .is_some_and(|(inc, _)| first || bound >= inc - 1e-14 - 1e-9 * inc)
         };
+        // A first incumbent built greedily, if the greedy build meets the rules.
+        if let Some(x) = self.greedy() {
+            self.offer(obj, &x, &mut best);
+            if first && best.is_some() {
+                return Ok(Searched {
+                    rows: best.map(|(_, rows)| rows),
+                    proven: true,
+                });
+            }
+        }
         // (lo, hi, the parent's bound)
         let mut stack = vec![(self.lo.clone(), self.hi.clone(), 0.0f64)];
         let mut stopped = false;
@@ -289,7 +304,7 @@ impl RuleProgram {
             return Err(c);
         }
         if !first && let Some((cost, rows)) = &mut best {
-            *cost = self.polish(obj, rows);
+            *cost = self.polish(obj, rows)?;
         }
         // A first allocation found answers a search for one; otherwise the search finished
         // when nothing is left to explore.
@@ -300,11 +315,86 @@ impl RuleProgram {
         })
     }
 
+    /// An allocation (tasks x species, flat) built greedily to meet the rules, when the greedy
+    /// build manages: the species minima; then per task, robots up to its minimum (from the
+    /// species with the most robots left) and its trait requirements (the species with the most
+    /// of that trait first); then, under `deploy_all`, every robot left on a task with room.
+    /// It respects every maximum and the counts as it goes; [`Self::offer`] checks the result.
+    fn greedy(&self) -> Option<Vec<u32>> {
+        let (m_n, s_n) = (self.n_tasks, self.counts.len());
+        let mut x = self.lo.clone();
+        let mut left: Vec<u64> = (0..s_n).map(|s| u64::from(self.counts[s])).collect();
+        for s in 0..s_n {
+            let used: u64 = (0..m_n).map(|m| u64::from(x[m * s_n + s])).sum();
+            left[s] = left[s].checked_sub(used)?;
+        }
+        let robots = |x: &[u32], m: usize| -> u64 {
+            x[m * s_n..(m + 1) * s_n]
+                .iter()
+                .map(|&v| u64::from(v))
+                .sum()
+        };
+        // Adds robots of the best species by `rank` to task m while `short` holds.
+        let fill = |x: &mut Vec<u32>,
+                    left: &mut Vec<u64>,
+                    m: usize,
+                    rank: &dyn Fn(usize) -> f64,
+                    short: &dyn Fn(&[u32]) -> bool|
+         -> Option<()> {
+            while short(x) {
+                if robots(x, m) >= self.robots[m].1 {
+                    return None;
+                }
+                let s = (0..s_n)
+                    .filter(|&s| left[s] > 0 && x[m * s_n + s] < self.hi[m * s_n + s])
+                    .filter(|&s| rank(s) > 0.0)
+                    .max_by(|&a, &b| rank(a).total_cmp(&rank(b)).then(b.cmp(&a)))?;
+                x[m * s_n + s] += 1;
+                left[s] -= 1;
+            }
+            Some(())
+        };
+        for m in 0..m_n {
+            let r_lo = self.robots[m].0;
+            // The species with the most robots left when the task's turn came.
+            let snapshot = left.clone();
+            let most_left = |s: usize| snapshot[s] as f64 + 1.0;
+            fill(&mut x, &mut left, m, &most_left, &|x| robots(x, m) < r_lo)?;
+            for need in self.needs.iter().filter(|n| n.task == m) {
+                let have = |x: &[u32]| -> f64 {
+                    (0..s_n)
+                        .map(|s| f64::from(x[m * s_n + s]) * need.coef[s])
+                        .sum()
+                };
+                fill(&mut x, &mut left, m, &|s| need.coef[s], &|x| {
+                    have(x) < need.rhs
+                })?;
+            }
+        }
+        if self.deploy_all {
+            for s in 0..s_n {
+                for m in 0..m_n {
+                    let room_species = u64::from(self.hi[m * s_n + s] - x[m * s_n + s]);
+                    let room_task = self.robots[m].1.saturating_sub(robots(&x, m));
+                    let put = left[s].min(room_species).min(room_task);
+                    x[m * s_n + s] += put as u32;
+                    left[s] -= put;
+                }
+                if left[s] > 0 {
+                    return None;
+                }
+            }
+        }
+        Some(x)
+    }
+
     /// Steepest descent of the objective from the allowed allocation `rows` through allowed
     /// allocations: a move of one robot between two places (tasks, and the idle pool unless
     /// every robot must be deployed) or an exchange of two robots of other species between two
-    /// tasks. Returns the cost reached. It polishes an incumbent the search left unproven.
-    fn polish(&self, obj: &Objective, rows: &mut [Vec<u32>]) -> f64 {
+    /// tasks. Returns the cost reached. It polishes an incumbent the search left unproven, and
+    /// stops after [`POLISH_EVALUATIONS`] candidate steps (whole sweeps only, so the result does
+    /// not depend on the clock) or when the cancellation token fires.
+    fn polish(&self, obj: &Objective, rows: &mut [Vec<u32>]) -> Result<f64, Cancelled> {
         let (m_n, s_n) = (self.n_tasks, self.counts.len());
         let task_cost = |m: usize, row: &[u32]| -> Option<f64> {
             if !self.allows_row(m, row) {
@@ -326,7 +416,12 @@ impl RuleProgram {
             .map(|s| self.counts[s] - rows.iter().map(|r| r[s]).sum::<u32>())
             .collect();
         let places = if self.deploy_all { m_n } else { m_n + 1 };
-        for _ in 0..1_000 {
+        // Candidate steps of one sweep: moves and exchanges between every pair of places.
+        let sweep = (places * places * s_n * (s_n + 1)) as u64;
+        let mut spent = 0u64;
+        while spent + sweep <= POLISH_EVALUATIONS {
+            crate::cancel::check()?;
+            spent += sweep;
             let mut best: Option<Step> = None;
             let mut consider = |a: usize, b: usize, ra: Vec<u32>, rb: Vec<u32>| {
                 let ca = if a == m_n {
@@ -398,7 +493,7 @@ impl RuleProgram {
                 }
             }
         }
-        costs.iter().sum()
+        Ok(costs.iter().sum())
     }
 
     /// Keeps `x` (tasks x species, flat) as the incumbent when the rules allow it, it meets the
@@ -896,5 +991,43 @@ mod tests {
                 proven: true
             }
         );
+    }
+
+    #[test]
+    fn the_largest_programs_stop_soon_after_a_deadline() {
+        // 64 tasks x 64 species (the most variables taken) with rules; each relaxation is
+        // large, the whole search far longer than the deadline.
+        let team = large_team(64, 20, 3);
+        let mut tasks = serde_json::Map::new();
+        for m in 0..64 {
+            tasks.insert(
+                format!("m{m}"),
+                serde_json::json!({"min_robots": 3, "max_robots": 40}),
+            );
+        }
+        let c = resolved(
+            &team,
+            64,
+            serde_json::json!({"tasks": tasks, "deploy_all": true}),
+        );
+        let program = RuleProgram::new(&c, &team, &team.counts());
+        // One allowed allocation is found well within a deadline...
+        let deadline = |ms| {
+            crate::cancel::Cancel::new().child(Some(
+                std::time::Instant::now() + std::time::Duration::from_millis(ms),
+            ))
+        };
+        let found = deadline(5_000)
+            .scope(|| program.any(1_000_000))
+            .expect("found before the deadline");
+        assert!(program.allows(&found.rows.expect("an allowed allocation")));
+        // ...but the nearest one to a target is not proven in 300 ms: the search stops soon
+        // after the deadline and reports the cancellation, not an incumbent.
+        let (q, y) = objective_of(&team, 64, 5);
+        let started = std::time::Instant::now();
+        let outcome = deadline(300).scope(|| program.nearest(&q, &y, false, 1_000_000));
+        let took = started.elapsed();
+        assert!(outcome.is_err(), "{outcome:?}");
+        assert!(took.as_secs_f64() < 3.0, "stopped after {took:?}");
     }
 }
