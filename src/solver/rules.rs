@@ -1030,4 +1030,89 @@ mod tests {
         assert!(outcome.is_err(), "{outcome:?}");
         assert!(took.as_secs_f64() < 3.0, "stopped after {took:?}");
     }
+
+    /// On a team the box still enumerates (5 species of 4-6 robots, 4 tasks, 3 traits: 8,820
+    /// rows a task) and rules that bind, the projection's budget
+    /// ([`super::super::constrained::PROJECTION_NODES`]) and polish find the exact optimum for
+    /// most targets and come close for the others.
+    #[test]
+    fn the_budgeted_projection_is_near_the_exact_one() {
+        use crate::solver::constrained::{AllowedBox, PROJECTION_NODES};
+        let traits = [
+            [3.0, 1.0, 0.0],
+            [1.0, 4.0, 2.0],
+            [0.0, 2.0, 5.0],
+            [2.0, 2.0, 2.0],
+            [4.0, 0.0, 1.0],
+        ];
+        let species: Vec<crate::domain::SpeciesSpec> = [6, 5, 6, 4, 5]
+            .iter()
+            .zip(traits)
+            .enumerate()
+            .map(|(s, (&count, t))| crate::domain::SpeciesSpec {
+                name: format!("s{s}"),
+                count,
+                traits: t.to_vec(),
+            })
+            .collect();
+        let team = Team::new(&["a", "b", "c"], &species).unwrap();
+        let c = resolved(
+            &team,
+            4,
+            serde_json::json!({
+            "tasks": {"m0": {"min_robots": 3, "max_robots": 8, "species": {"s1": {"max": 0}}},
+                      "m1": {"min_traits": {"c": 10}},
+                      "m2": {"species": {"s3": {"min": 1}}},
+                      "m3": {"max_robots": 6}},
+            "deploy_all": true}),
+        );
+        let counts = team.counts();
+        let program = RuleProgram::new(&c, &team, &counts);
+        let exact_box = AllowedBox::new(&c, &team, &counts).unwrap();
+        let (mut exact, mut worst, mut targets) = (0, 0.0f64, 0);
+        for seed in 0..24 {
+            let (q, y) = objective_of(&team, 4, seed);
+            let objective = Objective {
+                q: &q,
+                y: &y,
+                cover: false,
+            };
+            // Per task and row of the box: minus its share of the objective.
+            let tables: Vec<Vec<f64>> = (0..4)
+                .map(|m| {
+                    let target = y.rows(m, 1).into_owned();
+                    let task = Objective {
+                        y: &target,
+                        ..objective
+                    };
+                    exact_box
+                        .rows()
+                        .iter()
+                        .map(|r| -program.cost(&task, std::slice::from_ref(r)).0)
+                        .collect()
+                })
+                .collect();
+            let (best, _) = exact_box.best(tables).unwrap().unwrap();
+            let got = program.nearest(&q, &y, false, PROJECTION_NODES).unwrap();
+            let rows = got.rows.expect("an allowed allocation");
+            assert!(c.allows(&rows, &team, &counts));
+            let cost = program.cost(&objective, &rows).0;
+            let optimum = -best;
+            assert!(
+                cost >= optimum - 1e-9,
+                "below the optimum: {cost} < {optimum}"
+            );
+            targets += 1;
+            if cost <= optimum + 1e-9 * optimum.max(1e-9) {
+                exact += 1;
+            }
+            worst = worst.max(cost - optimum);
+        }
+        eprintln!("exact for {exact} of {targets} targets; worst excess {worst:.2e}");
+        assert!(
+            exact * 10 >= targets * 9,
+            "exact for {exact} of {targets} targets"
+        );
+        assert!(worst < 0.05, "worst excess {worst}");
+    }
 }
