@@ -149,7 +149,8 @@ pub struct Mission {
 }
 
 /// A mission's rules resolved against its team, and the searches of the allowed allocations
-/// built for them so far (by robots available, the last [`Rules::KEPT`]). A search depends on
+/// built for them so far (by robots available, the last [`Rules::KEPT`], each of at most
+/// [`Rules::KEPT_BYTES`]: a larger box is built again at every proposal, as before). A search depends on
 /// the rules, the team and the robots alone, so every proposal of the same robots can start
 /// from it; it lives and dies with the rules (a team change resolves new rules) and is shared by
 /// an engine's clones. The enumerated box of a small team and the allowed allocation a large
@@ -163,6 +164,8 @@ struct Rules {
 impl Rules {
     /// Searches kept, for as many sets of robots available.
     const KEPT: usize = 4;
+    /// The largest search kept (an engine keeps at most `KEPT` of them).
+    const KEPT_BYTES: usize = 1 << 20;
 
     fn new(constraints: Constraints) -> Arc<Self> {
         Arc::new(Rules {
@@ -181,8 +184,10 @@ impl Rules {
 
     /// Keeps a search built for `available` (not a cancelled one: it may succeed next time).
     fn keep(&self, available: &[u32], search: Arc<AllowedResult>) {
-        if matches!(*search, Err(ConstrainedError::Cancelled(_))) {
-            return;
+        match &*search {
+            Err(ConstrainedError::Cancelled(_)) => return,
+            Ok(found) if found.approx_bytes() > Self::KEPT_BYTES => return,
+            _ => {}
         }
         let mut kept = self.searches.lock().unwrap_or_else(|e| e.into_inner());
         if kept.iter().any(|(robots, _)| robots == available) {
@@ -791,6 +796,7 @@ mod tests {
 
     use super::*;
     use crate::domain::{DemonstrationSpec, SpeciesSpec};
+    use crate::solver::constrained::AllowedSearch;
     use crate::solver::constrained::tests::large_team;
 
     fn species(counts: [u32; 3]) -> Vec<SpeciesSpec> {
@@ -958,6 +964,56 @@ mod tests {
         let mut r = record(&m, &BTreeMap::new());
         r.head.strategy = StrategyHead::Us;
         assert!(Mission::restore(r).is_err());
+    }
+
+    /// The searches an engine keeps: found again for the same robots only, never a cancelled
+    /// one, at most `KEPT` of them (the oldest go first), and none larger than `KEPT_BYTES`.
+    #[test]
+    fn the_rules_keep_small_searches_per_set_of_robots() {
+        let team = large_team(2, 3, 1);
+        let tasks: Vec<Name> = ["a", "b"]
+            .iter()
+            .map(|t| Name::parse(t, "t").unwrap())
+            .collect();
+        let spec: ConstraintsSpec =
+            serde_json::from_value(serde_json::json!({"tasks": {"a": {"min_robots": 1}}})).unwrap();
+        let rules = Rules::new(Constraints::resolve(&spec, &tasks, &team).unwrap());
+        let search =
+            |counts: &[u32]| Arc::new(AllowedSearch::new(&rules.constraints, &team, counts));
+        rules.keep(&[3, 3], search(&[3, 3]));
+        assert!(rules.search(&[3, 3]).is_some());
+        assert!(rules.search(&[3, 2]).is_none());
+        rules.keep(
+            &[1, 1],
+            Arc::new(Err(ConstrainedError::Cancelled(
+                crate::cancel::Cancelled::Deadline,
+            ))),
+        );
+        assert!(
+            rules.search(&[1, 1]).is_none(),
+            "a cancelled search is kept"
+        );
+        for n in 0..Rules::KEPT as u32 {
+            rules.keep(&[n, 0], search(&[n, 0]));
+        }
+        assert!(
+            rules.search(&[3, 3]).is_none(),
+            "the oldest stays past KEPT"
+        );
+        assert!(rules.search(&[0, 0]).is_some());
+        // A box of 2^18 rows (18 species of one robot) is too large to keep.
+        let wide = large_team(18, 1, 1);
+        let c = Constraints::resolve(&spec, &tasks[..1], &wide).unwrap();
+        let big = Rules::new(c.clone());
+        let counts = wide.counts();
+        let found = AllowedSearch::new(&c, &wide, &counts).unwrap();
+        assert!(
+            found.approx_bytes() > Rules::KEPT_BYTES,
+            "{} bytes",
+            found.approx_bytes()
+        );
+        big.keep(&counts, Arc::new(Ok(found)));
+        assert!(big.search(&counts).is_none(), "a large box is kept");
     }
 
     /// Teams whose species box is far too large to enumerate: the rules go to the integer

@@ -106,6 +106,22 @@ impl AllowedSearch {
         }
     }
 
+    /// About how many bytes this search holds (the box's rows and flags; the program's bounds,
+    /// rows, team and rules).
+    pub fn approx_bytes(&self) -> usize {
+        match self {
+            AllowedSearch::Box(b) => {
+                let per_row =
+                    4 * b.counts.len() + b.allowed.len() + std::mem::size_of::<Vec<u32>>();
+                b.rows.len() * per_row
+            }
+            AllowedSearch::Program { program, start } => {
+                let cells = program.counts().len() * start.as_ref().map_or(1, Vec::len);
+                std::mem::size_of::<RuleProgram>() + 64 * cells
+            }
+        }
+    }
+
     /// One allowed allocation, if any.
     pub fn any(&self) -> Result<Option<Vec<Vec<u32>>>, Cancelled> {
         match self {
