@@ -25,7 +25,7 @@ use crate::domain::{
 use crate::gp::{GpError, PriorMean};
 use crate::model::MapsHead;
 use crate::model::TraitRewardMaps;
-use crate::solver::constrained::{AllowedResult, ConstrainedError, conflicts};
+use crate::solver::constrained::{AllowedResult, AllowedSearch, ConstrainedError, conflicts};
 use crate::strategy::{
     Arm, ArmChanges, Context, Observation, Proposal, SearchCache, Strategy, StrategyError,
     StrategyHead, StrategySpec, StrategyState, believed_best,
@@ -145,7 +145,7 @@ pub struct Mission {
     /// `config.constraints` resolved against `team`, with the searches of their allowed
     /// allocations (derived; rebuilt whenever either changes).
     #[serde(skip)]
-    constraints: Arc<Rules>,
+    rules: Arc<Rules>,
 }
 
 /// A mission's rules resolved against its team, and the searches of the allowed allocations
@@ -210,25 +210,44 @@ pub fn resolve_constraints(
     tasks: &[Name],
     team: &Team,
 ) -> Result<Constraints, MissionError> {
-    let constraints = Constraints::resolve(spec, tasks, team)?;
-    if constraints.is_empty() {
-        return Ok(constraints);
+    Ok(resolve_rules(spec, tasks, team)?.constraints.clone())
+}
+
+/// [`resolve_constraints`], keeping the search that found an allowed allocation of the whole
+/// team for the proposals that use it.
+fn resolve_rules(
+    spec: &ConstraintsSpec,
+    tasks: &[Name],
+    team: &Team,
+) -> Result<Arc<Rules>, MissionError> {
+    let rules = Rules::new(Constraints::resolve(spec, tasks, team)?);
+    if rules.constraints.is_empty() {
+        return Ok(rules);
     }
-    let invalid = |reason: String| MissionError::Invalid {
-        field: "constraints".into(),
-        reason,
-    };
-    let conflict = conflicts(&constraints, team, &team.counts()).map_err(|e| match e {
+    let refused = |e: ConstrainedError| match e {
         ConstrainedError::Cancelled(c) => MissionError::Cancelled(c),
-        other => invalid(other.to_string()),
-    })?;
-    if !conflict.is_empty() {
-        return Err(invalid(format!(
-            "no allocation of the team satisfies these rules together: {}",
-            conflict.join(", ")
-        )));
+        other => MissionError::Invalid {
+            field: "constraints".into(),
+            reason: other.to_string(),
+        },
+    };
+    let counts = team.counts();
+    let search = AllowedSearch::new(&rules.constraints, team, &counts).map_err(refused)?;
+    if search.any().map_err(MissionError::Cancelled)?.is_some() {
+        rules.keep(&counts, Arc::new(Ok(search)));
+        return Ok(rules);
     }
-    Ok(constraints)
+    let conflict = conflicts(&rules.constraints, team, &counts).map_err(refused)?;
+    if !conflict.is_empty() {
+        return Err(MissionError::Invalid {
+            field: "constraints".into(),
+            reason: format!(
+                "no allocation of the team satisfies these rules together: {}",
+                conflict.join(", ")
+            ),
+        });
+    }
+    Ok(rules)
 }
 
 impl Mission {
@@ -252,7 +271,7 @@ impl Mission {
         let state = strategy.build();
         let maps =
             TraitRewardMaps::new(state.map_config(), tasks.len(), team.active_traits().len())?;
-        let constraints = Rules::new(Constraints::none(tasks.len()));
+        let rules = Rules::new(Constraints::none(tasks.len()));
         Ok(Mission {
             config: MissionConfig {
                 tasks,
@@ -261,7 +280,7 @@ impl Mission {
                 strategy,
                 constraints: ConstraintsSpec::default(),
             },
-            constraints,
+            rules,
             team,
             team_version: 0,
             maps: Arc::new(maps),
@@ -276,19 +295,19 @@ impl Mission {
     /// The same mission under `spec` (see [`resolve_constraints`]); before any trial or later,
     /// every later proposal satisfies them.
     pub fn with_constraints(mut self, spec: ConstraintsSpec) -> Result<Self, MissionError> {
-        self.constraints = Rules::new(resolve_constraints(&spec, &self.config.tasks, &self.team)?);
+        self.rules = resolve_rules(&spec, &self.config.tasks, &self.team)?;
         self.config.constraints = spec;
         Ok(self)
     }
 
     /// The mission's rules, resolved against its current team.
     pub fn constraints(&self) -> &Constraints {
-        &self.constraints.constraints
+        &self.rules.constraints
     }
 
     /// The paths of the rules `allocation` (of the current team) breaks.
     pub fn violations(&self, allocation: &Allocation) -> Vec<String> {
-        self.constraints
+        self.rules
             .constraints
             .violations(allocation.rows(), &self.team, &self.team.counts())
     }
@@ -427,14 +446,14 @@ impl Mission {
         )?;
         let counts = team.counts();
         // A stored spec resolved when it was stored; it must again (else the record is bad).
-        let constraints = Rules::new(Constraints::resolve(
+        let rules = Rules::new(Constraints::resolve(
             &config.constraints,
             &config.tasks,
             &team,
         )?);
         let ctx = Context {
             team: &team,
-            constraints: &constraints.constraints,
+            constraints: &rules.constraints,
             available: &counts,
             n_tasks,
             horizon: config.horizon,
@@ -453,7 +472,7 @@ impl Mission {
             proposals: head.proposals,
             updates: head.updates,
             demonstrations: Arc::new(demonstrations),
-            constraints,
+            rules,
         };
         Ok((mission, taken))
     }
@@ -467,7 +486,7 @@ impl Mission {
                 field: "state".into(),
                 reason: format!("unreadable engine state: {e}"),
             })?;
-        mission.constraints = Rules::new(Constraints::resolve(
+        mission.rules = Rules::new(Constraints::resolve(
             &mission.config.constraints,
             &mission.config.tasks,
             &mission.team,
@@ -586,20 +605,20 @@ impl Mission {
     fn context<'a>(&'a self, available: &'a [u32]) -> Context<'a> {
         Context {
             team: &self.team,
-            constraints: &self.constraints.constraints,
+            constraints: &self.rules.constraints,
             available,
             n_tasks: self.config.tasks.len(),
             horizon: self.config.horizon,
             maps: &self.maps,
             history: &self.history,
-            cache: SearchCache::with_allowed(self.constraints.search(available)),
+            cache: SearchCache::with_allowed(self.rules.search(available)),
         }
     }
 
     /// Keeps the search of the allowed allocations a context built, for the next ones.
     fn keep_search(&self, ctx: &Context) {
         if let Some(search) = ctx.cache.allowed() {
-            self.constraints.keep(ctx.available, search);
+            self.rules.keep(ctx.available, search);
         }
     }
 
@@ -673,7 +692,9 @@ impl Mission {
         let counts = self.team.counts();
         let ctx = self.context(&counts);
         let mut rng = self.rng(BELIEVED_STREAM);
-        let found = believed_best(&ctx, &mut rng)?;
+        let found = believed_best(&ctx, &mut rng);
+        self.keep_search(&ctx);
+        let found = found?;
         Ok((found.total, Allocation::from_rows_unchecked(found.rows)))
     }
 
@@ -718,7 +739,7 @@ impl Mission {
         // Field by field (not `self.context`): the strategy is borrowed mutably beside it.
         let ctx = Context {
             team: &self.team,
-            constraints: &self.constraints.constraints,
+            constraints: &self.rules.constraints,
             available: &counts,
             n_tasks: self.config.tasks.len(),
             horizon: self.config.horizon,
@@ -755,12 +776,12 @@ impl Mission {
             });
         }
         let spec = constraints.unwrap_or_else(|| self.config.constraints.clone());
-        let constraints = Rules::new(resolve_constraints(&spec, &self.config.tasks, &team)?);
+        let rules = resolve_rules(&spec, &self.config.tasks, &team)?;
         let mut rng = self.rng(UPDATE_STREAM + self.updates);
         let maps = self.rebuilt_maps(&team, &self.demonstrations, &mut rng)?;
         self.updates += 1;
         self.maps = Arc::new(maps);
-        self.constraints = constraints;
+        self.rules = rules;
         self.config.constraints = spec;
         self.team = team;
         self.team_version += 1;
@@ -796,8 +817,7 @@ mod tests {
 
     use super::*;
     use crate::domain::{DemonstrationSpec, SpeciesSpec};
-    use crate::solver::constrained::AllowedSearch;
-    use crate::solver::constrained::tests::large_team;
+    use crate::solver::constrained::tests::{large_rules, large_team};
 
     fn species(counts: [u32; 3]) -> Vec<SpeciesSpec> {
         [
@@ -1024,18 +1044,7 @@ mod tests {
         // 8 species of 15 robots on 6 tasks; 6 species of 8 robots on 3 tasks (with 2 traits,
         // small enough for CMTAB's and US's coarse sets).
         let shapes = [
-            (
-                large_team(8, 15, 4),
-                6,
-                serde_json::json!({
-                    "tasks": {
-                        "m0": {"min_robots": 10, "max_robots": 20, "species": {"s1": {"max": 0}}},
-                        "m3": {"min_traits": {"t2": 60}, "species": {"s4": {"min": 3}}},
-                        "m5": {"max_robots": 5}
-                    },
-                    "deploy_all": true
-                }),
-            ),
+            (large_team(8, 15, 4), 6, large_rules(6)),
             (
                 large_team(6, 8, 2),
                 3,

@@ -51,13 +51,6 @@ pub enum ConstrainedError {
     Cancelled(#[from] Cancelled),
 }
 
-/// Steps of the sampling chain of a large team: enough to move every robot many times.
-fn chain_steps(counts: &[u32], n_tasks: usize) -> usize {
-    let robots: u64 = counts.iter().map(|&n| u64::from(n)).sum();
-    let moves = 20 * (robots + (n_tasks * counts.len()) as u64);
-    moves.min(200_000) as usize
-}
-
 /// What building an [`AllowedSearch`] gave.
 pub type AllowedResult = Result<AllowedSearch, ConstrainedError>;
 
@@ -116,8 +109,10 @@ impl AllowedSearch {
                 b.rows.len() * per_row
             }
             AllowedSearch::Program { program, start } => {
-                let cells = program.counts().len() * start.as_ref().map_or(1, Vec::len);
-                std::mem::size_of::<RuleProgram>() + 64 * cells
+                let start = start
+                    .as_ref()
+                    .map_or(0, |rows| rows.len() * 4 * program.counts().len());
+                program.approx_bytes() + start
             }
         }
     }
@@ -139,10 +134,7 @@ impl AllowedSearch {
         match self {
             AllowedSearch::Box(b) => b.sample(rng),
             AllowedSearch::Program { program, start } => match start {
-                Some(start) => {
-                    let steps = chain_steps(program.counts(), start.len());
-                    Ok(Some(program.sample(start, steps, rng)?))
-                }
+                Some(start) => Ok(Some(program.sample(start, program.chain_steps(), rng)?)),
                 None => Ok(None),
             },
         }
@@ -549,6 +541,21 @@ pub(crate) mod tests {
             .collect();
         let traits: Vec<String> = (0..n_traits).map(|u| format!("t{u}")).collect();
         Team::new(&traits, &species).unwrap()
+    }
+
+    /// Rules for [`large_team`]`(8, 15, 4)` (or any team with species `s1`, `s4` and trait `t2`)
+    /// on tasks `m0..m{n_tasks - 1}`: `m0` takes 10-20 robots and never `s1`, `m3` needs 60 of
+    /// `t2` and 3 of `s4`, the last task at most 5 robots, and every robot is deployed.
+    pub(crate) fn large_rules(n_tasks: usize) -> serde_json::Value {
+        let last = format!("m{}", n_tasks - 1);
+        serde_json::json!({
+            "tasks": {
+                "m0": {"min_robots": 10, "max_robots": 20, "species": {"s1": {"max": 0}}},
+                "m3": {"min_traits": {"t2": 60}, "species": {"s4": {"min": 3}}},
+                last: {"max_robots": 5}
+            },
+            "deploy_all": true
+        })
     }
 
     /// `spec` resolved against `team` and tasks `m0..m{n_tasks - 1}`.

@@ -70,6 +70,9 @@ pub struct RuleProgram {
     robots: Vec<(u64, u64)>,
     needs: Vec<Need>,
     deploy_all: bool,
+    /// The species' normalised active traits (species x active traits): what a target of
+    /// [`Self::nearest`] is in.
+    q: DMatrix<f64>,
 }
 
 /// What a search found: an allowed allocation (the best one found for [`RuleProgram::nearest`])
@@ -86,6 +89,25 @@ struct Objective<'a> {
     q: &'a DMatrix<f64>,
     y: &'a DMatrix<f64>,
     cover: bool,
+}
+
+impl Objective<'_> {
+    /// Adds task `m`'s terms for `row` to `cost`, trait by trait; whether the row covers the
+    /// task's target.
+    fn add_task(&self, m: usize, row: &[u32], cost: &mut f64) -> bool {
+        let mut covered = true;
+        for a in 0..self.q.ncols() {
+            let agg: f64 = row
+                .iter()
+                .enumerate()
+                .map(|(s, &x)| f64::from(x) * self.q[(s, a)])
+                .sum();
+            let gap = agg - self.y[(m, a)];
+            *cost += gap * gap;
+            covered &= gap >= -COVER_TOL;
+        }
+        covered
+    }
 }
 
 /// A relaxation's certified bound and its point (tasks x species), if any.
@@ -134,6 +156,10 @@ impl RuleProgram {
                 Rule::DeployAll => {}
             }
         }
+        let active = team.active_traits();
+        let q = DMatrix::from_fn(s_n, active.len(), |s, k| {
+            team.species()[s].traits[active[k]] / team.totals()[active[k]]
+        });
         RuleProgram {
             team: team.clone(),
             constraints: constraints.clone(),
@@ -144,7 +170,27 @@ impl RuleProgram {
             robots,
             needs,
             deploy_all: constraints.deploy_all(),
+            q,
         }
+    }
+
+    /// About how many bytes the program holds (its bounds, requirements, traits, team and
+    /// rules).
+    pub fn approx_bytes(&self) -> usize {
+        let word = std::mem::size_of::<f64>();
+        let cells = self.lo.len() + self.hi.len();
+        let needs = self.needs.len() * (self.counts.len() * word + 4 * word);
+        let team = self.team.n_species() * (self.team.n_traits() + 8) * word;
+        let rules = self.constraints.rules().len() * 16 * word;
+        std::mem::size_of::<Self>() + 4 * cells + needs + self.q.len() * word + team + rules
+    }
+
+    /// Steps of the sampling chain: enough to move every robot many times (20 per robot and
+    /// task-species pair), at most 200,000.
+    pub fn chain_steps(&self) -> usize {
+        let robots: u64 = self.counts.iter().map(|&n| u64::from(n)).sum();
+        let moves = 20 * (robots + self.lo.len() as u64);
+        moves.min(200_000) as usize
     }
 
     /// Whether `rows` satisfies every rule and fits the robots (the exact check).
@@ -185,19 +231,18 @@ impl RuleProgram {
         self.search(&objective, true, node_limit)
     }
 
-    /// The allowed allocation whose normalised aggregates (`x q`, `q` species x active traits)
-    /// are nearest to `target` (tasks x active traits) in squared distance; with `cover`, among
-    /// the allocations whose aggregates reach the target (within [`COVER_TOL`]) only. Within
+    /// The allowed allocation whose normalised aggregates (over the team's active traits) are
+    /// nearest to `target` (tasks x active traits) in squared distance; with `cover`, among the
+    /// allocations whose aggregates reach the target (within [`COVER_TOL`]) only. Within
     /// `node_limit` relaxations; the best allocation found when the search did not finish.
     pub fn nearest(
         &self,
-        q: &DMatrix<f64>,
         target: &DMatrix<f64>,
         cover: bool,
         node_limit: u64,
     ) -> Result<Searched, Cancelled> {
         let objective = Objective {
-            q,
+            q: &self.q,
             y: target,
             cover,
         };
@@ -209,16 +254,7 @@ impl RuleProgram {
         let mut cost = 0.0;
         let mut covered = true;
         for (m, row) in rows.iter().enumerate() {
-            for a in 0..obj.q.ncols() {
-                let agg: f64 = row
-                    .iter()
-                    .enumerate()
-                    .map(|(s, &x)| f64::from(x) * obj.q[(s, a)])
-                    .sum();
-                let gap = agg - obj.y[(m, a)];
-                cost += gap * gap;
-                covered &= gap >= -COVER_TOL;
-            }
+            covered &= obj.add_task(m, row, &mut cost);
         }
         (cost, covered)
     }
@@ -396,24 +432,22 @@ impl RuleProgram {
     /// not depend on the clock) or when the cancellation token fires.
     fn polish(&self, obj: &Objective, rows: &mut [Vec<u32>]) -> Result<f64, Cancelled> {
         let (m_n, s_n) = (self.n_tasks, self.counts.len());
-        let task_cost = |m: usize, row: &[u32]| -> Option<f64> {
-            if !self.allows_row(m, row) {
+        // A place's share of the objective (the idle pool's is 0); `None` when the rules or the
+        // coverage forbid the row.
+        let cost_of = |p: usize, row: &[u32]| -> Option<f64> {
+            if p == m_n {
+                return Some(0.0);
+            }
+            if !self.allows_row(p, row) {
                 return None;
             }
-            let (mut cost, mut covered) = (0.0, true);
-            for a in 0..obj.q.ncols() {
-                let agg: f64 = (0..s_n).map(|s| f64::from(row[s]) * obj.q[(s, a)]).sum();
-                let gap = agg - obj.y[(m, a)];
-                cost += gap * gap;
-                covered &= gap >= -COVER_TOL;
-            }
+            let mut cost = 0.0;
+            let covered = obj.add_task(p, row, &mut cost);
             (covered || !obj.cover).then_some(cost)
         };
-        let mut costs: Vec<f64> = (0..m_n)
-            .map(|m| task_cost(m, &rows[m]).unwrap_or(f64::INFINITY))
-            .collect();
-        let mut idle: Vec<u32> = (0..s_n)
-            .map(|s| self.counts[s] - rows.iter().map(|r| r[s]).sum::<u32>())
+        let mut at = self.places_of(rows);
+        let mut costs: Vec<f64> = (0..=m_n)
+            .map(|p| cost_of(p, &at[p]).unwrap_or(f64::INFINITY))
             .collect();
         let places = if self.deploy_all { m_n } else { m_n + 1 };
         // Candidate steps of one sweep: moves and exchanges between every pair of places.
@@ -424,34 +458,13 @@ impl RuleProgram {
             spent += sweep;
             let mut best: Option<Step> = None;
             let mut consider = |a: usize, b: usize, ra: Vec<u32>, rb: Vec<u32>| {
-                let ca = if a == m_n {
-                    Some(0.0)
-                } else {
-                    task_cost(a, &ra)
-                };
-                let cb = if b == m_n {
-                    Some(0.0)
-                } else {
-                    task_cost(b, &rb)
-                };
-                let (Some(ca), Some(cb)) = (ca, cb) else {
+                let (Some(ca), Some(cb)) = (cost_of(a, &ra), cost_of(b, &rb)) else {
                     return;
                 };
-                let before = [a, b]
-                    .iter()
-                    .filter(|&&p| p < m_n)
-                    .map(|&p| costs[p])
-                    .sum::<f64>();
+                let before = costs[a] + costs[b];
                 let gain = before - ca - cb;
                 if gain > 1e-12 * before.max(1e-12) && best.as_ref().is_none_or(|b| gain > b.gain) {
                     best = Some(Step { gain, a, b, ra, rb });
-                }
-            };
-            let row_of = |p: usize| {
-                if p == m_n {
-                    idle.clone()
-                } else {
-                    rows[p].clone()
                 }
             };
             for a in 0..places {
@@ -460,7 +473,7 @@ impl RuleProgram {
                         continue;
                     }
                     for s in 0..s_n {
-                        let (mut ra, mut rb) = (row_of(a), row_of(b));
+                        let (mut ra, mut rb) = (at[a].clone(), at[b].clone());
                         if ra[s] == 0 {
                             continue;
                         }
@@ -485,15 +498,23 @@ impl RuleProgram {
                 break;
             };
             for (p, r) in [(a, ra), (b, rb)] {
-                if p == m_n {
-                    idle = r;
-                } else {
-                    costs[p] = task_cost(p, &r).unwrap_or(f64::INFINITY);
-                    rows[p] = r;
-                }
+                costs[p] = cost_of(p, &r).unwrap_or(f64::INFINITY);
+                at[p] = r;
             }
         }
-        Ok(costs.iter().sum())
+        rows.clone_from_slice(&at[..m_n]);
+        Ok(costs[..m_n].iter().sum())
+    }
+
+    /// The rows of `rows` (tasks x species) followed by the robots they leave idle: the places
+    /// robots move between, the idle pool last (index `n_tasks`).
+    fn places_of(&self, rows: &[Vec<u32>]) -> Vec<Vec<u32>> {
+        let idle: Vec<u32> = (0..self.counts.len())
+            .map(|s| self.counts[s] - rows.iter().map(|r| r[s]).sum::<u32>())
+            .collect();
+        let mut at = rows.to_vec();
+        at.push(idle);
+        at
     }
 
     /// Keeps `x` (tasks x species, flat) as the incumbent when the rules allow it, it meets the
@@ -722,14 +743,12 @@ impl RuleProgram {
         rng: &mut ChaCha8Rng,
     ) -> Result<Vec<Vec<u32>>, Cancelled> {
         let (m_n, s_n) = (self.n_tasks, self.counts.len());
-        let mut rows = start.to_vec();
-        let mut idle: Vec<u32> = (0..s_n)
-            .map(|s| self.counts[s] - rows.iter().map(|r| r[s]).sum::<u32>())
-            .collect();
+        let mut at = self.places_of(start);
         // Places are the tasks and, unless every robot must be deployed, the idle pool (m_n).
         let places = if self.deploy_all { m_n } else { m_n + 1 };
         if places < 2 || s_n == 0 {
-            return Ok(rows);
+            at.truncate(m_n);
+            return Ok(at);
         }
         for step in 0..steps {
             if step % 1024 == 0 {
@@ -743,53 +762,40 @@ impl RuleProgram {
             let s = rng.random_range(0..s_n);
             if rng.random_bool(0.5) {
                 // Move one robot of species s from a to b.
-                let has = if a == m_n { idle[s] } else { rows[a][s] };
-                if has == 0 {
+                if at[a][s] == 0 {
                     continue;
                 }
-                take(&mut rows, &mut idle, a, s, m_n);
-                give(&mut rows, &mut idle, b, s, m_n);
-                if self.touched_allowed(&rows, a, b) {
+                shift(&mut at, a, b, s);
+                if self.touched_allowed(&at, a, b) {
                     continue;
                 }
-                take(&mut rows, &mut idle, b, s, m_n);
-                give(&mut rows, &mut idle, a, s, m_n);
+                shift(&mut at, b, a, s);
             } else {
                 // Exchange a robot of species s at a for one of species t at b.
                 let t = rng.random_range(0..s_n);
-                let has = |place: usize, sp: usize, rows: &[Vec<u32>], idle: &[u32]| {
-                    if place == m_n {
-                        idle[sp]
-                    } else {
-                        rows[place][sp]
-                    }
-                };
-                if s == t || has(a, s, &rows, &idle) == 0 || has(b, t, &rows, &idle) == 0 {
+                if s == t || at[a][s] == 0 || at[b][t] == 0 {
                     continue;
                 }
-                take(&mut rows, &mut idle, a, s, m_n);
-                give(&mut rows, &mut idle, b, s, m_n);
-                take(&mut rows, &mut idle, b, t, m_n);
-                give(&mut rows, &mut idle, a, t, m_n);
-                if self.touched_allowed(&rows, a, b) {
+                shift(&mut at, a, b, s);
+                shift(&mut at, b, a, t);
+                if self.touched_allowed(&at, a, b) {
                     continue;
                 }
-                take(&mut rows, &mut idle, a, t, m_n);
-                give(&mut rows, &mut idle, b, t, m_n);
-                take(&mut rows, &mut idle, b, s, m_n);
-                give(&mut rows, &mut idle, a, s, m_n);
+                shift(&mut at, a, b, t);
+                shift(&mut at, b, a, s);
             }
         }
-        Ok(rows)
+        at.truncate(m_n);
+        Ok(at)
     }
 
     /// Whether the rows of the places a move touched (tasks; `n_tasks` is the idle pool) are
     /// allowed: the other rows did not change, and the robots are conserved by the move.
-    fn touched_allowed(&self, rows: &[Vec<u32>], a: usize, b: usize) -> bool {
+    fn touched_allowed(&self, at: &[Vec<u32>], a: usize, b: usize) -> bool {
         [a, b]
             .into_iter()
             .filter(|&m| m < self.n_tasks)
-            .all(|m| self.allows_row(m, &rows[m]))
+            .all(|m| self.allows_row(m, &at[m]))
     }
 }
 
@@ -803,20 +809,10 @@ struct Step {
     rb: Vec<u32>,
 }
 
-fn take(rows: &mut [Vec<u32>], idle: &mut [u32], place: usize, s: usize, idle_place: usize) {
-    if place == idle_place {
-        idle[s] -= 1;
-    } else {
-        rows[place][s] -= 1;
-    }
-}
-
-fn give(rows: &mut [Vec<u32>], idle: &mut [u32], place: usize, s: usize, idle_place: usize) {
-    if place == idle_place {
-        idle[s] += 1;
-    } else {
-        rows[place][s] += 1;
-    }
+/// Moves one robot of species `s` from place `from` to place `to`.
+fn shift(at: &mut [Vec<u32>], from: usize, to: usize, s: usize) {
+    at[from][s] -= 1;
+    at[to][s] += 1;
 }
 
 /// The widest variable of a box and its middle, if any is not fixed.
@@ -855,7 +851,7 @@ fn push_children(
 mod tests {
     use super::*;
     use crate::solver::constrained::tests::{
-        all_allocations, assert_uniform, instance, large_team, resolved, small_case,
+        all_allocations, assert_uniform, instance, large_rules, large_team, resolved, small_case,
     };
     use proptest::prelude::*;
     use rand::SeedableRng;
@@ -897,7 +893,7 @@ mod tests {
                     .filter(|&(_, covered)| covered || !cover)
                     .map(|(cost, _)| cost)
                     .fold(f64::INFINITY, f64::min);
-                let got = program.nearest(&q, &y, cover, 100_000).unwrap();
+                let got = program.nearest(&y, cover, 100_000).unwrap();
                 prop_assert!(got.proven, "cover {cover}: not finished");
                 match got.rows {
                     None => prop_assert!(brute == f64::INFINITY, "cover {cover}: missed {brute}"),
@@ -935,25 +931,14 @@ mod tests {
     fn a_large_team_under_rules_is_searched() {
         // 8 species of 15 robots, 8 tasks: far beyond the enumerations.
         let team = large_team(8, 15, 4);
-        let c = resolved(
-            &team,
-            8,
-            serde_json::json!({
-                "tasks": {
-                    "m0": {"min_robots": 10, "max_robots": 20, "species": {"s1": {"max": 0}}},
-                    "m3": {"min_traits": {"t2": 60}, "species": {"s4": {"min": 3}}},
-                    "m7": {"max_robots": 5}
-                },
-                "deploy_all": true
-            }),
-        );
+        let c = resolved(&team, 8, large_rules(8));
         let counts = team.counts();
         let program = RuleProgram::new(&c, &team, &counts);
         let found = program.any(2_000).unwrap();
         let start = found.rows.expect("an allowed allocation");
         assert!(c.allows(&start, &team, &counts));
         let (q, y) = objective_of(&team, 8, 11);
-        let near = program.nearest(&q, &y, false, 500).unwrap();
+        let near = program.nearest(&y, false, 500).unwrap();
         let rows = near.rows.expect("an allowed allocation near the target");
         assert!(c.allows(&rows, &team, &counts));
         let objective = Objective {
@@ -1023,9 +1008,9 @@ mod tests {
         assert!(program.allows(&found.rows.expect("an allowed allocation")));
         // ...but the nearest one to a target is not proven in 300 ms: the search stops soon
         // after the deadline and reports the cancellation, not an incumbent.
-        let (q, y) = objective_of(&team, 64, 5);
+        let (_, y) = objective_of(&team, 64, 5);
         let started = std::time::Instant::now();
-        let outcome = deadline(300).scope(|| program.nearest(&q, &y, false, 1_000_000));
+        let outcome = deadline(300).scope(|| program.nearest(&y, false, 1_000_000));
         let took = started.elapsed();
         assert!(outcome.is_err(), "{outcome:?}");
         assert!(took.as_secs_f64() < 3.0, "stopped after {took:?}");
@@ -1093,7 +1078,7 @@ mod tests {
                 })
                 .collect();
             let (best, _) = exact_box.best(tables).unwrap().unwrap();
-            let got = program.nearest(&q, &y, false, PROJECTION_NODES).unwrap();
+            let got = program.nearest(&y, false, PROJECTION_NODES).unwrap();
             let rows = got.rows.expect("an allowed allocation");
             assert!(c.allows(&rows, &team, &counts));
             let cost = program.cost(&objective, &rows).0;

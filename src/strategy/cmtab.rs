@@ -731,18 +731,24 @@ impl Cmtab {
             means.push(mu);
             sds.push(sd);
         }
+        Ok(ucb_scores(
+            &means,
+            &sds,
+            self.options.rescale,
+            self.final_weight(ctx),
+        ))
+    }
+
+    /// The weight of the deviation in the final index: `beta_weight` times this trial's
+    /// `beta_t`.
+    fn final_weight(&self, ctx: &Context) -> f64 {
         let beta = beta_schedule(
             ctx.history.len(),
             ctx.horizon,
             self.options.delta,
             self.options.beta_d,
         );
-        Ok(ucb_scores(
-            &means,
-            &sds,
-            self.options.rescale,
-            self.options.beta_weight * beta,
-        ))
+        self.options.beta_weight * beta
     }
 
     /// [`Self::final_scores`] of one task's points, not rescaled.
@@ -753,13 +759,7 @@ impl Cmtab {
         x: &DMatrix<f64>,
     ) -> Result<Vec<f64>, StrategyError> {
         let (mu, sd) = ctx.maps.predict(task, x)?;
-        let beta = beta_schedule(
-            ctx.history.len(),
-            ctx.horizon,
-            self.options.delta,
-            self.options.beta_d,
-        );
-        let scores = ucb_scores(&[mu], &[sd], false, self.options.beta_weight * beta);
+        let scores = ucb_scores(&[mu], &[sd], false, self.final_weight(ctx));
         Ok(scores.into_iter().next().unwrap_or_default())
     }
 

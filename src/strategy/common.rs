@@ -128,11 +128,8 @@ fn project_allowed(
             let Some(start) = start else {
                 return Ok(None);
             };
-            let totals = ctx.team.active_totals();
-            let raw = ctx.team.active_q();
-            let q = DMatrix::from_fn(raw.nrows(), raw.ncols(), |s, k| raw[(s, k)] / totals[k]);
             let nearest = |cover: bool| -> Result<Option<Vec<Vec<u32>>>, StrategyError> {
-                Ok(program.nearest(&q, target, cover, PROJECTION_NODES)?.rows)
+                Ok(program.nearest(target, cover, PROJECTION_NODES)?.rows)
             };
             let rows = match cover {
                 CoverPolicy::Require => nearest(true)?,
@@ -298,11 +295,18 @@ pub fn maximise_over_allocations(
                 let mut starts = starts()?;
                 starts.push(start.clone());
                 starts.retain(|rows| program.allows(rows));
+                // Rows the task may not take are priced -inf without asking the score.
                 let eval = |task: usize, rows: &[Vec<u32>]| {
-                    let mut values = score(task, &normalised_rows(ctx, rows), Rows::Neighbours)?;
-                    for (value, row) in values.iter_mut().zip(rows) {
-                        if !program.allows_row(task, row) {
-                            *value = f64::NEG_INFINITY;
+                    let allowed: Vec<usize> = (0..rows.len())
+                        .filter(|&i| program.allows_row(task, &rows[i]))
+                        .collect();
+                    let mut values = vec![f64::NEG_INFINITY; rows.len()];
+                    if !allowed.is_empty() {
+                        let kept: Vec<Vec<u32>> =
+                            allowed.iter().map(|&i| rows[i].clone()).collect();
+                        let scored = score(task, &normalised_rows(ctx, &kept), Rows::Neighbours)?;
+                        for (&i, value) in allowed.iter().zip(scored) {
+                            values[i] = value;
                         }
                     }
                     Ok::<_, StrategyError>(values)
