@@ -14,7 +14,8 @@
 //! `beta_t` follows Srinivas et al.'s finite-domain rule `2 ln(|D| t^2 pi^2 / (6 delta))`,
 //! scaled by `beta_scale` (the theory's constant is known to over-explore in practice), and by
 //! a larger scale over the first observations ([`EarlyBeta`]); the first `initial_random`
-//! trials are uniform random allocations. Maps: ARD Matérn 5/2 + white
+//! trials are uniform random allocations, and a task whose map calls much of its data noise
+//! gets a wider bound ([`MisfitBeta`]). Maps: ARD Matérn 5/2 + white
 //! noise, latent std, hyper-parameters refit on schedule, length scales bounded below by 0.1 of
 //! the team's totals (a map that changes faster than that cannot be learnt from a few hundred
 //! trials, and letting the fit collapse onto the noise costs far more regret than it gains),
@@ -65,8 +66,10 @@ pub struct AllocationUcbOptions {
     /// previous proposal and the best observed allocation.
     pub random_starts: usize,
     /// A larger `beta_scale` for the tasks whose map explains much of its data as noise (see
-    /// [`MisfitBeta`]); absent: one `beta_scale` for all.
-    #[serde(skip_serializing_if = "Option::is_none")]
+    /// [`MisfitBeta`]); absent: one `beta_scale` for all. Absent from options written before
+    /// it was on by default, so a missing field is `None` (those missions keep their
+    /// proposals), not the default's value.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub misfit_beta: Option<MisfitBeta>,
     /// A larger `beta_scale` for the first trials, tapering to the strategy's (see
     /// [`EarlyBeta`]); absent: one `beta_scale` throughout. Absent from options written before
@@ -78,10 +81,19 @@ pub struct AllocationUcbOptions {
 }
 
 /// A task whose fitted white-noise variance (standardised-reward units) exceeds
-/// `noise_variance` is modelled poorly (a threshold or a narrow peak its kernel smooths over):
-/// its confidence bound uses `beta_scale` instead of the strategy's, so the search explores
-/// where that task is uncertain rather than trusting its mean. The test applies from the
-/// `after`-th observation on (fits of a few points call smooth maps noisy too).
+/// `noise_variance` uses `beta_scale` instead of the strategy's, so the search explores where
+/// that task is uncertain rather than trusting its mean. The test applies from the `after`-th
+/// observation on (fits of a few points call smooth maps noisy too).
+///
+/// What the test measures is the noise against the spread of the task's observed rewards. It
+/// grows where the kernel smooths over a step or a peak, and also where the search keeps
+/// repeating one allocation of a task that is noisy for its observed range: the rewards then
+/// bunch up at that allocation's value and their spread shrinks. The second is the stall on a
+/// decoy peak or below a threshold, where exploring is what is needed; a task whose range
+/// dwarfs its noise (most smooth bumps; the paper's teams fit 0.011-0.016 by the 200th trial)
+/// mostly stays under the bound. The default
+/// (0.02, 0.3, from the 40th observation) was chosen on the training set and the paper's teams
+/// (`docs/results/tuning/`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MisfitBeta {
@@ -129,6 +141,14 @@ pub const DEFAULT_EARLY_BETA: EarlyBeta = EarlyBeta {
     taper: 60,
 };
 
+/// The default wider bound for tasks fitted as noisy: `beta_scale` 0.3 where the fitted noise
+/// variance exceeds 0.02, from the 40th observation on.
+pub const DEFAULT_MISFIT_BETA: MisfitBeta = MisfitBeta {
+    noise_variance: 0.02,
+    beta_scale: 0.3,
+    after: 40,
+};
+
 /// The default number of uniform random allocations first.
 pub const DEFAULT_INITIAL_RANDOM: usize = 10;
 
@@ -145,7 +165,7 @@ impl Default for AllocationUcbOptions {
             max_rows: EXACT_MAX_ROWS,
             transfer_steps: TRANSFER_STEPS.to_vec(),
             random_starts: 2,
-            misfit_beta: None,
+            misfit_beta: Some(DEFAULT_MISFIT_BETA),
             early_beta: Some(DEFAULT_EARLY_BETA),
             maps: MapConfig {
                 gp: GpConfig {

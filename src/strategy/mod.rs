@@ -774,7 +774,7 @@ mod tests {
     #[test]
     fn options_left_out_take_the_defaults_and_stored_options_keep_their_fields() {
         let defaults = AllocationUcbOptions::default();
-        assert!(defaults.early_beta.is_some());
+        assert!(defaults.early_beta.is_some() && defaults.misfit_beta.is_some());
         let none = allocation_ucb(StrategySpec::tagged_with_defaults("allocation-ucb", None));
         assert_eq!(none, defaults);
         let partial = allocation_ucb(StrategySpec::tagged_with_defaults(
@@ -784,19 +784,26 @@ mod tests {
         assert_eq!(partial.beta_scale, 0.2);
         assert_eq!(partial.early_beta, defaults.early_beta);
         assert_eq!(partial.initial_random, defaults.initial_random);
+        assert_eq!(partial.misfit_beta, defaults.misfit_beta);
         let off = allocation_ucb(StrategySpec::tagged_with_defaults(
             "allocation-ucb",
-            Some(serde_json::json!({"early_beta": null})),
+            Some(serde_json::json!({"early_beta": null, "misfit_beta": null})),
         ));
         assert_eq!(off.early_beta, None);
-        // Options stored before `early_beta` existed: every other field spelled out.
-        let mut stored =
-            serde_json::to_value(StrategySpec::AllocationUcb(defaults.clone())).unwrap();
-        stored["options"]
-            .as_object_mut()
-            .unwrap()
-            .remove("early_beta");
-        assert_eq!(allocation_ucb(stored).early_beta, None);
+        assert_eq!(off.misfit_beta, None);
+        // Options stored before a field was on by default: every other field spelled out.
+        for field in ["early_beta", "misfit_beta"] {
+            let mut stored =
+                serde_json::to_value(StrategySpec::AllocationUcb(defaults.clone())).unwrap();
+            stored["options"].as_object_mut().unwrap().remove(field);
+            let read = allocation_ucb(stored);
+            let mut want = defaults.clone();
+            match field {
+                "early_beta" => want.early_beta = None,
+                _ => want.misfit_beta = None,
+            }
+            assert_eq!(read, want, "{field}");
+        }
         // What is stored now round-trips.
         let stored = serde_json::to_value(StrategySpec::AllocationUcb(defaults.clone())).unwrap();
         assert_eq!(allocation_ucb(stored), defaults);
