@@ -91,9 +91,8 @@ pub struct AllocationUcbOptions {
 /// bunch up at that allocation's value and their spread shrinks. The second is the stall on a
 /// decoy peak or below a threshold, where exploring is what is needed; a task whose range
 /// dwarfs its noise (most smooth bumps; the paper's teams fit 0.011-0.016 by the 200th trial)
-/// mostly stays under the bound. The default
-/// (0.02, 0.3, from the 40th observation) was chosen on the training set and the paper's teams
-/// (`docs/results/tuning/`).
+/// mostly stays under the bound. The default, `DEFAULT_MISFIT_BETA`, was chosen on the
+/// training set and the paper's teams (`docs/results/tuning/`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MisfitBeta {

@@ -792,17 +792,18 @@ mod tests {
         assert_eq!(off.early_beta, None);
         assert_eq!(off.misfit_beta, None);
         // Options stored before a field was on by default: every other field spelled out.
-        for field in ["early_beta", "misfit_beta"] {
+        type TurnOff = fn(&mut AllocationUcbOptions);
+        let fields: [(&str, TurnOff); 2] = [
+            ("early_beta", |o| o.early_beta = None),
+            ("misfit_beta", |o| o.misfit_beta = None),
+        ];
+        for (field, off) in fields {
             let mut stored =
                 serde_json::to_value(StrategySpec::AllocationUcb(defaults.clone())).unwrap();
             stored["options"].as_object_mut().unwrap().remove(field);
-            let read = allocation_ucb(stored);
             let mut want = defaults.clone();
-            match field {
-                "early_beta" => want.early_beta = None,
-                _ => want.misfit_beta = None,
-            }
-            assert_eq!(read, want, "{field}");
+            off(&mut want);
+            assert_eq!(allocation_ucb(stored), want, "{field}");
         }
         // What is stored now round-trips.
         let stored = serde_json::to_value(StrategySpec::AllocationUcb(defaults.clone())).unwrap();
