@@ -4,8 +4,9 @@
 //!
 //! The token is *ambient*: [`Cancel::scope`] installs it for the current thread while a closure
 //! runs, and [`check`] reads it from anywhere below (GP fits, the solver, the strategies) without
-//! threading a parameter through every signature. Engine jobs run on one blocking thread each and
-//! start no threads of their own, so a thread-local is exactly the job's extent. Outside a scope
+//! threading a parameter through every signature. Engine jobs run on one blocking thread each; the
+//! work they hand to the rayon pool carries the token along ([`within`]), so the
+//! thread-local covers exactly the job's extent. Outside a scope
 //! (the simulator, the CLI, unit tests) [`check`] never cancels.
 //!
 //! A token may have a parent: cancelling the parent (the daemon's root, at shutdown) cancels
@@ -129,6 +130,15 @@ pub fn current() -> Option<Cancel> {
     CURRENT.with(|c| c.borrow().clone())
 }
 
+/// Runs `f` under `token` when there is one (the token a job captured with [`current`], on a
+/// thread the job handed work to), else as it is.
+pub fn within<R>(token: Option<&Cancel>, f: impl FnOnce() -> R) -> R {
+    match token {
+        Some(token) => token.scope(f),
+        None => f(),
+    }
+}
+
 /// `Err` when the current thread's token (see [`Cancel::scope`]) is cancelled or past its
 /// deadline; always `Ok` outside a scope.
 pub fn check() -> Result<(), Cancelled> {
@@ -180,6 +190,22 @@ mod tests {
             assert_eq!(check(), Ok(()));
         });
         assert_eq!(check(), Ok(()));
+    }
+
+    #[test]
+    fn work_handed_to_the_pool_sees_the_token_it_is_given() {
+        use rayon::prelude::*;
+        let token = Cancel::new();
+        token.cancel();
+        let seen: Vec<_> = token.scope(|| {
+            let current = current();
+            (0..64)
+                .into_par_iter()
+                .map(|_| within(current.as_ref(), check))
+                .collect()
+        });
+        assert!(seen.iter().all(|r| *r == Err(Cancelled::Requested)));
+        assert_eq!(within(None, check), Ok(()));
     }
 
     #[test]

@@ -288,11 +288,9 @@ impl GaussianProcess {
             .try_for_each(|(t, tile)| {
                 let width = tile_width(count, t);
                 let tile_points = &points[t * TILE * dim..(t * TILE + width) * dim];
-                let mut run = || self.solve_tile_rows(tile_points, width, tile, from, n);
-                match &token {
-                    Some(token) => token.scope(run),
-                    None => run(),
-                }
+                cancel::within(token.as_ref(), || {
+                    self.solve_tile_rows(tile_points, width, tile, from, n)
+                })
             })
     }
 

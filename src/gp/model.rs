@@ -866,11 +866,9 @@ impl GaussianProcess {
         let chunks: Vec<_> = points
             .par_chunks(per_chunk * self.dim)
             .map(|chunk| {
-                let run = || self.posterior_gemm_chunk(chunk, chunk.len() / self.dim, noise);
-                match &token {
-                    Some(token) => token.scope(run),
-                    None => run(),
-                }
+                cancel::within(token.as_ref(), || {
+                    self.posterior_gemm_chunk(chunk, chunk.len() / self.dim, noise)
+                })
             })
             .collect::<Result<_, _>>()?;
         let mut mean = Vec::with_capacity(count);

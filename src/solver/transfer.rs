@@ -101,11 +101,9 @@ where
         .par_iter()
         .filter(|start| feasible(counts, n_tasks, start))
         .map(|start| {
-            let run = || climb(counts, start.clone(), steps, max_moves, use_idle, eval);
-            match &token {
-                Some(token) => token.scope(run),
-                None => run(),
-            }
+            cancel::within(token.as_ref(), || {
+                climb(counts, start.clone(), steps, max_moves, use_idle, eval)
+            })
         })
         .collect::<Result<Vec<_>, E>>()?;
     let mut best: Option<SeparableMax> = None;
