@@ -77,7 +77,7 @@ pub fn searched_exactly(counts: &[u32], n_tasks: usize, max_rows: usize) -> bool
     rows <= max_rows as f64 && maxplus_cost(counts) * n_tasks as f64 <= MAX_PAIRS
 }
 
-/// The best of the climbs from `starts`: `(total, rows)`. `eval(m, rows)` returns `f_m` at each
+/// The best of the climbs from `starts` (each distinct start climbed once): `(total, rows)`. `eval(m, rows)` returns `f_m` at each
 /// row (species counts) of task `m`. Every start must be feasible; infeasible ones are skipped.
 /// `max_moves` bounds the moves of one climb. Without `use_idle` robots only move between tasks
 /// (every robot stays deployed). A row priced `-inf` is never entered: a start whose rows are
@@ -97,10 +97,18 @@ where
     use rayon::prelude::*;
     cancel::check()?;
     let token = cancel::current();
-    let ends = starts
+    // A start equal to an earlier one would climb to the same end, which could not win (the
+    // first among equals does): it is climbed once.
+    let distinct: Vec<&Vec<Vec<u32>>> = starts
+        .iter()
+        .enumerate()
+        .filter(|&(i, start)| !starts[..i].contains(start))
+        .map(|(_, start)| start)
+        .collect();
+    let ends = distinct
         .par_iter()
         .filter(|start| feasible(counts, n_tasks, start))
-        .map(|start| {
+        .map(|&start| {
             cancel::within(token.as_ref(), || {
                 climb(counts, start.clone(), steps, max_moves, use_idle, eval)
             })
@@ -297,6 +305,32 @@ mod tests {
                 .sum();
             10.0 * (-d / 8.0).exp()
         }
+    }
+
+    #[test]
+    fn a_repeated_start_is_climbed_once_with_the_same_end() {
+        let counts = [4, 3, 5];
+        let want = vec![vec![2.0, 1.0, 3.0], vec![1.5, 2.0, 1.0]];
+        let f = bump(&want);
+        let calls = std::sync::atomic::AtomicUsize::new(0);
+        let eval = |m: usize, batch: &[Vec<u32>]| -> Result<Vec<f64>, TestError> {
+            calls.fetch_add(batch.len(), std::sync::atomic::Ordering::Relaxed);
+            Ok(batch.iter().map(|r| f(m, r)).collect())
+        };
+        let run = |starts: &[Vec<Vec<u32>>]| {
+            calls.store(0, std::sync::atomic::Ordering::Relaxed);
+            let found = climb_allocation(&counts, 2, starts, &[1, 2], 100, true, &eval);
+            (
+                found.unwrap().unwrap(),
+                calls.load(std::sync::atomic::Ordering::Relaxed),
+            )
+        };
+        let a = vec![vec![0, 0, 0], vec![4, 3, 5]];
+        let b = vec![vec![1, 1, 1], vec![0, 0, 0]];
+        let (once, priced_once) = run(&[a.clone(), b.clone()]);
+        let (twice, priced_twice) = run(&[a.clone(), b.clone(), a, b]);
+        assert_eq!(once, twice);
+        assert_eq!(priced_once, priced_twice);
     }
 
     #[test]
