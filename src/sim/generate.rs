@@ -753,21 +753,49 @@ mod tests {
 
     #[test]
     fn the_committed_problem_files_are_what_their_commands_generate() {
-        // The held-out set (reports only) and the training set (tuning), from other seeds.
+        // The held-out set (reports only) and the training sets (tuning), from other seeds.
         let mut files = Vec::new();
         // And the constrained set (results under rules).
-        for (name, seed, count, constrained) in [
-            ("heldout-problems.json", 20261213, 12, false),
-            ("training-problems.json", 20261215, 24, false),
-            ("constrained-problems.json", 20261216, 12, true),
+        let multimodal = [Shape::Multimodal];
+        for (name, seed, count, shapes, constrained) in [
+            (
+                "heldout-problems.json",
+                20261213,
+                12,
+                &Shape::ALL[..],
+                false,
+            ),
+            (
+                "training-problems.json",
+                20261215,
+                24,
+                &Shape::ALL[..],
+                false,
+            ),
+            (
+                "training-multimodal-problems.json",
+                20261223,
+                12,
+                &multimodal[..],
+                false,
+            ),
+            (
+                "constrained-problems.json",
+                20261216,
+                12,
+                &Shape::ALL[..],
+                true,
+            ),
         ] {
             let (text, file) = committed(name);
+            let names: Vec<&str> = shapes.iter().map(|s| s.name()).collect();
             let command = format!(
-                "cocoa problems generate --seed {seed} --count {count} --shapes gaussian-bump,threshold,multimodal{}",
+                "cocoa problems generate --seed {seed} --count {count} --shapes {}{}",
+                names.join(","),
                 if constrained { " --constraints" } else { "" }
             );
             assert_eq!(file.source.as_deref(), Some(command.as_str()), "{name}");
-            let again = generate_with(seed, count, &Shape::ALL, constrained).unwrap();
+            let again = generate_with(seed, count, shapes, constrained).unwrap();
             assert_eq!(
                 text,
                 serde_json::to_string_pretty(&again).unwrap() + "\n",
@@ -784,8 +812,10 @@ mod tests {
             }
             problems.clone()
         };
-        let (held, training) = (unnamed(&files[0]), unnamed(&files[1]));
-        assert!(training.iter().all(|p| !held.contains(p)));
+        let held = unnamed(&files[0]);
+        for training in [&files[1], &files[2]] {
+            assert!(unnamed(training).iter().all(|p| !held.contains(p)));
+        }
     }
 
     #[test]
