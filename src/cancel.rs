@@ -4,10 +4,10 @@
 //!
 //! The token is *ambient*: [`Cancel::scope`] installs it for the current thread while a closure
 //! runs, and [`check`] reads it from anywhere below (GP fits, the solver, the strategies) without
-//! threading a parameter through every signature. Engine jobs run on one blocking thread each; the
-//! work they hand to the rayon pool carries the token along ([`within`]), so the
-//! thread-local covers exactly the job's extent. Outside a scope
-//! (the simulator, the CLI, unit tests) [`check`] never cancels.
+//! threading a parameter through every signature. Engine jobs run on one blocking thread each,
+//! and the work they hand to the rayon pool carries the token along ([`within`]), so the
+//! thread-local covers exactly the job's extent. Outside a scope (the simulator, the CLI, unit
+//! tests) [`check`] never cancels.
 //!
 //! A token may have a parent: cancelling the parent (the daemon's root, at shutdown) cancels
 //! every child. Checking costs an atomic load per level plus, with a deadline, a clock read; it

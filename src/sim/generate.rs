@@ -756,46 +756,30 @@ mod tests {
         // The held-out set (reports only) and the training sets (tuning), from other seeds.
         let mut files = Vec::new();
         // And the constrained set (results under rules).
-        let multimodal = [Shape::Multimodal];
+        let all = "gaussian-bump,threshold,multimodal";
         for (name, seed, count, shapes, constrained) in [
-            (
-                "heldout-problems.json",
-                20261213,
-                12,
-                &Shape::ALL[..],
-                false,
-            ),
-            (
-                "training-problems.json",
-                20261215,
-                24,
-                &Shape::ALL[..],
-                false,
-            ),
+            ("heldout-problems.json", 20261213, 12, all, false),
+            ("training-problems.json", 20261215, 24, all, false),
             (
                 "training-multimodal-problems.json",
                 20261223,
                 12,
-                &multimodal[..],
+                "multimodal",
                 false,
             ),
-            (
-                "constrained-problems.json",
-                20261216,
-                12,
-                &Shape::ALL[..],
-                true,
-            ),
+            ("constrained-problems.json", 20261216, 12, all, true),
         ] {
             let (text, file) = committed(name);
-            let names: Vec<&str> = shapes.iter().map(|s| s.name()).collect();
             let command = format!(
-                "cocoa problems generate --seed {seed} --count {count} --shapes {}{}",
-                names.join(","),
+                "cocoa problems generate --seed {seed} --count {count} --shapes {shapes}{}",
                 if constrained { " --constraints" } else { "" }
             );
             assert_eq!(file.source.as_deref(), Some(command.as_str()), "{name}");
-            let again = generate_with(seed, count, shapes, constrained).unwrap();
+            let shapes: Vec<Shape> = shapes
+                .split(',')
+                .map(|s| Shape::parse(s).unwrap())
+                .collect();
+            let again = generate_with(seed, count, &shapes, constrained).unwrap();
             assert_eq!(
                 text,
                 serde_json::to_string_pretty(&again).unwrap() + "\n",

@@ -77,11 +77,12 @@ pub fn searched_exactly(counts: &[u32], n_tasks: usize, max_rows: usize) -> bool
     rows <= max_rows as f64 && maxplus_cost(counts) * n_tasks as f64 <= MAX_PAIRS
 }
 
-/// The best of the climbs from `starts` (each distinct start climbed once): `(total, rows)`. `eval(m, rows)` returns `f_m` at each
-/// row (species counts) of task `m`. Every start must be feasible; infeasible ones are skipped.
-/// `max_moves` bounds the moves of one climb. Without `use_idle` robots only move between tasks
-/// (every robot stays deployed). A row priced `-inf` is never entered: a start whose rows are
-/// all finite climbs through finite rows only, and a start with a `-inf` row is skipped.
+/// The best of the climbs from `starts` (each distinct start climbed once): `(total, rows)`.
+/// `eval(m, rows)` returns `f_m` at each row (species counts) of task `m`. Every start must be
+/// feasible; infeasible ones are skipped. `max_moves` bounds the moves of one climb. Without
+/// `use_idle` robots only move between tasks (every robot stays deployed). A row priced `-inf`
+/// is never entered: a start whose rows are all finite climbs through finite rows only, and a
+/// start with a `-inf` row is skipped.
 pub fn climb_allocation<E>(
     counts: &[u32],
     n_tasks: usize,
@@ -99,15 +100,14 @@ where
     let token = cancel::current();
     // A start equal to an earlier one would climb to the same end, which could not win (the
     // first among equals does): it is climbed once.
-    let distinct: Vec<&Vec<Vec<u32>>> = starts
+    let climbed: Vec<&Vec<Vec<u32>>> = starts
         .iter()
         .enumerate()
-        .filter(|&(i, start)| !starts[..i].contains(start))
+        .filter(|&(i, start)| !starts[..i].contains(start) && feasible(counts, n_tasks, start))
         .map(|(_, start)| start)
         .collect();
-    let ends = distinct
+    let ends = climbed
         .par_iter()
-        .filter(|start| feasible(counts, n_tasks, start))
         .map(|&start| {
             cancel::within(token.as_ref(), || {
                 climb(counts, start.clone(), steps, max_moves, use_idle, eval)
