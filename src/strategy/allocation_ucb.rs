@@ -77,7 +77,80 @@ pub struct AllocationUcbOptions {
     /// their proposals), not the default's value.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub early_beta: Option<EarlyBeta>,
+    /// The first `initial_random` trials spread over the aggregates (see [`InitialSpread`]);
+    /// absent: each is one uniform random allocation. Absent from options written before it
+    /// existed, so a missing field is `None` (those missions keep their proposals).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub initial_spread: Option<InitialSpread>,
     pub maps: MapConfig,
+}
+
+/// A space-filling start: each of the first `initial_random` trials is the best of
+/// `candidates` random allocations (uniform, or uniform among the allowed ones under rules), the
+/// one whose tasks' normalised aggregates lie farthest from what each task has seen. Its score
+/// is the sum over tasks of the squared distance from the task's aggregate to the nearest one
+/// among the earlier trials' (and the origin, where the maps' phantom origin puts an
+/// observation). Independent draws leave whole regions of a task's trait space unvisited, and a
+/// narrow peak there is missed for good once the UCB settles on a lesser one.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InitialSpread {
+    pub candidates: usize,
+}
+
+/// The default space-filling start: the best of 64 random allocations.
+pub const DEFAULT_INITIAL_SPREAD: InitialSpread = InitialSpread { candidates: 64 };
+
+impl InitialSpread {
+    /// The candidate farthest from the observed aggregates (the first among equals).
+    fn propose(
+        &self,
+        ctx: &Context,
+        origin: bool,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Proposal, StrategyError> {
+        let seen: Vec<DMatrix<f64>> = ctx
+            .history
+            .iter()
+            .map(|o| ctx.normalise_rows(&o.aggregate))
+            .collect();
+        let score =
+            |p: &Proposal| spread(&p.allocation.normalised_aggregate(ctx.team), &seen, origin);
+        let mut best = RandomAllocation.propose(ctx, rng)?;
+        let mut best_score = score(&best);
+        for _ in 1..self.candidates {
+            crate::cancel::check()?;
+            let candidate = RandomAllocation.propose(ctx, rng)?;
+            let s = score(&candidate);
+            if s > best_score {
+                (best, best_score) = (candidate, s);
+            }
+        }
+        Ok(best)
+    }
+}
+
+/// The sum over tasks (rows of `y`) of the squared distance to the task's nearest row among
+/// `seen`, the origin counted when `origin` (infinite for a task with neither).
+fn spread(y: &DMatrix<f64>, seen: &[DMatrix<f64>], origin: bool) -> f64 {
+    (0..y.nrows())
+        .map(|m| {
+            let row = y.row(m);
+            let from_origin = if origin {
+                row.norm_squared()
+            } else {
+                f64::INFINITY
+            };
+            seen.iter()
+                .map(|s| {
+                    row.iter()
+                        .zip(s.row(m).iter())
+                        .map(|(a, b)| (a - b) * (a - b))
+                        .sum::<f64>()
+                })
+                .fold(from_origin, f64::min)
+        })
+        .sum()
 }
 
 /// A task whose fitted white-noise variance (standardised-reward units) exceeds
@@ -166,6 +239,7 @@ impl Default for AllocationUcbOptions {
             random_starts: 2,
             misfit_beta: Some(DEFAULT_MISFIT_BETA),
             early_beta: Some(DEFAULT_EARLY_BETA),
+            initial_spread: None,
             maps: MapConfig {
                 gp: GpConfig {
                     kernel: KernelKind::Ard,
@@ -239,7 +313,10 @@ impl Strategy for AllocationUcb {
 
     fn propose(&mut self, ctx: &Context, rng: &mut ChaCha8Rng) -> Result<Proposal, StrategyError> {
         if ctx.history.len() < self.options.initial_random {
-            let mut proposal = RandomAllocation.propose(ctx, rng)?;
+            let mut proposal = match &self.options.initial_spread {
+                Some(spread) => spread.propose(ctx, self.options.maps.phantom_origin, rng)?,
+                None => RandomAllocation.propose(ctx, rng)?,
+            };
             proposal.reason = "initial-random".into();
             return Ok(proposal);
         }
@@ -386,6 +463,96 @@ mod tests {
         let step = EarlyBeta { taper: 0, ..early };
         assert_eq!(step.scale_at(39, 0.07), 0.5);
         assert_eq!(step.scale_at(40, 0.07), 0.07);
+    }
+
+    #[test]
+    fn spread_is_the_squared_distance_to_each_tasks_nearest_aggregate() {
+        let y = DMatrix::from_row_slice(2, 2, &[0.5, 0.5, 0.1, 0.0]);
+        let seen = [DMatrix::from_row_slice(2, 2, &[0.5, 0.0, 0.4, 0.0])];
+        // Task 0: 0.25 from the earlier trial, 0.5 from the origin; task 1: 0.09 and 0.01.
+        assert!((spread(&y, &seen, true) - 0.26).abs() < 1e-15);
+        assert!((spread(&y, &seen, false) - 0.34).abs() < 1e-15);
+        assert!((spread(&y, &[], true) - 0.51).abs() < 1e-15);
+        assert_eq!(spread(&y, &[], false), f64::INFINITY);
+    }
+
+    /// Each trial of the space-filling start is the first of its candidates (the random
+    /// allocations the same generator draws) farthest from the aggregates seen, and only such
+    /// trials come before `initial_random` observations.
+    #[test]
+    fn the_spread_start_takes_its_farthest_candidate() {
+        use crate::domain::{Constraints, SpeciesSpec, Team};
+        use crate::model::TraitRewardMaps;
+        use crate::strategy::{Observation, SearchCache};
+        use rand::SeedableRng;
+
+        let species = |name: &str, count, traits: Vec<f64>| SpeciesSpec {
+            name: name.into(),
+            count,
+            traits,
+        };
+        let team = Team::new(
+            &["speed", "payload"],
+            &[
+                species("drone", 4, vec![3.0, 1.0]),
+                species("rover", 3, vec![1.0, 5.0]),
+                species("truck", 2, vec![0.5, 9.0]),
+            ],
+        )
+        .unwrap();
+        let counts = team.counts();
+        let constraints = Constraints::default();
+        let maps = TraitRewardMaps::new(MapConfig::default(), 3, 2).unwrap();
+        let earlier =
+            Allocation::from_rows_unchecked(vec![vec![2, 0, 0], vec![0, 3, 0], vec![0, 0, 1]]);
+        let history = vec![Observation {
+            aggregate: (0..3)
+                .map(|m| earlier.aggregate(&team).row(m).iter().copied().collect())
+                .collect(),
+            allocation: earlier,
+            rewards: vec![1.0, 2.0, 3.0],
+            team_version: 0,
+        }];
+        let ctx = Context {
+            team: &team,
+            constraints: &constraints,
+            available: &counts,
+            n_tasks: 3,
+            horizon: 50,
+            maps: &maps,
+            history: &history,
+            cache: SearchCache::default(),
+        };
+        let seen = [ctx.normalise_rows(&history[0].aggregate)];
+        // The summed spread of the chosen trials, and of the first candidates (plain draws).
+        let (mut chosen, mut plain) = (0.0, 0.0);
+        for seed in 0..20 {
+            let start = InitialSpread { candidates: 16 };
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let mut replay = rng.clone();
+            let got = start.propose(&ctx, true, &mut rng).unwrap();
+            let scored: Vec<(f64, Allocation)> = (0..16)
+                .map(|_| {
+                    let p = RandomAllocation.propose(&ctx, &mut replay).unwrap();
+                    let y = p.allocation.normalised_aggregate(&team);
+                    (spread(&y, &seen, true), p.allocation)
+                })
+                .collect();
+            let top = scored.iter().map(|(s, _)| *s).fold(f64::MIN, f64::max);
+            let first_top = scored.iter().find(|(s, _)| *s == top).unwrap();
+            assert_eq!(got.allocation, first_top.1, "seed {seed}");
+            (chosen, plain) = (chosen + top, plain + scored[0].0);
+
+            let mut strategy = AllocationUcb::new(AllocationUcbOptions {
+                initial_spread: Some(start),
+                ..AllocationUcbOptions::default()
+            });
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let proposal = strategy.propose(&ctx, &mut rng).unwrap();
+            assert_eq!(proposal.allocation, got.allocation, "seed {seed}");
+            assert_eq!(proposal.reason, "initial-random");
+        }
+        assert!(chosen > 1.5 * plain, "{chosen} against {plain}");
     }
 
     #[test]

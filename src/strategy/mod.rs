@@ -24,8 +24,8 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 pub use allocation_ucb::{
-    AllocationUcb, AllocationUcbOptions, DEFAULT_EARLY_BETA, DEFAULT_INITIAL_RANDOM, EarlyBeta,
-    MisfitBeta,
+    AllocationUcb, AllocationUcbOptions, DEFAULT_EARLY_BETA, DEFAULT_INITIAL_RANDOM,
+    DEFAULT_INITIAL_SPREAD, EarlyBeta, InitialSpread, MisfitBeta,
 };
 pub use baselines::{Fd, FdOptions, Ia, IaOptions, RandomAllocation, Us, UsOptions};
 pub use cmtab::{Cmtab, CmtabOptions, Projection, RescaleOver};
@@ -416,6 +416,13 @@ impl StrategySpec {
                         "misfit_beta.after",
                         misfit.after as u64,
                         ranges::INITIAL_RANDOM,
+                    )?;
+                }
+                if let Some(spread) = &o.initial_spread {
+                    int(
+                        "initial_spread.candidates",
+                        spread.candidates as u64,
+                        ranges::SPREAD_CANDIDATES,
                     )?;
                 }
                 if let Some(early) = &o.early_beta {
@@ -911,6 +918,22 @@ mod tests {
                     ..ucb.clone()
                 }),
                 "strategy_options.initial_random",
+            ),
+            (
+                StrategySpec::AllocationUcb(AllocationUcbOptions {
+                    initial_spread: Some(InitialSpread { candidates: 0 }),
+                    ..ucb.clone()
+                }),
+                "strategy_options.initial_spread.candidates",
+            ),
+            (
+                StrategySpec::AllocationUcb(AllocationUcbOptions {
+                    initial_spread: Some(InitialSpread {
+                        candidates: 1_000_000,
+                    }),
+                    ..ucb.clone()
+                }),
+                "strategy_options.initial_spread.candidates",
             ),
             (
                 StrategySpec::AllocationUcb(AllocationUcbOptions {

@@ -183,6 +183,8 @@ pub const TRANSFER_STEP: IntRange = IntRange::new(1, 1_000_000);
 pub const TRANSFER_STEPS_LEN: IntRange = IntRange::new(1, 16);
 /// Random starts of the transfer search.
 pub const RANDOM_STARTS: IntRange = IntRange::new(0, 1_000);
+/// Random allocations scored per trial of the space-filling start.
+pub const SPREAD_CANDIDATES: IntRange = IntRange::new(1, 256);
 
 // --- FD ------------------------------------------------------------------------------------
 
@@ -404,6 +406,10 @@ pub fn table() -> Vec<(&'static str, String)> {
             ),
         ),
         ("random_starts (allocation-ucb)", RANDOM_STARTS.describe()),
+        (
+            "initial_spread.candidates (allocation-ucb)",
+            SPREAD_CANDIDATES.describe(),
+        ),
         ("step (fd)", FD_STEP.describe()),
     ]
 }
