@@ -14,8 +14,8 @@
 //! `beta_t` follows Srinivas et al.'s finite-domain rule `2 ln(|D| t^2 pi^2 / (6 delta))`,
 //! scaled by `beta_scale` (the theory's constant is known to over-explore in practice), and by
 //! a larger scale over the first observations ([`EarlyBeta`]); the first `initial_random`
-//! trials are uniform random allocations, and a task whose map calls much of its data noise
-//! gets a wider bound ([`MisfitBeta`]). Maps: ARD Matérn 5/2 + white
+//! trials are random allocations spread over the tasks' trait spaces ([`InitialSpread`]), and a
+//! task whose map calls much of its data noise gets a wider bound ([`MisfitBeta`]). Maps: ARD Matérn 5/2 + white
 //! noise, latent std, hyper-parameters refit on schedule, length scales bounded below by 0.1 of
 //! the team's totals (a map that changes faster than that cannot be learnt from a few hundred
 //! trials, and letting the fit collapse onto the noise costs far more regret than it gains),
@@ -98,7 +98,8 @@ pub struct InitialSpread {
     pub candidates: usize,
 }
 
-/// The default space-filling start: the best of 64 random allocations.
+/// The default space-filling start: the best of 64 random allocations (chosen on both training
+/// sets and the paper's teams: `docs/results/tuning/`).
 pub const DEFAULT_INITIAL_SPREAD: InitialSpread = InitialSpread { candidates: 64 };
 
 impl InitialSpread {
@@ -239,7 +240,7 @@ impl Default for AllocationUcbOptions {
             random_starts: 2,
             misfit_beta: Some(DEFAULT_MISFIT_BETA),
             early_beta: Some(DEFAULT_EARLY_BETA),
-            initial_spread: None,
+            initial_spread: Some(DEFAULT_INITIAL_SPREAD),
             maps: MapConfig {
                 gp: GpConfig {
                     kernel: KernelKind::Ard,

@@ -781,7 +781,11 @@ mod tests {
     #[test]
     fn options_left_out_take_the_defaults_and_stored_options_keep_their_fields() {
         let defaults = AllocationUcbOptions::default();
-        assert!(defaults.early_beta.is_some() && defaults.misfit_beta.is_some());
+        assert!(
+            defaults.early_beta.is_some()
+                && defaults.misfit_beta.is_some()
+                && defaults.initial_spread.is_some()
+        );
         let none = allocation_ucb(StrategySpec::tagged_with_defaults("allocation-ucb", None));
         assert_eq!(none, defaults);
         let partial = allocation_ucb(StrategySpec::tagged_with_defaults(
@@ -792,17 +796,22 @@ mod tests {
         assert_eq!(partial.early_beta, defaults.early_beta);
         assert_eq!(partial.initial_random, defaults.initial_random);
         assert_eq!(partial.misfit_beta, defaults.misfit_beta);
+        assert_eq!(partial.initial_spread, defaults.initial_spread);
         let off = allocation_ucb(StrategySpec::tagged_with_defaults(
             "allocation-ucb",
-            Some(serde_json::json!({"early_beta": null, "misfit_beta": null})),
+            Some(
+                serde_json::json!({"early_beta": null, "misfit_beta": null, "initial_spread": null}),
+            ),
         ));
         assert_eq!(off.early_beta, None);
         assert_eq!(off.misfit_beta, None);
+        assert_eq!(off.initial_spread, None);
         // Options stored before a field was on by default: every other field spelled out.
         type TurnOff = fn(&mut AllocationUcbOptions);
-        let fields: [(&str, TurnOff); 2] = [
+        let fields: [(&str, TurnOff); 3] = [
             ("early_beta", |o| o.early_beta = None),
             ("misfit_beta", |o| o.misfit_beta = None),
+            ("initial_spread", |o| o.initial_spread = None),
         ];
         for (field, off) in fields {
             let mut stored =
