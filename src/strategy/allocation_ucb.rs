@@ -15,12 +15,13 @@
 //! scaled by `beta_scale` (the theory's constant is known to over-explore in practice), and by
 //! a larger scale over the first observations ([`EarlyBeta`]); the first `initial_random`
 //! trials are random allocations spread over the tasks' trait spaces ([`InitialSpread`]), and a
-//! task whose map calls much of its data noise gets a wider bound ([`MisfitBeta`]). Maps: ARD Matérn 5/2 + white
-//! noise, latent std, hyper-parameters refit on schedule, length scales bounded below by 0.1 of
-//! the team's totals (a map that changes faster than that cannot be learnt from a few hundred
-//! trials, and letting the fit collapse onto the noise costs far more regret than it gains),
-//! targets centred at their minimum, and one phantom observation `0 -> 0` per task (a task no
-//! robot works on earns nothing), which keeps the UCB from spending trials on nearly empty tasks.
+//! task whose map calls much of its data noise gets a wider bound ([`MisfitBeta`]). Maps: ARD
+//! Matérn 5/2 + white noise, latent std, hyper-parameters refit on schedule, length scales
+//! bounded below by 0.1 of the team's totals (a map that changes faster than that cannot be
+//! learnt from a few hundred trials, and letting the fit collapse onto the noise costs far more
+//! regret than it gains), targets centred at their minimum, and one phantom observation
+//! `0 -> 0` per task (a task no robot works on earns nothing), which keeps the UCB from
+//! spending trials on nearly empty tasks.
 //!
 //! Centring at the minimum makes the posterior mean fall back to the worst observed reward
 //! where nothing was observed, so every exploratory trial is bought by the confidence bound,
@@ -222,7 +223,7 @@ pub const DEFAULT_MISFIT_BETA: MisfitBeta = MisfitBeta {
     after: 40,
 };
 
-/// The default number of uniform random allocations first.
+/// The default number of random allocations first.
 pub const DEFAULT_INITIAL_RANDOM: usize = 10;
 
 /// The default `beta_scale` (chosen on the training set and the paper's teams:

@@ -126,7 +126,11 @@ async fn every_route_answers_each_caller_as_its_token_allows_and_refusals_change
     let app = spawn_app().await;
     // While the database holds no token, the loopback daemon serves without one.
     let a = app.new_mission(&small_mission("granted")).await;
-    let b = app.new_mission(&small_mission("other")).await;
+    // Two robots at most per task: whatever the strategy proposes, a first pending trial
+    // leaves a robot for the second one below.
+    let mut other = small_mission("other");
+    other["constraints"] = json!({"tasks": {"a": {"max_robots": 2}, "b": {"max_robots": 2}}});
+    let b = app.new_mission(&other).await;
     let admin = create_token(&app, None, json!({"name": "admin", "scope": "admin"})).await;
     let secrets = Secrets {
         read: create_token(
