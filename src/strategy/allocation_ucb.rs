@@ -104,13 +104,10 @@ pub struct InitialSpread {
 pub const DEFAULT_INITIAL_SPREAD: InitialSpread = InitialSpread { candidates: 64 };
 
 impl InitialSpread {
-    /// The candidate farthest from the observed aggregates (the first among equals).
-    fn propose(
-        &self,
-        ctx: &Context,
-        origin: bool,
-        rng: &mut ChaCha8Rng,
-    ) -> Result<Proposal, StrategyError> {
+    /// The candidate farthest from the observed aggregates (the first among equals), the origin
+    /// counted where the maps hold a phantom observation there.
+    fn propose(&self, ctx: &Context, rng: &mut ChaCha8Rng) -> Result<Proposal, StrategyError> {
+        let origin = ctx.maps.config().phantom_origin;
         let seen: Vec<DMatrix<f64>> = ctx
             .history
             .iter()
@@ -316,7 +313,7 @@ impl Strategy for AllocationUcb {
     fn propose(&mut self, ctx: &Context, rng: &mut ChaCha8Rng) -> Result<Proposal, StrategyError> {
         if ctx.history.len() < self.options.initial_random {
             let mut proposal = match &self.options.initial_spread {
-                Some(spread) => spread.propose(ctx, self.options.maps.phantom_origin, rng)?,
+                Some(spread) => spread.propose(ctx, rng)?,
                 None => RandomAllocation.propose(ctx, rng)?,
             };
             proposal.reason = "initial-random".into();
@@ -504,7 +501,8 @@ mod tests {
         .unwrap();
         let counts = team.counts();
         let constraints = Constraints::default();
-        let maps = TraitRewardMaps::new(MapConfig::default(), 3, 2).unwrap();
+        // The strategy's maps, with their phantom origin: the origin counts as seen.
+        let maps = TraitRewardMaps::new(AllocationUcbOptions::default().maps, 3, 2).unwrap();
         let earlier =
             Allocation::from_rows_unchecked(vec![vec![2, 0, 0], vec![0, 3, 0], vec![0, 0, 1]]);
         let history = vec![Observation {
@@ -532,7 +530,7 @@ mod tests {
             let start = InitialSpread { candidates: 16 };
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
             let mut replay = rng.clone();
-            let got = start.propose(&ctx, true, &mut rng).unwrap();
+            let got = start.propose(&ctx, &mut rng).unwrap();
             let scored: Vec<(f64, Allocation)> = (0..16)
                 .map(|_| {
                     let p = RandomAllocation.propose(&ctx, &mut replay).unwrap();
