@@ -399,12 +399,7 @@ impl Mission {
         let n_tasks = config.tasks.len();
         let map_config = config.strategy.build().map_config();
         let active = team.active_traits();
-        let totals = team.totals();
-        let inputs = |rows: &[&Vec<f64>]| {
-            DMatrix::from_fn(rows.len(), active.len(), |i, k| {
-                rows[i][active[k]] / totals[active[k]]
-            })
-        };
+        let inputs = |rows: &[&Vec<f64>]| team.normalise_rows(rows);
         for (i, o) in history.iter().enumerate() {
             if o.aggregate.len() != n_tasks || o.rewards.len() != n_tasks {
                 return Err(MissionError::Invalid {
@@ -559,13 +554,7 @@ impl Mission {
         demos: &[Demonstration],
         rng: &mut ChaCha8Rng,
     ) -> Result<TraitRewardMaps, MissionError> {
-        let active = team.active_traits();
-        let totals = team.totals();
-        let inputs = |rows: &[&Vec<f64>]| {
-            DMatrix::from_fn(rows.len(), active.len(), |i, k| {
-                rows[i][active[k]] / totals[active[k]]
-            })
-        };
+        let inputs = |rows: &[&Vec<f64>]| team.normalise_rows(rows);
         let mut priors = Vec::new();
         if !demos.is_empty() {
             let config = self.maps.config();
@@ -593,7 +582,7 @@ impl Mission {
             .collect();
         Ok(TraitRewardMaps::rebuild(
             self.maps.config().clone(),
-            active.len(),
+            team.active_traits().len(),
             &data,
             priors,
             rng,

@@ -96,12 +96,7 @@ impl Allocation {
 
     /// The normalised aggregate over the team's active traits (tasks x active traits).
     pub fn normalised_aggregate(&self, team: &Team) -> DMatrix<f64> {
-        let raw = self.aggregate(team);
-        let active = team.active_traits();
-        let totals = team.totals();
-        DMatrix::from_fn(raw.nrows(), active.len(), |m, k| {
-            raw[(m, active[k])] / totals[active[k]]
-        })
+        team.normalise_matrix(&self.aggregate(team))
     }
 }
 

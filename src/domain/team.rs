@@ -203,6 +203,25 @@ impl Team {
         )
     }
 
+    /// Normalises raw trait rows (all traits each) into a matrix of active-trait coordinates,
+    /// one row per input row: the [`Team::normalise`] of each.
+    pub fn normalise_rows<R: AsRef<[f64]>>(&self, rows: &[R]) -> DMatrix<f64> {
+        self.normalise_by(rows.len(), |i, u| rows[i].as_ref()[u])
+    }
+
+    /// [`Team::normalise_rows`] of the rows of a raw aggregate matrix (rows x all traits).
+    pub fn normalise_matrix(&self, raw: &DMatrix<f64>) -> DMatrix<f64> {
+        self.normalise_by(raw.nrows(), |i, u| raw[(i, u)])
+    }
+
+    /// `n` rows of active-trait coordinates `raw(i, u) / T_u`.
+    fn normalise_by(&self, n: usize, raw: impl Fn(usize, usize) -> f64) -> DMatrix<f64> {
+        DMatrix::from_fn(n, self.active.len(), |i, k| {
+            let u = self.active[k];
+            raw(i, u) / self.totals[u]
+        })
+    }
+
     /// Inverse of [`Team::normalise`]: active coordinates back to raw units (inactive traits 0).
     pub fn denormalise(&self, normalised: &[f64]) -> Vec<f64> {
         let mut raw = vec![0.0; self.traits.len()];
@@ -297,6 +316,37 @@ mod tests {
                 .iter()
                 .all(|v| v.is_finite())
         );
+    }
+
+    #[test]
+    fn rows_and_matrices_normalise_as_each_row_does() {
+        let team = Team::new(
+            &["speed", "water", "payload"],
+            &[
+                spec("a", 2, &[1.0, 0.0, 2.0]),
+                spec("b", 3, &[3.0, 0.0, 1.0]),
+            ],
+        )
+        .unwrap();
+        let rows = vec![
+            vec![5.5, 0.0, 1.0],
+            vec![0.0, 2.0, 7.0],
+            vec![1.0, 0.0, 0.0],
+        ];
+        let by_rows = team.normalise_rows(&rows);
+        let raw = DMatrix::from_fn(3, 3, |i, u| rows[i][u]);
+        assert_eq!(team.normalise_matrix(&raw), by_rows);
+        assert_eq!(by_rows.shape(), (3, 2));
+        for (i, row) in rows.iter().enumerate() {
+            let one = team.normalise(row);
+            assert_eq!(
+                by_rows.row(i).iter().copied().collect::<Vec<_>>(),
+                one.as_slice()
+            );
+        }
+        assert_eq!(by_rows[(0, 0)], 0.5);
+        assert_eq!(by_rows[(1, 1)], 1.0);
+        assert_eq!(team.normalise_rows::<Vec<f64>>(&[]).shape(), (0, 2));
     }
 
     #[test]

@@ -105,11 +105,7 @@ impl SearchCache {
 impl Context<'_> {
     /// Normalised aggregate (tasks x active traits) of raw aggregate rows under the current team.
     pub fn normalise_rows(&self, raw: &[Vec<f64>]) -> DMatrix<f64> {
-        let active = self.team.active_traits();
-        let totals = self.team.totals();
-        DMatrix::from_fn(raw.len(), active.len(), |m, k| {
-            raw[m][active[k]] / totals[active[k]]
-        })
+        self.team.normalise_rows(raw)
     }
 }
 
