@@ -454,6 +454,7 @@ impl Mission {
             horizon: config.horizon,
             maps: &maps,
             history: &history,
+            pending: &[],
             cache: SearchCache::default(),
         };
         let strategy = StrategyState::restore(&config.strategy, head.strategy, arms, &ctx)?;
@@ -488,7 +489,7 @@ impl Mission {
         )?);
         let counts = mission.team.counts();
         let mut strategy = mission.strategy.clone();
-        let exact = strategy.settle_legacy(&mission.context(&counts))?;
+        let exact = strategy.settle_legacy(&mission.context(&counts, &[]))?;
         mission.strategy = strategy;
         Ok((mission, exact))
     }
@@ -591,7 +592,7 @@ impl Mission {
 
     /// The strategies' view of this engine with `available` robots per species (with the
     /// search of the allowed allocations kept for them, if any).
-    fn context<'a>(&'a self, available: &'a [u32]) -> Context<'a> {
+    fn context<'a>(&'a self, available: &'a [u32], pending: &'a [Vec<Vec<f64>>]) -> Context<'a> {
         Context {
             team: &self.team,
             constraints: &self.rules.constraints,
@@ -600,6 +601,7 @@ impl Mission {
             horizon: self.config.horizon,
             maps: &self.maps,
             history: &self.history,
+            pending,
             cache: SearchCache::with_allowed(self.rules.search(available)),
         }
     }
@@ -620,12 +622,16 @@ impl Mission {
     /// The next coalition using all robots.
     pub fn ask(&mut self) -> Result<Suggestion, MissionError> {
         let counts = self.team.counts();
-        self.ask_within(&counts)
+        self.ask_within(&counts, &[])
     }
 
-    /// The next coalition using at most `available` robots per species (the others are
-    /// reserved by pending trials).
-    pub fn ask_within(&mut self, available: &[u32]) -> Result<Suggestion, MissionError> {
+    /// The next coalition using at most `available` robots per species, beside the `pending`
+    /// trials (their raw aggregates, tasks x all traits), which hold the other robots.
+    pub fn ask_within(
+        &mut self,
+        available: &[u32],
+        pending: &[Vec<Vec<f64>>],
+    ) -> Result<Suggestion, MissionError> {
         crate::cancel::check()?;
         if available.len() != self.team.n_species()
             || available
@@ -638,8 +644,20 @@ impl Mission {
                 reason: "must give, per species, at most the team's count".into(),
             });
         }
+        let n_traits = self.team.traits().len();
+        if let Some(i) = pending.iter().position(|aggregate| {
+            aggregate.len() != self.n_tasks()
+                || aggregate
+                    .iter()
+                    .any(|row| row.len() != n_traits || row.iter().any(|v| !v.is_finite()))
+        }) {
+            return Err(MissionError::Invalid {
+                field: format!("pending[{i}]"),
+                reason: "must give, per task, a finite value for each of the team's traits".into(),
+            });
+        }
         let mut rng = self.rng(self.proposals);
-        let ctx = self.context(available);
+        let ctx = self.context(available, pending);
         // Propose on a copy of the strategy's state, so that a failed (e.g. cancelled) ask
         // leaves the mission exactly as it was.
         let mut strategy = self.strategy.clone();
@@ -679,7 +697,7 @@ impl Mission {
     /// two random ones (a local optimum; fixed seed, so repeated calls agree).
     pub fn best_believed(&self) -> Result<(f64, Allocation), MissionError> {
         let counts = self.team.counts();
-        let ctx = self.context(&counts);
+        let ctx = self.context(&counts, &[]);
         let mut rng = self.rng(BELIEVED_STREAM);
         let found = believed_best(&ctx, &mut rng);
         self.keep_search(&ctx);
@@ -734,6 +752,7 @@ impl Mission {
             horizon: self.config.horizon,
             maps: &self.maps,
             history: &self.history,
+            pending: &[],
             cache: SearchCache::default(),
         };
         self.strategy.observe(&ctx, &last);
@@ -958,6 +977,40 @@ mod tests {
             let head = serde_json::to_string(&m.head()).expect("head");
             assert!(head.len() < 2_000, "{name}: head of {} bytes", head.len());
         }
+    }
+
+    /// Pending trials are checked before anything is drawn: a malformed one is refused with its
+    /// index named and leaves the engine as it was; none at all is the plain `ask`.
+    #[test]
+    fn an_ask_beside_pending_trials_checks_them_and_changes_nothing_when_refused() {
+        let spec = StrategySpec::by_name("allocation-ucb").expect("strategy");
+        let m = Mission::new(&["a", "b"], team([3, 2, 2]), 12, 5, spec).expect("mission");
+        let counts = m.team().counts();
+        let good = vec![vec![1.0; m.team().traits().len()]; 2];
+        let cases = [
+            (vec![good.clone(), good[..1].to_vec()], "pending[1]"),
+            (vec![vec![vec![1.0]; 2]], "pending[0]"),
+            (
+                vec![vec![vec![f64::NAN; m.team().traits().len()]; 2]],
+                "pending[0]",
+            ),
+        ];
+        for (pending, field) in cases {
+            let mut tried = m.clone();
+            match tried.ask_within(&counts, &pending) {
+                Err(MissionError::Invalid { field: f, .. }) => assert_eq!(f, field),
+                other => panic!("{field}: {other:?}"),
+            }
+            assert_eq!(
+                tried.ask().expect("ask after the refusal"),
+                m.clone().ask().expect("ask"),
+                "{field}"
+            );
+        }
+        assert_eq!(
+            m.clone().ask_within(&counts, &[]).expect("ask within"),
+            m.clone().ask().expect("ask")
+        );
     }
 
     #[test]

@@ -160,10 +160,11 @@ impl Missions {
                 pending.len()
             )));
         }
+        let beside: Vec<Vec<Vec<f64>>> = pending.iter().map(|t| t.aggregate.clone()).collect();
         let changed = self
             .change(engine, move |engine| {
                 let start = Instant::now();
-                let suggestion = engine.ask_within(&available)?;
+                let suggestion = engine.ask_within(&available, &beside)?;
                 Ok((suggestion, start.elapsed().as_secs_f64()))
             })
             .await?;

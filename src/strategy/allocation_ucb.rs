@@ -90,8 +90,9 @@ pub struct AllocationUcbOptions {
 /// `candidates` random allocations (uniform, or uniform among the allowed ones under rules), the
 /// one whose tasks' normalised aggregates lie farthest from what each task has seen. Its score
 /// is the sum over tasks of the squared distance from the task's aggregate to the nearest one
-/// among the earlier trials' (and the origin, where the maps' phantom origin puts an
-/// observation). Independent draws leave whole regions of a task's trait space unvisited, and a
+/// among the earlier trials' (observed, or suggested and still pending, so that trials asked
+/// for together spread from each other too) and the origin, where the maps' phantom origin puts
+/// an observation. Independent draws leave whole regions of a task's trait space unvisited, and a
 /// narrow peak there is missed for good once the UCB settles on a lesser one.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -104,14 +105,17 @@ pub struct InitialSpread {
 pub const DEFAULT_INITIAL_SPREAD: InitialSpread = InitialSpread { candidates: 64 };
 
 impl InitialSpread {
-    /// The candidate farthest from the observed aggregates (the first among equals), the origin
-    /// counted where the maps hold a phantom observation there.
+    /// The candidate farthest from the aggregates seen (the first among equals): the observed
+    /// ones and the pending trials', the origin counted where the maps hold a phantom
+    /// observation there.
     fn propose(&self, ctx: &Context, rng: &mut ChaCha8Rng) -> Result<Proposal, StrategyError> {
         let origin = ctx.maps.config().phantom_origin;
         let seen: Vec<DMatrix<f64>> = ctx
             .history
             .iter()
-            .map(|o| ctx.normalise_rows(&o.aggregate))
+            .map(|o| &o.aggregate)
+            .chain(ctx.pending)
+            .map(|aggregate| ctx.normalise_rows(aggregate))
             .collect();
         let score =
             |p: &Proposal| spread(&p.allocation.normalised_aggregate(ctx.team), &seen, origin);
@@ -417,6 +421,10 @@ fn allocation_count_for(available: &[u32], n_tasks: usize) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::domain::{Constraints, SpeciesSpec, Team};
+    use crate::model::TraitRewardMaps;
+    use crate::strategy::{Observation, SearchCache};
+    use rand::SeedableRng;
 
     #[test]
     fn beta_grows_with_time_and_domain_size() {
@@ -475,16 +483,9 @@ mod tests {
         assert_eq!(spread(&y, &[], false), f64::INFINITY);
     }
 
-    /// Each trial of the space-filling start is the first of its candidates (the random
-    /// allocations the same generator draws) farthest from the aggregates seen, and only such
-    /// trials come before `initial_random` observations.
-    #[test]
-    fn the_spread_start_takes_its_farthest_candidate() {
-        use crate::domain::{Constraints, SpeciesSpec, Team};
-        use crate::model::TraitRewardMaps;
-        use crate::strategy::{Observation, SearchCache};
-        use rand::SeedableRng;
-
+    /// A team of three species over two traits, the strategy's maps (with their phantom
+    /// origin, so the origin counts as seen) and one earlier trial.
+    fn spread_fixture() -> (Team, TraitRewardMaps, Vec<Observation>) {
         let species = |name: &str, count, traits: Vec<f64>| SpeciesSpec {
             name: name.into(),
             count,
@@ -499,49 +500,85 @@ mod tests {
             ],
         )
         .unwrap();
-        let counts = team.counts();
-        let constraints = Constraints::default();
-        // The strategy's maps, with their phantom origin: the origin counts as seen.
         let maps = TraitRewardMaps::new(AllocationUcbOptions::default().maps, 3, 2).unwrap();
         let earlier =
             Allocation::from_rows_unchecked(vec![vec![2, 0, 0], vec![0, 3, 0], vec![0, 0, 1]]);
         let history = vec![Observation {
-            aggregate: (0..3)
-                .map(|m| earlier.aggregate(&team).row(m).iter().copied().collect())
-                .collect(),
+            aggregate: raw_aggregate(&earlier, &team),
             allocation: earlier,
             rewards: vec![1.0, 2.0, 3.0],
             team_version: 0,
         }];
-        let ctx = Context {
-            team: &team,
-            constraints: &constraints,
-            available: &counts,
+        (team, maps, history)
+    }
+
+    fn raw_aggregate(allocation: &Allocation, team: &Team) -> Vec<Vec<f64>> {
+        let y = allocation.aggregate(team);
+        (0..y.nrows())
+            .map(|m| y.row(m).iter().copied().collect())
+            .collect()
+    }
+
+    fn spread_context<'a>(
+        (team, maps, history): &'a (Team, TraitRewardMaps, Vec<Observation>),
+        constraints: &'a Constraints,
+        available: &'a [u32],
+        pending: &'a [Vec<Vec<f64>>],
+    ) -> Context<'a> {
+        Context {
+            team,
+            constraints,
+            available,
             n_tasks: 3,
             horizon: 50,
-            maps: &maps,
-            history: &history,
+            maps,
+            history,
+            pending,
             cache: SearchCache::default(),
-        };
-        let seen = [ctx.normalise_rows(&history[0].aggregate)];
+        }
+    }
+
+    /// The candidates `start` draws from `rng`'s stream, replayed, each with its spread from
+    /// `seen`, and the first of those farthest from it.
+    fn replay(
+        start: &InitialSpread,
+        ctx: &Context,
+        rng: &ChaCha8Rng,
+        seen: &[DMatrix<f64>],
+    ) -> (Vec<f64>, Allocation) {
+        let mut replay = rng.clone();
+        let scored: Vec<(f64, Allocation)> = (0..start.candidates)
+            .map(|_| {
+                let p = RandomAllocation.propose(ctx, &mut replay).unwrap();
+                let y = p.allocation.normalised_aggregate(ctx.team);
+                (spread(&y, seen, true), p.allocation)
+            })
+            .collect();
+        let top = scored.iter().map(|(s, _)| *s).fold(f64::MIN, f64::max);
+        let first_top = scored.iter().find(|(s, _)| *s == top).unwrap().1.clone();
+        (scored.into_iter().map(|(s, _)| s).collect(), first_top)
+    }
+
+    /// Each trial of the space-filling start is the first of its candidates (the random
+    /// allocations the same generator draws) farthest from the aggregates seen, and only such
+    /// trials come before `initial_random` observations.
+    #[test]
+    fn the_spread_start_takes_its_farthest_candidate() {
+        let fixture = spread_fixture();
+        let constraints = Constraints::default();
+        let counts = fixture.0.counts();
+        let ctx = spread_context(&fixture, &constraints, &counts, &[]);
+        let seen = [ctx.normalise_rows(&fixture.2[0].aggregate)];
         // The summed spread of the chosen trials, and of the first candidates (plain draws).
         let (mut chosen, mut plain) = (0.0, 0.0);
         for seed in 0..20 {
             let start = InitialSpread { candidates: 16 };
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            let mut replay = rng.clone();
+            let (scores, first_top) = replay(&start, &ctx, &rng, &seen);
             let got = start.propose(&ctx, &mut rng).unwrap();
-            let scored: Vec<(f64, Allocation)> = (0..16)
-                .map(|_| {
-                    let p = RandomAllocation.propose(&ctx, &mut replay).unwrap();
-                    let y = p.allocation.normalised_aggregate(&team);
-                    (spread(&y, &seen, true), p.allocation)
-                })
-                .collect();
-            let top = scored.iter().map(|(s, _)| *s).fold(f64::MIN, f64::max);
-            let first_top = scored.iter().find(|(s, _)| *s == top).unwrap();
-            assert_eq!(got.allocation, first_top.1, "seed {seed}");
-            (chosen, plain) = (chosen + top, plain + scored[0].0);
+            assert_eq!(got.allocation, first_top, "seed {seed}");
+            let top = scores.iter().copied().fold(f64::MIN, f64::max);
+            (chosen, plain) = (chosen + top, plain + scores[0]);
 
             let mut strategy = AllocationUcb::new(AllocationUcbOptions {
                 initial_spread: Some(start),
@@ -553,6 +590,39 @@ mod tests {
             assert_eq!(proposal.reason, "initial-random");
         }
         assert!(chosen > 1.5 * plain, "{chosen} against {plain}");
+    }
+
+    /// Beside pending trials the start keeps away from their aggregates too, and draws from
+    /// the robots they leave free.
+    #[test]
+    fn the_spread_start_counts_pending_trials_as_seen() {
+        let fixture = spread_fixture();
+        let constraints = Constraints::default();
+        let pending_allocation =
+            Allocation::from_rows_unchecked(vec![vec![0, 0, 1], vec![1, 0, 0], vec![0, 0, 0]]);
+        let pending = [raw_aggregate(&pending_allocation, &fixture.0)];
+        let available = [3, 3, 1];
+        let ctx = spread_context(&fixture, &constraints, &available, &pending);
+        let alone = spread_context(&fixture, &constraints, &available, &[]);
+        let observed = ctx.normalise_rows(&fixture.2[0].aggregate);
+        let seen = [observed.clone(), ctx.normalise_rows(&pending[0])];
+        let start = InitialSpread { candidates: 16 };
+        let mut changed = 0;
+        for seed in 0..20 {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let (_, beside) = replay(&start, &ctx, &rng, &seen);
+            let (_, without) = replay(&start, &alone, &rng, &seen[..1]);
+            let got = start.propose(&ctx, &mut rng).unwrap();
+            assert_eq!(got.allocation, beside, "seed {seed}");
+            assert!(got.allocation.fits(&available), "seed {seed}");
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            assert_eq!(start.propose(&alone, &mut rng).unwrap().allocation, without);
+            changed += usize::from(beside != without);
+        }
+        assert!(
+            changed > 0,
+            "the pending trial changed no choice in 20 seeds"
+        );
     }
 
     #[test]

@@ -1334,6 +1334,7 @@ mod tests {
                 horizon: 100,
                 maps,
                 history: &[],
+                pending: &[],
                 cache: SearchCache::default(),
             }
         }

@@ -67,6 +67,9 @@ pub struct Context<'a> {
     pub horizon: usize,
     pub maps: &'a TraitRewardMaps,
     pub history: &'a [Observation],
+    /// Raw task-trait aggregates (tasks x all traits) of the trials suggested and not yet
+    /// observed: where the mission is already looking (their robots are not in `available`).
+    pub pending: &'a [Vec<Vec<f64>>],
     /// What this context's searches under the rules share; a new context starts empty or with
     /// a search of the allowed allocations built before for the same rules, team and robots.
     pub cache: SearchCache,

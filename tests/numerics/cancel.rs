@@ -139,6 +139,7 @@ fn cmtab_setup_on_a_huge_coarse_set_stops_when_cancelled() {
         horizon: 400,
         maps: &maps,
         history: &[],
+        pending: &[],
         cache: Default::default(),
     };
     let mut cmtab = Cmtab::new(CmtabOptions {
