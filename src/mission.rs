@@ -590,8 +590,9 @@ impl Mission {
         )?)
     }
 
-    /// The strategies' view of this engine with `available` robots per species (with the
-    /// search of the allowed allocations kept for them, if any).
+    /// The strategies' view of this engine with `available` robots per species beside the
+    /// `pending` trials' aggregates (with the search of the allowed allocations kept for those
+    /// robots, if any).
     fn context<'a>(&'a self, available: &'a [u32], pending: &'a [Vec<Vec<f64>>]) -> Context<'a> {
         Context {
             team: &self.team,
@@ -665,7 +666,7 @@ impl Mission {
         self.keep_search(&ctx);
         let proposal = proposal?;
         debug_assert!(proposal.allocation.fits(available));
-        let aggregate = rows_of(&proposal.allocation.aggregate(&self.team));
+        let aggregate = proposal.allocation.aggregate_rows(&self.team);
         let predicted = self.predict_allocation(&proposal.allocation)?;
         self.strategy = strategy;
         self.proposals += 1;
@@ -727,8 +728,8 @@ impl Mission {
                 reason: "must be a finite number".into(),
             });
         }
-        let aggregate = allocation.aggregate(&self.team);
-        let inputs = allocation.normalised_aggregate(&self.team);
+        let aggregate = allocation.aggregate_rows(&self.team);
+        let inputs = self.team.normalise_rows(&aggregate);
         let mut rng = self.rng(UPDATE_STREAM + self.updates);
         // Update the model on a copy so that a failure leaves the mission unchanged.
         let mut maps = (*self.maps).clone();
@@ -737,7 +738,7 @@ impl Mission {
         self.updates += 1;
         Arc::make_mut(&mut self.history).push(Observation {
             allocation,
-            aggregate: rows_of(&aggregate),
+            aggregate,
             rewards: rewards.to_vec(),
             team_version: self.team_version,
         });
@@ -811,12 +812,6 @@ pub const PRIOR_WORK_BUDGET: f64 = 1e9;
 pub fn prior_points(n_tasks: usize, max_fit_points: usize) -> usize {
     let per_task = ((PRIOR_WORK_BUDGET / n_tasks.max(1) as f64).cbrt() + 1e-6).floor() as usize;
     per_task.max(max_fit_points).max(2)
-}
-
-fn rows_of(m: &DMatrix<f64>) -> Vec<Vec<f64>> {
-    (0..m.nrows())
-        .map(|i| m.row(i).iter().copied().collect())
-        .collect()
 }
 
 #[cfg(test)]

@@ -94,6 +94,15 @@ impl Allocation {
         x * team.q()
     }
 
+    /// [`Allocation::aggregate`] as one row of all traits per task, the form observations and
+    /// trials keep.
+    pub fn aggregate_rows(&self, team: &Team) -> Vec<Vec<f64>> {
+        let y = self.aggregate(team);
+        (0..y.nrows())
+            .map(|m| y.row(m).iter().copied().collect())
+            .collect()
+    }
+
     /// The normalised aggregate over the team's active traits (tasks x active traits).
     pub fn normalised_aggregate(&self, team: &Team) -> DMatrix<f64> {
         team.normalise_matrix(&self.aggregate(team))

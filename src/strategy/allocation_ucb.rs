@@ -504,19 +504,12 @@ mod tests {
         let earlier =
             Allocation::from_rows_unchecked(vec![vec![2, 0, 0], vec![0, 3, 0], vec![0, 0, 1]]);
         let history = vec![Observation {
-            aggregate: raw_aggregate(&earlier, &team),
+            aggregate: earlier.aggregate_rows(&team),
             allocation: earlier,
             rewards: vec![1.0, 2.0, 3.0],
             team_version: 0,
         }];
         (team, maps, history)
-    }
-
-    fn raw_aggregate(allocation: &Allocation, team: &Team) -> Vec<Vec<f64>> {
-        let y = allocation.aggregate(team);
-        (0..y.nrows())
-            .map(|m| y.row(m).iter().copied().collect())
-            .collect()
     }
 
     fn spread_context<'a>(
@@ -600,7 +593,7 @@ mod tests {
         let constraints = Constraints::default();
         let pending_allocation =
             Allocation::from_rows_unchecked(vec![vec![0, 0, 1], vec![1, 0, 0], vec![0, 0, 0]]);
-        let pending = [raw_aggregate(&pending_allocation, &fixture.0)];
+        let pending = [pending_allocation.aggregate_rows(&fixture.0)];
         let available = [3, 3, 1];
         let ctx = spread_context(&fixture, &constraints, &available, &pending);
         let alone = spread_context(&fixture, &constraints, &available, &[]);
