@@ -399,7 +399,6 @@ impl Mission {
         let n_tasks = config.tasks.len();
         let map_config = config.strategy.build().map_config();
         let active = team.active_traits();
-        let inputs = |rows: &[&Vec<f64>]| team.normalise_rows(rows);
         for (i, o) in history.iter().enumerate() {
             if o.aggregate.len() != n_tasks || o.rewards.len() != n_tasks {
                 return Err(MissionError::Invalid {
@@ -412,7 +411,7 @@ impl Mission {
             .map(|m| {
                 let rows: Vec<&Vec<f64>> = history.iter().map(|o| &o.aggregate[m]).collect();
                 (
-                    inputs(&rows),
+                    team.normalise_rows(&rows),
                     history.iter().map(|o| o.rewards[m]).collect(),
                 )
             })
@@ -425,7 +424,7 @@ impl Mission {
                     let rows: Vec<&Vec<f64>> =
                         demonstrations.iter().map(|d| &d.aggregate[m]).collect();
                     let y = demonstrations.iter().map(|d| d.rewards[m]).collect();
-                    (inputs(&rows), y)
+                    (team.normalise_rows(&rows), y)
                 })
                 .collect()
         };
@@ -555,14 +554,14 @@ impl Mission {
         demos: &[Demonstration],
         rng: &mut ChaCha8Rng,
     ) -> Result<TraitRewardMaps, MissionError> {
-        let inputs = |rows: &[&Vec<f64>]| team.normalise_rows(rows);
         let mut priors = Vec::new();
         if !demos.is_empty() {
             let config = self.maps.config();
             let cap = prior_points(self.n_tasks(), config.refit.max_fit_points);
             for m in 0..self.n_tasks() {
                 crate::cancel::check()?;
-                let x = inputs(&demos.iter().map(|d| &d.aggregate[m]).collect::<Vec<_>>());
+                let x =
+                    team.normalise_rows(&demos.iter().map(|d| &d.aggregate[m]).collect::<Vec<_>>());
                 let y: Vec<f64> = demos.iter().map(|d| d.rewards[m]).collect();
                 let gp = TraitRewardMaps::fit_prior(config, &x, &y, cap, rng)?;
                 priors.push(PriorMean::Gp(Box::new(gp)));
@@ -570,7 +569,7 @@ impl Mission {
         }
         let data: Vec<(DMatrix<f64>, Vec<f64>)> = (0..self.n_tasks())
             .map(|m| {
-                let x = inputs(
+                let x = team.normalise_rows(
                     &self
                         .history
                         .iter()

@@ -115,7 +115,7 @@ impl InitialSpread {
             .iter()
             .map(|o| &o.aggregate)
             .chain(ctx.pending)
-            .map(|aggregate| ctx.normalise_rows(aggregate))
+            .map(|aggregate| ctx.team.normalise_rows(aggregate))
             .collect();
         let score =
             |p: &Proposal| spread(&p.allocation.normalised_aggregate(ctx.team), &seen, origin);
@@ -561,7 +561,7 @@ mod tests {
         let constraints = Constraints::default();
         let counts = fixture.0.counts();
         let ctx = spread_context(&fixture, &constraints, &counts, &[]);
-        let seen = [ctx.normalise_rows(&fixture.2[0].aggregate)];
+        let seen = [ctx.team.normalise_rows(&fixture.2[0].aggregate)];
         // The summed spread of the chosen trials, and of the first candidates (plain draws).
         let (mut chosen, mut plain) = (0.0, 0.0);
         for seed in 0..20 {
@@ -597,8 +597,8 @@ mod tests {
         let available = [3, 3, 1];
         let ctx = spread_context(&fixture, &constraints, &available, &pending);
         let alone = spread_context(&fixture, &constraints, &available, &[]);
-        let observed = ctx.normalise_rows(&fixture.2[0].aggregate);
-        let seen = [observed.clone(), ctx.normalise_rows(&pending[0])];
+        let observed = ctx.team.normalise_rows(&fixture.2[0].aggregate);
+        let seen = [observed.clone(), ctx.team.normalise_rows(&pending[0])];
         let start = InitialSpread { candidates: 16 };
         let mut changed = 0;
         for seed in 0..20 {

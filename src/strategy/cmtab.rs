@@ -663,7 +663,7 @@ impl Cmtab {
             .filter(|o| o.team_version == ctx.history.last().map_or(0, |l| l.team_version))
             .max_by(|a, b| a.total().total_cmp(&b.total()));
         let center = match best {
-            Some(obs) => ctx.normalise_rows(&obs.aggregate),
+            Some(obs) => ctx.team.normalise_rows(&obs.aggregate),
             None => {
                 // Nothing observed yet: centre the box on the first ball's centre.
                 let zooming = self.zooming.as_ref().expect("set up");

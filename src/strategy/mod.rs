@@ -105,13 +105,6 @@ impl SearchCache {
     }
 }
 
-impl Context<'_> {
-    /// Normalised aggregate (tasks x active traits) of raw aggregate rows under the current team.
-    pub fn normalise_rows(&self, raw: &[Vec<f64>]) -> DMatrix<f64> {
-        self.team.normalise_rows(raw)
-    }
-}
-
 /// A proposed coalition.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Proposal {
