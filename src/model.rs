@@ -303,6 +303,12 @@ impl TraitRewardMaps {
         )
     }
 
+    /// Whether some task's prior mean is a map fitted to demonstrations (checked without
+    /// copying the priors, unlike [`Self::prior`]).
+    pub fn has_demonstration_prior(&self) -> bool {
+        self.priors.iter().any(|p| matches!(p, PriorMean::Gp(_)))
+    }
+
     /// The prior mean of task `m`.
     pub fn prior(&self, m: usize) -> PriorMean {
         self.priors.get(m).cloned().unwrap_or(PriorMean::Zero)

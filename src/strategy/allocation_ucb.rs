@@ -14,7 +14,8 @@
 //! `beta_t` follows Srinivas et al.'s finite-domain rule `2 ln(|D| t^2 pi^2 / (6 delta))`,
 //! scaled by `beta_scale` (the theory's constant is known to over-explore in practice), and by
 //! a larger scale over the first observations ([`EarlyBeta`]); the first `initial_random`
-//! trials are random allocations spread over the tasks' trait spaces ([`InitialSpread`]), and a
+//! trials are random allocations spread over the tasks' trait spaces ([`InitialSpread`]) (by
+//! default none once demonstrations have given the maps a prior), and a
 //! task whose map calls much of its data noise gets a wider bound ([`MisfitBeta`]). Maps: ARD
 //! Matérn 5/2 + white noise, latent std, hyper-parameters refit on schedule, length scales
 //! bounded below by 0.1 of the team's totals (a map that changes faster than that cannot be
@@ -52,7 +53,8 @@ use crate::model::MapConfig;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct AllocationUcbOptions {
-    /// Uniform random allocations before the model is trusted.
+    /// Random allocations before the model is trusted (see `initial_spread` and
+    /// `initial_random_with_prior`).
     pub initial_random: usize,
     /// `delta` of the `beta_t` rule.
     pub delta: f64,
@@ -83,6 +85,13 @@ pub struct AllocationUcbOptions {
     /// existed, so a missing field is `None` (those missions keep their proposals).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub initial_spread: Option<InitialSpread>,
+    /// The number of initial trials when the maps carry a prior from demonstrations, in place
+    /// of `initial_random`: maps warmed by demonstrations already know where to look, and each
+    /// start trial spent away from there costs regret the demonstrations were given to save.
+    /// Absent: `initial_random` whatever the maps know. Absent from options written before it
+    /// existed, so a missing field is `None` (those missions keep their proposals).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub initial_random_with_prior: Option<usize>,
     pub maps: MapConfig,
 }
 
@@ -243,6 +252,7 @@ impl Default for AllocationUcbOptions {
             misfit_beta: Some(DEFAULT_MISFIT_BETA),
             early_beta: Some(DEFAULT_EARLY_BETA),
             initial_spread: Some(DEFAULT_INITIAL_SPREAD),
+            initial_random_with_prior: Some(0),
             maps: MapConfig {
                 gp: GpConfig {
                     kernel: KernelKind::Ard,
@@ -283,6 +293,15 @@ impl AllocationUcb {
         AllocationUcb { options, last }
     }
 
+    /// The number of initial trials before the UCB: `initial_random`, or
+    /// `initial_random_with_prior` when it is set and the maps carry a demonstration prior.
+    fn initial_trials(&self, ctx: &Context) -> usize {
+        match self.options.initial_random_with_prior {
+            Some(n) if ctx.maps.has_demonstration_prior() => n,
+            _ => self.options.initial_random,
+        }
+    }
+
     /// `beta_t` from the natural logarithm of the domain size (for domains whose size
     /// overflows an `f64`): `beta_scale * 2 (ln|D| + 2 ln t + ln(pi^2 / (6 delta)))`.
     pub fn beta_ln(&self, t: usize, ln_size: f64) -> f64 {
@@ -315,7 +334,7 @@ impl Strategy for AllocationUcb {
     }
 
     fn propose(&mut self, ctx: &Context, rng: &mut ChaCha8Rng) -> Result<Proposal, StrategyError> {
-        if ctx.history.len() < self.options.initial_random {
+        if ctx.history.len() < self.initial_trials(ctx) {
             let mut proposal = match &self.options.initial_spread {
                 Some(spread) => spread.propose(ctx, rng)?,
                 None => RandomAllocation.propose(ctx, rng)?,
@@ -616,6 +635,88 @@ mod tests {
             changed > 0,
             "the pending trial changed no choice in 20 seeds"
         );
+    }
+
+    /// Maps warmed by demonstrations skip the start (by default): the first proposal is the
+    /// UCB's, and it prefers what the demonstrations rewarded. Without a prior, or with the
+    /// option absent (options stored before it existed), the start runs as before.
+    #[test]
+    fn a_demonstration_prior_skips_the_start() {
+        let (team, cold, _) = spread_fixture();
+        let options = AllocationUcbOptions::default();
+        let target =
+            Allocation::from_rows_unchecked(vec![vec![2, 0, 0], vec![0, 3, 0], vec![0, 0, 1]]);
+        let peak = target.normalised_aggregate(&team);
+        // Demonstrations: random allocations and the target, each task rewarded by the
+        // closeness of its aggregate to the target's.
+        let constraints = Constraints::default();
+        let counts = team.counts();
+        let fresh = (team.clone(), cold.clone(), vec![]);
+        let draw_ctx = spread_context(&fresh, &constraints, &counts, &[]);
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let mut demos: Vec<Allocation> = (0..40)
+            .map(|_| {
+                RandomAllocation
+                    .propose(&draw_ctx, &mut rng)
+                    .unwrap()
+                    .allocation
+            })
+            .collect();
+        demos.push(target.clone());
+        let reward =
+            |y: &DMatrix<f64>, m: usize| (-(y.row(m) - peak.row(m)).norm_squared() / 0.05).exp();
+        let priors: Vec<crate::gp::PriorMean> = (0..3)
+            .map(|m| {
+                let x = DMatrix::from_fn(demos.len(), 2, |i, j| {
+                    demos[i].normalised_aggregate(&team)[(m, j)]
+                });
+                let y: Vec<f64> = demos
+                    .iter()
+                    .map(|a| reward(&a.normalised_aggregate(&team), m))
+                    .collect();
+                let gp = TraitRewardMaps::fit_prior(&options.maps, &x, &y, 1000, &mut rng).unwrap();
+                crate::gp::PriorMean::Gp(Box::new(gp))
+            })
+            .collect();
+        let empty: Vec<(DMatrix<f64>, Vec<f64>)> = vec![(DMatrix::zeros(0, 2), vec![]); 3];
+        let warm =
+            TraitRewardMaps::rebuild(options.maps.clone(), 2, &empty, priors, &mut rng).unwrap();
+        assert!(warm.has_demonstration_prior() && !cold.has_demonstration_prior());
+
+        let first = |maps: &TraitRewardMaps, options: &AllocationUcbOptions| {
+            let fixture = (team.clone(), maps.clone(), vec![]);
+            let ctx = spread_context(&fixture, &constraints, &counts, &[]);
+            let mut rng = ChaCha8Rng::seed_from_u64(3);
+            AllocationUcb::new(options.clone())
+                .propose(&ctx, &mut rng)
+                .unwrap()
+        };
+        let warm_first = first(&warm, &options);
+        assert_eq!(warm_first.reason, "ucb");
+        assert!(warm_first.allocation.fits(&counts));
+        let believed = |a: &Allocation| -> f64 {
+            let y = a.normalised_aggregate(&team);
+            (0..3).map(|m| reward(&y, m)).sum()
+        };
+        let mut demo_totals: Vec<f64> = demos.iter().map(believed).collect();
+        demo_totals.sort_by(f64::total_cmp);
+        // Better than every demonstration but the target (the first is the target itself).
+        assert!(
+            believed(&warm_first.allocation) > demo_totals[demo_totals.len() - 2],
+            "{:?}",
+            warm_first.allocation
+        );
+        assert_eq!(first(&cold, &options).reason, "initial-random");
+        let stored = AllocationUcbOptions {
+            initial_random_with_prior: None,
+            ..options.clone()
+        };
+        assert_eq!(first(&warm, &stored).reason, "initial-random");
+        let two = AllocationUcbOptions {
+            initial_random_with_prior: Some(2),
+            ..options.clone()
+        };
+        assert_eq!(first(&warm, &two).reason, "initial-random");
     }
 
     #[test]

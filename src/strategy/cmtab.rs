@@ -54,7 +54,6 @@ use super::{
 };
 use crate::cancel::{self, Cancelled};
 use crate::domain::Allocation;
-use crate::gp::PriorMean;
 use crate::model::MapConfig;
 use crate::solver::constrained::AllowedSearch;
 use crate::solver::{CoverPolicy, box_rows};
@@ -852,8 +851,7 @@ impl Strategy for Cmtab {
 
     fn propose(&mut self, ctx: &Context, rng: &mut ChaCha8Rng) -> Result<Proposal, StrategyError> {
         if std::mem::take(&mut self.believed_due) && self.options.believed_start {
-            let informed = !ctx.history.is_empty()
-                || (0..ctx.n_tasks).any(|m| !matches!(ctx.maps.prior(m), PriorMean::Zero));
+            let informed = !ctx.history.is_empty() || ctx.maps.has_demonstration_prior();
             if informed {
                 return Ok(Proposal {
                     allocation: Allocation::from_rows_unchecked(believed_best(ctx, rng)?.rows),

@@ -410,6 +410,13 @@ impl StrategySpec {
                         ranges::INITIAL_RANDOM,
                     )?;
                 }
+                if let Some(n) = o.initial_random_with_prior {
+                    int(
+                        "initial_random_with_prior",
+                        n as u64,
+                        ranges::INITIAL_RANDOM,
+                    )?;
+                }
                 if let Some(spread) = &o.initial_spread {
                     int(
                         "initial_spread.candidates",
@@ -777,6 +784,7 @@ mod tests {
             defaults.early_beta.is_some()
                 && defaults.misfit_beta.is_some()
                 && defaults.initial_spread.is_some()
+                && defaults.initial_random_with_prior.is_some()
         );
         let none = allocation_ucb(StrategySpec::tagged_with_defaults("allocation-ucb", None));
         assert_eq!(none, defaults);
@@ -789,6 +797,10 @@ mod tests {
         assert_eq!(partial.initial_random, defaults.initial_random);
         assert_eq!(partial.misfit_beta, defaults.misfit_beta);
         assert_eq!(partial.initial_spread, defaults.initial_spread);
+        assert_eq!(
+            partial.initial_random_with_prior,
+            defaults.initial_random_with_prior
+        );
         let off = allocation_ucb(StrategySpec::tagged_with_defaults(
             "allocation-ucb",
             Some(
@@ -800,10 +812,13 @@ mod tests {
         assert_eq!(off.initial_spread, None);
         // Options stored before a field was on by default: every other field spelled out.
         type TurnOff = fn(&mut AllocationUcbOptions);
-        let fields: [(&str, TurnOff); 3] = [
+        let fields: [(&str, TurnOff); 4] = [
             ("early_beta", |o| o.early_beta = None),
             ("misfit_beta", |o| o.misfit_beta = None),
             ("initial_spread", |o| o.initial_spread = None),
+            ("initial_random_with_prior", |o| {
+                o.initial_random_with_prior = None
+            }),
         ];
         for (field, off) in fields {
             let mut stored =
@@ -919,6 +934,13 @@ mod tests {
                     ..ucb.clone()
                 }),
                 "strategy_options.initial_random",
+            ),
+            (
+                StrategySpec::AllocationUcb(AllocationUcbOptions {
+                    initial_random_with_prior: Some(1_000_000_000),
+                    ..ucb.clone()
+                }),
+                "strategy_options.initial_random_with_prior",
             ),
             (
                 StrategySpec::AllocationUcb(AllocationUcbOptions {

@@ -375,6 +375,10 @@ pub fn table() -> Vec<(&'static str, String)> {
             FINAL_MAX_CANDIDATES.describe(),
         ),
         ("initial_random (allocation-ucb)", INITIAL_RANDOM.describe()),
+        (
+            "initial_random_with_prior (allocation-ucb)",
+            INITIAL_RANDOM.describe(),
+        ),
         ("beta_scale (allocation-ucb)", BETA_SCALE.describe()),
         (
             "misfit_beta.noise_variance (allocation-ucb)",
