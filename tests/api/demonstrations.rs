@@ -141,3 +141,38 @@ async fn demonstrations_can_arrive_mid_mission_and_be_deleted() {
     assert_eq!(count(&app, id).await, 0);
     app.stop().await;
 }
+
+/// With demonstrations, `allocation-ucb` proposes from the warm maps at once (no space-filling
+/// start), near the optimum when they are the paper's kind (random allocations 1-2 standard
+/// deviations better than random); once they are deleted, the start resumes.
+#[tokio::test]
+async fn allocation_ucb_skips_its_start_while_demonstrations_warm_the_maps() {
+    use rand::SeedableRng;
+    let app = spawn_app().await;
+    let problem = paper_problem();
+    let id = app
+        .new_mission(&mission_body(&problem, "allocation-ucb", 4))
+        .await;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+    let demos = cocoa::sim::demos::generate(&problem, 100, (1.0, 2.0), &mut rng).unwrap();
+    let best_demo = demos
+        .iter()
+        .map(|d| d.rewards.iter().sum::<f64>())
+        .fold(f64::MIN, f64::max);
+    app.upload_demonstrations(id, &json!(demos)).await;
+    let first = app.ask(id).await;
+    assert_eq!(first["reason"], "ucb", "{first}");
+    let rewards = rewards_of(&problem, &first);
+    let total: f64 = rewards.iter().sum();
+    assert!(
+        total >= 0.9 * problem.optimum && total > best_demo,
+        "first {} earns {total}: optimum {}, best demonstration {best_demo}",
+        first["allocation"],
+        problem.optimum
+    );
+    app.observe(id, 1, &json!(rewards)).await;
+    app.delete_demonstrations(id).await;
+    let second = app.ask(id).await;
+    assert_eq!(second["reason"], "initial-random", "{second}");
+    app.stop().await;
+}

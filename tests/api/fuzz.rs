@@ -171,13 +171,14 @@ async fn creations(app: &TestApp, rng: &mut ChaCha8Rng) {
                 body["strategy"] = json!(strategy);
                 let key = [
                     "initial_random",
+                    "initial_random_with_prior",
                     "beta_scale",
                     "delta",
                     "max_rows",
                     "random_starts",
                     "coarse_intervals",
                     "step",
-                ][rng.random_range(0..7)];
+                ][rng.random_range(0..8)];
                 body["strategy_options"] = json!({ key: number(rng) });
             }
             _ => {
