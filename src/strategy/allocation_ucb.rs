@@ -663,17 +663,16 @@ mod tests {
             })
             .collect();
         demos.push(target.clone());
+        let demo_aggregates: Vec<DMatrix<f64>> = demos
+            .iter()
+            .map(|a| a.normalised_aggregate(&team))
+            .collect();
         let reward =
             |y: &DMatrix<f64>, m: usize| (-(y.row(m) - peak.row(m)).norm_squared() / 0.05).exp();
         let priors: Vec<crate::gp::PriorMean> = (0..3)
             .map(|m| {
-                let x = DMatrix::from_fn(demos.len(), 2, |i, j| {
-                    demos[i].normalised_aggregate(&team)[(m, j)]
-                });
-                let y: Vec<f64> = demos
-                    .iter()
-                    .map(|a| reward(&a.normalised_aggregate(&team), m))
-                    .collect();
+                let x = DMatrix::from_fn(demos.len(), 2, |i, j| demo_aggregates[i][(m, j)]);
+                let y: Vec<f64> = demo_aggregates.iter().map(|a| reward(a, m)).collect();
                 let gp = TraitRewardMaps::fit_prior(&options.maps, &x, &y, 1000, &mut rng).unwrap();
                 crate::gp::PriorMean::Gp(Box::new(gp))
             })
@@ -694,15 +693,13 @@ mod tests {
         let warm_first = first(&warm, &options);
         assert_eq!(warm_first.reason, "ucb");
         assert!(warm_first.allocation.fits(&counts));
-        let believed = |a: &Allocation| -> f64 {
-            let y = a.normalised_aggregate(&team);
-            (0..3).map(|m| reward(&y, m)).sum()
-        };
-        let mut demo_totals: Vec<f64> = demos.iter().map(believed).collect();
+        let total = |y: &DMatrix<f64>| -> f64 { (0..3).map(|m| reward(y, m)).sum() };
+        let mut demo_totals: Vec<f64> = demo_aggregates.iter().map(total).collect();
         demo_totals.sort_by(f64::total_cmp);
         // Better than every demonstration but the target (the first is the target itself).
         assert!(
-            believed(&warm_first.allocation) > demo_totals[demo_totals.len() - 2],
+            total(&warm_first.allocation.normalised_aggregate(&team))
+                > demo_totals[demo_totals.len() - 2],
             "{:?}",
             warm_first.allocation
         );
