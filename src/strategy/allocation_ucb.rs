@@ -92,6 +92,10 @@ pub struct AllocationUcbOptions {
     /// existed, so a missing field is `None` (those missions keep their proposals).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub initial_random_with_prior: Option<usize>,
+    /// Each UCB proposal's `beta_t` times a random draw of mean 1 (see [`RandomBeta`]);
+    /// absent: `beta_t` as the rule gives it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub random_beta: Option<RandomBeta>,
     pub maps: MapConfig,
 }
 
@@ -107,6 +111,24 @@ pub struct AllocationUcbOptions {
 #[serde(deny_unknown_fields)]
 pub struct InitialSpread {
     pub candidates: usize,
+}
+
+/// A randomised bound (Berk et al.'s RGP-UCB): each UCB proposal multiplies `beta_t` by a draw
+/// from a Gamma distribution of mean 1 and shape `shape` (variance `1 / shape`). The bound is
+/// the same on average, but now and then a proposal explores far more than the rule would,
+/// which a map confident about a wide decoy never does.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RandomBeta {
+    pub shape: f64,
+}
+
+impl RandomBeta {
+    /// One multiplier of `beta_t`.
+    fn draw(&self, rng: &mut ChaCha8Rng) -> f64 {
+        use rand_distr::Distribution;
+        rand_distr::Gamma::new(self.shape, 1.0 / self.shape).map_or(1.0, |gamma| gamma.sample(rng))
+    }
 }
 
 /// The default space-filling start: the best of 64 random allocations (chosen on both training
@@ -253,6 +275,7 @@ impl Default for AllocationUcbOptions {
             early_beta: Some(DEFAULT_EARLY_BETA),
             initial_spread: Some(DEFAULT_INITIAL_SPREAD),
             initial_random_with_prior: Some(0),
+            random_beta: None,
             maps: MapConfig {
                 gp: GpConfig {
                     kernel: KernelKind::Ard,
@@ -355,6 +378,10 @@ impl Strategy for AllocationUcb {
         // Per task: sqrt(beta), with the misfit scale for tasks modelled poorly.
         // During the early phase a misfit task takes the larger of the two scales; without
         // one, the scales are exactly those of the options before the early phase existed.
+        let unscaled = match &self.options.random_beta {
+            Some(random) => unscaled * random.draw(rng),
+            None => unscaled,
+        };
         let t = ctx.history.len();
         let early = self
             .options
@@ -489,6 +516,28 @@ mod tests {
         let step = EarlyBeta { taper: 0, ..early };
         assert_eq!(step.scale_at(39, 0.07), 0.5);
         assert_eq!(step.scale_at(40, 0.07), 0.07);
+    }
+
+    /// The randomised bound's multiplier has mean 1 and variance `1 / shape`, is positive, and
+    /// the same seed draws the same multipliers.
+    #[test]
+    fn random_beta_draws_have_mean_one_and_variance_one_over_the_shape() {
+        for shape in [0.5, 1.0, 2.0] {
+            let random = RandomBeta { shape };
+            let mut rng = ChaCha8Rng::seed_from_u64(11);
+            let draws: Vec<f64> = (0..40_000).map(|_| random.draw(&mut rng)).collect();
+            assert!(draws.iter().all(|d| d.is_finite() && *d >= 0.0));
+            let n = draws.len() as f64;
+            let mean = draws.iter().sum::<f64>() / n;
+            let var = draws.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / n;
+            assert!((mean - 1.0).abs() < 0.03, "shape {shape}: mean {mean}");
+            assert!(
+                (var * shape - 1.0).abs() < 0.1,
+                "shape {shape}: variance {var}"
+            );
+            let mut again = ChaCha8Rng::seed_from_u64(11);
+            assert_eq!(random.draw(&mut again), draws[0]);
+        }
     }
 
     #[test]

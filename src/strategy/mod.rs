@@ -25,7 +25,7 @@ use thiserror::Error;
 
 pub use allocation_ucb::{
     AllocationUcb, AllocationUcbOptions, DEFAULT_EARLY_BETA, DEFAULT_INITIAL_RANDOM,
-    DEFAULT_INITIAL_SPREAD, EarlyBeta, InitialSpread, MisfitBeta,
+    DEFAULT_INITIAL_SPREAD, EarlyBeta, InitialSpread, MisfitBeta, RandomBeta,
 };
 pub use baselines::{Fd, FdOptions, Ia, IaOptions, RandomAllocation, Us, UsOptions};
 pub use cmtab::{Cmtab, CmtabOptions, Projection, RescaleOver};
@@ -409,6 +409,9 @@ impl StrategySpec {
                         misfit.after as u64,
                         ranges::INITIAL_RANDOM,
                     )?;
+                }
+                if let Some(random) = &o.random_beta {
+                    real("random_beta.shape", random.shape, ranges::RANDOM_BETA_SHAPE)?;
                 }
                 if let Some(n) = o.initial_random_with_prior {
                     int(
@@ -934,6 +937,20 @@ mod tests {
                     ..ucb.clone()
                 }),
                 "strategy_options.initial_random",
+            ),
+            (
+                StrategySpec::AllocationUcb(AllocationUcbOptions {
+                    random_beta: Some(RandomBeta { shape: 0.0 }),
+                    ..ucb.clone()
+                }),
+                "strategy_options.random_beta.shape",
+            ),
+            (
+                StrategySpec::AllocationUcb(AllocationUcbOptions {
+                    random_beta: Some(RandomBeta { shape: f64::NAN }),
+                    ..ucb.clone()
+                }),
+                "strategy_options.random_beta.shape",
             ),
             (
                 StrategySpec::AllocationUcb(AllocationUcbOptions {

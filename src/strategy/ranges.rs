@@ -171,6 +171,9 @@ pub const FINAL_MAX_CANDIDATES: IntRange = IntRange::new(1, 1_000_000);
 
 /// Uniform random trials before the model is trusted.
 pub const INITIAL_RANDOM: IntRange = IntRange::new(0, 100_000);
+/// `random_beta.shape`: the Gamma draw's shape (its variance is the inverse).
+pub const RANDOM_BETA_SHAPE: RealRange = RealRange::closed(0.1, 1e3);
+
 /// Observations counted by `early_beta.until` and `early_beta.taper`.
 pub const EARLY_TRIALS: IntRange = IntRange::new(0, 100_000);
 /// Multiplier of Srinivas et al.'s `beta_t`.
@@ -380,6 +383,10 @@ pub fn table() -> Vec<(&'static str, String)> {
             INITIAL_RANDOM.describe(),
         ),
         ("beta_scale (allocation-ucb)", BETA_SCALE.describe()),
+        (
+            "random_beta.shape (allocation-ucb)",
+            RANDOM_BETA_SHAPE.describe(),
+        ),
         (
             "misfit_beta.noise_variance (allocation-ucb)",
             GP_NOISE_VARIANCE.describe(),
