@@ -22,7 +22,7 @@ use thiserror::Error;
 use crate::domain::{
     Allocation, Constraints, ConstraintsSpec, Demonstration, DomainError, Name, Team, unique_names,
 };
-use crate::gp::{GpError, PriorMean};
+use crate::gp::GpError;
 use crate::model::MapsHead;
 use crate::model::TraitRewardMaps;
 use crate::solver::constrained::{AllowedResult, AllowedSearch, ConstrainedError, conflicts};
@@ -407,26 +407,13 @@ impl Mission {
                 });
             }
         }
-        let data: Vec<(DMatrix<f64>, Vec<f64>)> = (0..n_tasks)
-            .map(|m| {
-                let rows: Vec<&Vec<f64>> = history.iter().map(|o| &o.aggregate[m]).collect();
-                (
-                    team.normalise_rows(&rows),
-                    history.iter().map(|o| o.rewards[m]).collect(),
-                )
-            })
-            .collect();
-        let demos: Vec<(DMatrix<f64>, Vec<f64>)> = if head.maps.priors.is_empty() {
+        let data = task_data(&team, n_tasks, &history, |o| (&o.aggregate, &o.rewards));
+        let demos = if head.maps.priors.is_empty() {
             Vec::new()
         } else {
-            (0..n_tasks)
-                .map(|m| {
-                    let rows: Vec<&Vec<f64>> =
-                        demonstrations.iter().map(|d| &d.aggregate[m]).collect();
-                    let y = demonstrations.iter().map(|d| d.rewards[m]).collect();
-                    (team.normalise_rows(&rows), y)
-                })
-                .collect()
+            task_data(&team, n_tasks, &demonstrations, |d| {
+                (&d.aggregate, &d.rewards)
+            })
         };
         let cap = prior_points(n_tasks, map_config.refit.max_fit_points);
         let (maps, taken) = TraitRewardMaps::restore_with_factors(
@@ -554,32 +541,19 @@ impl Mission {
         demos: &[Demonstration],
         rng: &mut ChaCha8Rng,
     ) -> Result<TraitRewardMaps, MissionError> {
-        let mut priors = Vec::new();
-        if !demos.is_empty() {
+        let n_tasks = self.n_tasks();
+        let priors = if demos.is_empty() {
+            Vec::new()
+        } else {
             let config = self.maps.config();
-            let cap = prior_points(self.n_tasks(), config.refit.max_fit_points);
-            for m in 0..self.n_tasks() {
-                crate::cancel::check()?;
-                let x =
-                    team.normalise_rows(&demos.iter().map(|d| &d.aggregate[m]).collect::<Vec<_>>());
-                let y: Vec<f64> = demos.iter().map(|d| d.rewards[m]).collect();
-                let gp = TraitRewardMaps::fit_prior(config, &x, &y, cap, rng)?;
-                priors.push(PriorMean::Gp(Box::new(gp)));
-            }
-        }
-        let data: Vec<(DMatrix<f64>, Vec<f64>)> = (0..self.n_tasks())
-            .map(|m| {
-                let x = team.normalise_rows(
-                    &self
-                        .history
-                        .iter()
-                        .map(|o| &o.aggregate[m])
-                        .collect::<Vec<_>>(),
-                );
-                let y = self.history.iter().map(|o| o.rewards[m]).collect();
-                (x, y)
-            })
-            .collect();
+            TraitRewardMaps::fit_priors(
+                config,
+                &task_data(team, n_tasks, demos, |d| (&d.aggregate, &d.rewards)),
+                prior_points(n_tasks, config.refit.max_fit_points),
+                rng,
+            )?
+        };
+        let data = task_data(team, n_tasks, &self.history, |o| (&o.aggregate, &o.rewards));
         Ok(TraitRewardMaps::rebuild(
             self.maps.config().clone(),
             team.active_traits().len(),
@@ -811,6 +785,23 @@ pub const PRIOR_WORK_BUDGET: f64 = 1e9;
 pub fn prior_points(n_tasks: usize, max_fit_points: usize) -> usize {
     let per_task = ((PRIOR_WORK_BUDGET / n_tasks.max(1) as f64).cbrt() + 1e-6).floor() as usize;
     per_task.max(max_fit_points).max(2)
+}
+
+/// Per task, what its map conditions on: the normalised aggregates (under `team`) and the
+/// rewards of `records`, each record given by its raw aggregate rows and its rewards.
+fn task_data<'a, T>(
+    team: &Team,
+    n_tasks: usize,
+    records: &'a [T],
+    fields: impl Fn(&'a T) -> (&'a Vec<Vec<f64>>, &'a Vec<f64>),
+) -> Vec<(DMatrix<f64>, Vec<f64>)> {
+    (0..n_tasks)
+        .map(|m| {
+            let rows: Vec<&Vec<f64>> = records.iter().map(|r| &fields(r).0[m]).collect();
+            let rewards = records.iter().map(|r| fields(r).1[m]).collect();
+            (team.normalise_rows(&rows), rewards)
+        })
+        .collect()
 }
 
 #[cfg(test)]

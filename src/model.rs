@@ -359,6 +359,24 @@ impl TraitRewardMaps {
         )
     }
 
+    /// The prior means of every task from its demonstrations (`demos[m] = (inputs, rewards)`,
+    /// see [`Self::fit_prior`]), fitted in task order from `rng`.
+    pub fn fit_priors<R: Rng>(
+        config: &MapConfig,
+        demos: &[(DMatrix<f64>, Vec<f64>)],
+        max_points: usize,
+        rng: &mut R,
+    ) -> Result<Vec<PriorMean>, GpError> {
+        demos
+            .iter()
+            .map(|(x, y)| {
+                crate::cancel::check()?;
+                let gp = Self::fit_prior(config, x, y, max_points, rng)?;
+                Ok(PriorMean::Gp(Box::new(gp)))
+            })
+            .collect()
+    }
+
     /// The prior-mean GP of one task from demonstrations (`x` normalised aggregates, `y`
     /// rewards), at bounded cost: it conditions on at most `max_points` of them (an even
     /// stride, see [`strided`]) and fits its hyper-parameters on at most

@@ -375,13 +375,13 @@ impl Strategy for AllocationUcb {
                 ln_allocation_count_for(ctx.available, ctx.n_tasks),
             )
         };
-        // Per task: sqrt(beta), with the misfit scale for tasks modelled poorly.
-        // During the early phase a misfit task takes the larger of the two scales; without
-        // one, the scales are exactly those of the options before the early phase existed.
         let unscaled = match &self.options.random_beta {
             Some(random) => unscaled * random.draw(rng),
             None => unscaled,
         };
+        // Per task: sqrt(beta), with the misfit scale for tasks modelled poorly.
+        // During the early phase a misfit task takes the larger of the two scales; without
+        // one, the scales are exactly those of the options before the early phase existed.
         let t = ctx.history.len();
         let early = self
             .options
@@ -718,14 +718,14 @@ mod tests {
             .collect();
         let reward =
             |y: &DMatrix<f64>, m: usize| (-(y.row(m) - peak.row(m)).norm_squared() / 0.05).exp();
-        let priors: Vec<crate::gp::PriorMean> = (0..3)
+        let demo_data: Vec<(DMatrix<f64>, Vec<f64>)> = (0..3)
             .map(|m| {
                 let x = DMatrix::from_fn(demos.len(), 2, |i, j| demo_aggregates[i][(m, j)]);
-                let y: Vec<f64> = demo_aggregates.iter().map(|a| reward(a, m)).collect();
-                let gp = TraitRewardMaps::fit_prior(&options.maps, &x, &y, 1000, &mut rng).unwrap();
-                crate::gp::PriorMean::Gp(Box::new(gp))
+                (x, demo_aggregates.iter().map(|a| reward(a, m)).collect())
             })
             .collect();
+        let priors =
+            TraitRewardMaps::fit_priors(&options.maps, &demo_data, 1000, &mut rng).unwrap();
         let empty: Vec<(DMatrix<f64>, Vec<f64>)> = vec![(DMatrix::zeros(0, 2), vec![]); 3];
         let warm =
             TraitRewardMaps::rebuild(options.maps.clone(), 2, &empty, priors, &mut rng).unwrap();

@@ -171,13 +171,12 @@ pub const FINAL_MAX_CANDIDATES: IntRange = IntRange::new(1, 1_000_000);
 
 /// Uniform random trials before the model is trusted.
 pub const INITIAL_RANDOM: IntRange = IntRange::new(0, 100_000);
-/// `random_beta.shape`: the Gamma draw's shape (its variance is the inverse).
-pub const RANDOM_BETA_SHAPE: RealRange = RealRange::closed(0.1, 1e3);
-
 /// Observations counted by `early_beta.until` and `early_beta.taper`.
 pub const EARLY_TRIALS: IntRange = IntRange::new(0, 100_000);
 /// Multiplier of Srinivas et al.'s `beta_t`.
 pub const BETA_SCALE: RealRange = RealRange::closed(0.0, 1e3);
+/// `random_beta.shape`: the Gamma draw's shape (its variance is the inverse).
+pub const RANDOM_BETA_SHAPE: RealRange = RealRange::closed(0.1, 1e3);
 /// Largest per-task species box searched exactly.
 pub const MAX_ROWS: IntRange = IntRange::new(1, 1_000_000);
 /// Robots moved at once by one transfer-search move.
