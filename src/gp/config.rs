@@ -191,6 +191,16 @@ pub struct GpConfig {
     pub max_jitter: f64,
     /// L-BFGS-B stopping rules.
     pub optimizer: OptimizerSettings,
+    /// Predict from the training set with repeated inputs merged (absent: off): an input
+    /// observed `k` times becomes one input with the mean of its targets and the white noise
+    /// divided by `k`, the same posterior in fewer rows (see [`super::GaussianProcess`]).
+    /// Hyper-parameters are still fitted on every observation.
+    #[serde(skip_serializing_if = "is_false")]
+    pub merge_repeats: bool,
+}
+
+fn is_false(value: &bool) -> bool {
+    !*value
 }
 
 impl Default for GpConfig {
@@ -210,6 +220,7 @@ impl Default for GpConfig {
             alpha: 1e-10,
             max_jitter: 1e-4,
             optimizer: OptimizerSettings::default(),
+            merge_repeats: false,
         }
     }
 }

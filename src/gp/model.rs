@@ -9,11 +9,14 @@
 //! noise, as scikit-learn's `predict(return_std=True)`). Hyper-parameters are fitted by
 //! multi-start L-BFGS-B on the log marginal likelihood; `push` appends one observation in
 //! O(n^2) without refitting and is bit-identical to a rebuild from scratch with the same
-//! hyper-parameters; serialisation stores only data, hyper-parameters, jitter and prior, and
-//! deserialisation rebuilds the rest bit for bit. This file must never panic on caller input,
-//! never serialise derived state (the factor, weights, normalisation) and never let equal
-//! models take different arithmetic paths for the same query (the bit-identity guarantees
-//! depend on it: the path is chosen from the query's and the data's sizes only).
+//! hyper-parameters; with [`GpConfig::merge_repeats`], predictions condition on the distinct
+//! inputs only (an input seen `k` times: its mean target, the noise over `k`), the same
+//! posterior in fewer rows; serialisation stores only data, hyper-parameters, jitter and
+//! prior, and deserialisation rebuilds the rest bit for bit. This file must never panic on
+//! caller input, never serialise derived state (the factor, weights, normalisation, the merged
+//! set) and never let equal models take different arithmetic paths for the same query (the
+//! bit-identity guarantees depend on it: the path is chosen from the query's size and the
+//! data's sizes and repeats only).
 
 use nalgebra::DMatrix;
 use rand::RngExt;
@@ -118,7 +121,44 @@ pub struct GaussianProcess {
     /// `K^-1 z`.
     weights: Vec<f64>,
     lml: f64,
+    /// The training set with repeated inputs merged, when [`GpConfig::merge_repeats`] is on
+    /// and merging pays (see [`Merged`]); predictions condition on it instead of `x`.
+    merged: Option<Merged>,
 }
+
+/// The training set with repeated inputs merged: each distinct input once (in the order of
+/// its first observation), with the mean of its normalised targets and the white noise (plus
+/// `alpha` and jitter) divided by its count `k`. With `G` the `n x d` map from observations to
+/// distinct inputs and `C = G^T G`, `G^T (G K G^T + s I)^-1 = (K + s C^-1)^-1 C^-1 G^T`, so the
+/// posterior mean and variance at any point are exactly those of the full training set, at
+/// `O(d^2)` per point instead of `O(n^2)`. Derived from the data, the hyper-parameters and the
+/// jitter alone (never serialised): equal models merge equally.
+#[derive(Debug, Clone, PartialEq)]
+struct Merged {
+    /// `d x dim` distinct inputs, row-major.
+    x: Vec<f64>,
+    chol: PackedCholesky,
+    /// `(K + s C^-1)^-1 zbar`.
+    weights: Vec<f64>,
+}
+
+/// What a posterior conditions on: the full training set or its merged form.
+struct Conditioning<'a> {
+    x: &'a [f64],
+    chol: &'a PackedCholesky,
+    weights: &'a [f64],
+}
+
+impl Conditioning<'_> {
+    fn n(&self) -> usize {
+        self.weights.len()
+    }
+}
+
+/// Merging is used when at least this fraction of the observations repeat an earlier input
+/// (`d <= (1 - MERGE_MIN_REPEATS) n`): below it the `O(d^3)` merged factor, rebuilt at every
+/// change of the data, would cost more than the smaller solves save.
+const MERGE_MIN_REPEATS: f64 = 0.25;
 
 /// Serialised form: data, hyper-parameters, jitter and prior, nothing derived.
 #[derive(Serialize)]
@@ -613,6 +653,7 @@ impl GaussianProcess {
             y_std: 1.0,
             weights: Vec::new(),
             lml: 0.0,
+            merged: None,
         };
         gp.refresh_targets();
         check_normalisation(gp.y_mean, gp.y_std)?;
@@ -639,6 +680,86 @@ impl GaussianProcess {
         self.y_mean = mean;
         self.y_std = std;
         self.weights = w;
+        self.merged = self.merge(&z);
+    }
+
+    /// The merged training set ([`Merged`]) of the normalised targets `z`, or `None` when
+    /// merging is off, too few observations repeat, or its factorisation fails (the full one
+    /// answers then): a choice made from the data alone.
+    fn merge(&self, z: &[f64]) -> Option<Merged> {
+        if !self.config.merge_repeats {
+            return None;
+        }
+        let (n, dim) = (z.len(), self.dim);
+        let bits: Vec<u64> = self.x.iter().map(|v| v.to_bits()).collect();
+        let mut first = std::collections::HashMap::with_capacity(n);
+        let mut group = Vec::with_capacity(n);
+        let mut x = Vec::new();
+        let mut counts: Vec<u32> = Vec::new();
+        for i in 0..n {
+            let next = counts.len();
+            let g = *first.entry(&bits[i * dim..(i + 1) * dim]).or_insert(next);
+            if g == next {
+                x.extend_from_slice(self.point_unchecked(i));
+                counts.push(0);
+            }
+            counts[g] += 1;
+            group.push(g);
+        }
+        let d = counts.len();
+        if n == 0 || d as f64 > (1.0 - MERGE_MIN_REPEATS) * n as f64 {
+            return None;
+        }
+        let noise = self.kernel.noise_variance() + self.config.alpha + self.jitter;
+        let signal = self.kernel.signal_variance();
+        let mut packed = Vec::with_capacity(row_start(d));
+        for (i, &k) in counts.iter().enumerate() {
+            let diagonal = signal + noise / f64::from(k);
+            gram_row(
+                &self.kernel,
+                &x,
+                dim,
+                i,
+                &x[i * dim..(i + 1) * dim],
+                diagonal,
+                &mut packed,
+            );
+        }
+        let chol = PackedCholesky::factor(packed, d).ok()?;
+        let mut weights = vec![0.0; d];
+        for (&g, &zi) in group.iter().zip(z) {
+            weights[g] += zi;
+        }
+        for (w, &k) in weights.iter_mut().zip(&counts) {
+            *w /= f64::from(k);
+        }
+        chol.solve_lower(&mut weights);
+        chol.solve_upper(&mut weights);
+        weights
+            .iter()
+            .all(|w| w.is_finite())
+            .then_some(Merged { x, chol, weights })
+    }
+
+    /// What predictions condition on: the merged training set when there is one.
+    fn conditioning(&self) -> Conditioning<'_> {
+        match &self.merged {
+            Some(m) => Conditioning {
+                x: &m.x,
+                chol: &m.chol,
+                weights: &m.weights,
+            },
+            None => Conditioning {
+                x: &self.x,
+                chol: &self.chol,
+                weights: &self.weights,
+            },
+        }
+    }
+
+    /// Distinct inputs the predictions condition on (the observations when nothing is merged).
+    pub fn conditioning_size(&self) -> usize {
+        self.conditioning().n()
     }
 
     /// Append one observation without re-optimising hyper-parameters: one new factor row
@@ -770,7 +891,7 @@ impl GaussianProcess {
         count: usize,
         noise: Option<bool>,
     ) -> Result<(Vec<f64>, Option<Vec<f64>>), Cancelled> {
-        if count >= GEMM_MIN_POINTS && self.n_observations() >= GEMM_MIN_TRAIN {
+        if count >= GEMM_MIN_POINTS && self.conditioning().n() >= GEMM_MIN_TRAIN {
             self.posterior_gemm(points, count, noise)
         } else {
             self.posterior_blocks(points, count, noise)
@@ -795,7 +916,8 @@ impl GaussianProcess {
         noise: Option<bool>,
     ) -> Result<(Vec<f64>, Option<Vec<f64>>), Cancelled> {
         let dim = self.dim;
-        let n = self.n_observations();
+        let c = self.conditioning();
+        let n = c.n();
         let prior = self.prior.values(points, count)?;
         let mut mean = Vec::with_capacity(count);
         let mut std = noise.map(|_| Vec::with_capacity(count));
@@ -809,7 +931,7 @@ impl GaussianProcess {
             let b = block.min(count - start);
             let ks = &mut kstar[..n * b];
             for i in 0..n {
-                let xi = self.point_unchecked(i);
+                let xi = &c.x[i * dim..(i + 1) * dim];
                 let row = &mut ks[i * b..(i + 1) * b];
                 for (p, slot) in row.iter_mut().enumerate() {
                     let q = start + p;
@@ -818,14 +940,14 @@ impl GaussianProcess {
             }
             let acc = &mut acc[..b];
             acc.fill(0.0);
-            for (i, &w) in self.weights.iter().enumerate() {
+            for (i, &w) in c.weights.iter().enumerate() {
                 for (a, &k) in acc.iter_mut().zip(&ks[i * b..(i + 1) * b]) {
                     *a += k * w;
                 }
             }
             let sq = &mut sq[..b];
             if noise.is_some() {
-                self.chol.solve_lower_many(ks, b);
+                c.chol.solve_lower_many(ks, b);
                 sq.fill(0.0);
                 for i in 0..n {
                     for (a, &v) in sq.iter_mut().zip(&ks[i * b..(i + 1) * b]) {
@@ -889,19 +1011,20 @@ impl GaussianProcess {
         noise: Option<bool>,
     ) -> Result<(Vec<f64>, Option<Vec<f64>>), Cancelled> {
         let dim = self.dim;
-        let n = self.n_observations();
+        let c = self.conditioning();
+        let n = c.n();
         let prior = self.prior.values(points, count)?;
         // Column i holds k(x_i, point_p) for every point p.
         let mut w = DMatrix::<f64>::zeros(count, n);
         for (i, col) in w.as_mut_slice().chunks_exact_mut(count).enumerate() {
             cancel::check()?;
-            let xi = self.point_unchecked(i);
+            let xi = &c.x[i * dim..(i + 1) * dim];
             for (p, slot) in col.iter_mut().enumerate() {
                 *slot = self.kernel.signal(xi, &points[p * dim..(p + 1) * dim]);
             }
         }
         let mut acc = vec![0.0; count];
-        for (col, &wi) in w.as_slice().chunks_exact(count).zip(&self.weights) {
+        for (col, &wi) in w.as_slice().chunks_exact(count).zip(c.weights) {
             for (a, &k) in acc.iter_mut().zip(col) {
                 *a += k * wi;
             }
@@ -909,7 +1032,7 @@ impl GaussianProcess {
         let mut sq = vec![0.0; count];
         if noise.is_some() {
             cancel::check()?;
-            self.chol.solve_lower_rows_blocked(&mut w);
+            c.chol.solve_lower_rows_blocked(&mut w);
             for col in w.as_slice().chunks_exact(count) {
                 for (s, &v) in sq.iter_mut().zip(col) {
                     *s += v * v;
@@ -1729,5 +1852,175 @@ mod tests {
             .unwrap();
         let r = token.scope(|| gp.predict(&grid(10, 2, 1), true));
         assert!(matches!(r, Err(GpError::Cancelled(_))), "{r:?}");
+    }
+
+    /// `n` observations of at most `distinct` points, drawn with repeats in a seeded order
+    /// (first appearances interleaved with repeats), each with its own noisy target; and the
+    /// number of distinct points drawn.
+    fn repeated(
+        distinct: usize,
+        n: usize,
+        dim: usize,
+        seed: u64,
+    ) -> (DMatrix<f64>, Vec<f64>, usize) {
+        let (points, base) = synthetic(distinct, dim, seed);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed + 1);
+        let order: Vec<usize> = (0..n).map(|_| rng.random_range(0..distinct)).collect();
+        let x = DMatrix::from_fn(n, dim, |i, k| points[(order[i], k)]);
+        let y = order
+            .iter()
+            .map(|&g| base[g] + 0.2 * (rng.random::<f64>() - 0.5))
+            .collect();
+        let seen = order
+            .iter()
+            .collect::<std::collections::BTreeSet<_>>()
+            .len();
+        (x, y, seen)
+    }
+
+    fn merging(on: bool) -> GpConfig {
+        GpConfig {
+            merge_repeats: on,
+            ..GpConfig::default()
+        }
+    }
+
+    fn close(a: &[f64], b: &[f64], what: &str) {
+        assert_eq!(a.len(), b.len());
+        for (i, (a, b)) in a.iter().zip(b).enumerate() {
+            assert!(
+                (a - b).abs() <= 1e-8 * (1.0 + b.abs()),
+                "{what}[{i}]: {a} vs {b}"
+            );
+        }
+    }
+
+    /// The merged training set is the same posterior (to rounding) in fewer rows, on both
+    /// prediction paths (small blocks; the GEMM path from 64 distinct inputs and 32 points),
+    /// under every kind of prior mean; the likelihood is the full data's.
+    #[test]
+    fn merging_repeats_gives_the_full_posterior() {
+        for (distinct, n, dim) in [(20, 90, 2), (90, 400, 3)] {
+            let (x, y, seen) = repeated(distinct, n, dim, 11);
+            let (px, py) = synthetic(15, dim, 12);
+            let inner = GaussianProcess::with_hyperparameters(
+                &merging(true),
+                &stack_rows(&px, &px),
+                &[py.clone(), py.iter().map(|v| v + 0.1).collect()].concat(),
+                PriorMean::Zero,
+                hyper(dim),
+            )
+            .unwrap();
+            assert_eq!(inner.conditioning_size(), 15);
+            for prior in [
+                PriorMean::Zero,
+                PriorMean::Constant(0.3),
+                PriorMean::Gp(Box::new(inner)),
+            ] {
+                let build = |on| {
+                    GaussianProcess::with_hyperparameters(
+                        &merging(on),
+                        &x,
+                        &y,
+                        prior.clone(),
+                        hyper(dim),
+                    )
+                    .unwrap()
+                };
+                let (merged, full) = (build(true), build(false));
+                assert_eq!(merged.conditioning_size(), seen);
+                assert_eq!(full.conditioning_size(), n);
+                assert_eq!(
+                    merged.log_marginal_likelihood(),
+                    full.log_marginal_likelihood()
+                );
+                for count in [5, 40] {
+                    let pts = grid(count, dim, 13);
+                    for noise in [true, false] {
+                        let (mm, ms) = merged.predict(&pts, noise).unwrap();
+                        let (fm, fs) = full.predict(&pts, noise).unwrap();
+                        close(&mm, &fm, "mean");
+                        close(&ms, &fs, "std");
+                        assert_eq!(merged.predict_mean(&pts).unwrap(), mm);
+                        let p: Vec<f64> = pts.row(0).iter().copied().collect();
+                        assert_eq!(merged.predict_one(&p, noise).unwrap().0, mm[0]);
+                    }
+                }
+            }
+        }
+    }
+
+    fn stack_rows(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
+        DMatrix::from_fn(a.nrows() + b.nrows(), a.ncols(), |i, k| {
+            if i < a.nrows() {
+                a[(i, k)]
+            } else {
+                b[(i - a.nrows(), k)]
+            }
+        })
+    }
+
+    /// Merging waits until a quarter of the observations repeat an earlier input: before that
+    /// the model is exactly the unmerged one.
+    #[test]
+    fn few_repeats_are_not_merged() {
+        let (points, base) = synthetic(40, 2, 14);
+        let observed = |n: usize| {
+            let x = DMatrix::from_fn(n, 2, |i, k| points[(i % 40, k)]);
+            let y: Vec<f64> = (0..n).map(|i| base[i % 40] + 0.01 * i as f64).collect();
+            (x, y)
+        };
+        let pts = grid(40, 2, 15);
+        for (n, merges) in [(40, false), (53, false), (54, true)] {
+            let (x, y) = observed(n);
+            let build = |on| {
+                GaussianProcess::with_hyperparameters(
+                    &merging(on),
+                    &x,
+                    &y,
+                    PriorMean::Zero,
+                    hyper(2),
+                )
+                .unwrap()
+            };
+            let (gp, full) = (build(true), build(false));
+            assert_eq!(gp.conditioning_size(), if merges { 40 } else { n }, "{n}");
+            if !merges {
+                assert_eq!(gp.predict(&pts, true), full.predict(&pts, true), "{n}");
+            }
+        }
+    }
+
+    /// Pushing repeats one by one gives the model rebuilt from scratch, bit for bit, and so
+    /// does a serialised copy.
+    #[test]
+    fn pushed_repeats_equal_a_rebuild_and_a_restore_bitwise() {
+        let (x, y, _) = repeated(15, 60, 2, 16);
+        let config = merging(true);
+        let pts = grid(40, 2, 17);
+        let empty = DMatrix::zeros(0, 2);
+        let mut gp =
+            GaussianProcess::with_hyperparameters(&config, &empty, &[], PriorMean::Zero, hyper(2))
+                .unwrap();
+        for i in 0..60 {
+            let p: Vec<f64> = x.row(i).iter().copied().collect();
+            gp.push(&p, y[i]).unwrap();
+            let rebuilt = GaussianProcess::with_hyperparameters(
+                &config,
+                &x.rows(0, i + 1).into_owned(),
+                &y[..=i],
+                PriorMean::Zero,
+                hyper(2),
+            )
+            .unwrap();
+            assert_eq!(gp, rebuilt);
+            assert_eq!(gp.predict(&pts, true), rebuilt.predict(&pts, true));
+        }
+        assert_eq!(gp.conditioning_size(), 15);
+        let json = serde_json::to_string(&gp).unwrap();
+        assert!(json.contains("\"merge_repeats\":true"), "{json}");
+        let back: GaussianProcess = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, gp);
+        assert_eq!(back.predict(&pts, false), gp.predict(&pts, false));
     }
 }

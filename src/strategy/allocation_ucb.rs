@@ -282,6 +282,7 @@ impl Default for AllocationUcbOptions {
                     smoothness: Smoothness::Matern52,
                     centre: Centre::Min,
                     length_scale_bounds: Bounds::new(0.1, 10.0),
+                    merge_repeats: true,
                     ..GpConfig::default()
                 },
                 phantom_origin: true,

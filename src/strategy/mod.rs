@@ -831,6 +831,15 @@ mod tests {
             off(&mut want);
             assert_eq!(allocation_ucb(stored), want, "{field}");
         }
+        // The maps' merging of repeated inputs, stored before it existed: off.
+        assert!(defaults.maps.gp.merge_repeats);
+        let mut stored =
+            serde_json::to_value(StrategySpec::AllocationUcb(defaults.clone())).unwrap();
+        let gp = stored["options"]["maps"]["gp"].as_object_mut().unwrap();
+        assert!(gp.remove("merge_repeats").is_some());
+        let mut want = defaults.clone();
+        want.maps.gp.merge_repeats = false;
+        assert_eq!(allocation_ucb(stored), want);
         // What is stored now round-trips.
         let stored = serde_json::to_value(StrategySpec::AllocationUcb(defaults.clone())).unwrap();
         assert_eq!(allocation_ucb(stored), defaults);
