@@ -191,10 +191,11 @@ pub struct GpConfig {
     pub max_jitter: f64,
     /// L-BFGS-B stopping rules.
     pub optimizer: OptimizerSettings,
-    /// Predict from the training set with repeated inputs merged (absent: off): an input
-    /// observed `k` times becomes one input with the mean of its targets and the white noise
-    /// divided by `k`, the same posterior in fewer rows (see [`super::GaussianProcess`]).
-    /// Hyper-parameters are still fitted on every observation.
+    /// Predict from the training set with repeated inputs merged (absent: off), once a quarter
+    /// of the observations repeat an earlier input: an input observed `k` times becomes one
+    /// input with the mean of its targets and the white noise divided by `k`, the same
+    /// posterior in fewer rows (see [`super::GaussianProcess`]). Hyper-parameters are still
+    /// fitted, and the likelihood computed, on every observation.
     #[serde(skip_serializing_if = "is_false")]
     pub merge_repeats: bool,
 }
