@@ -898,7 +898,10 @@ mod tests {
             let mut m = Mission::new(&["a", "b"], team([3, 2, 2]), 4, 5, spec).expect("mission");
             let mut arms: BTreeMap<i64, Arm> = BTreeMap::new();
             let mut reasons = std::collections::BTreeSet::new();
-            for step in 0..16 {
+            // allocation-ucb goes on past the step where its maps begin to merge repeated inputs
+            // (35 here; checked below), so that the restores go through the merged posterior.
+            let steps = if name == "allocation-ucb" { 48 } else { 16 };
+            for step in 0..steps {
                 let before = m.clone();
                 match step {
                     3 => m
@@ -959,6 +962,13 @@ mod tests {
                     "cmtab went through both phases: {reasons:?}"
                 );
             }
+            // allocation-ucb's maps merge repeated inputs by now (so the restores above went
+            // through the merged posterior); the others' never do.
+            let merged = (0..2).any(|t| {
+                let gp = m.maps().gp(t);
+                gp.conditioning_size() < gp.n_observations()
+            });
+            assert_eq!(merged, name == "allocation-ucb", "{name}: merged maps");
             let head = serde_json::to_string(&m.head()).expect("head");
             assert!(head.len() < 2_000, "{name}: head of {} bytes", head.len());
         }
