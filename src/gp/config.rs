@@ -196,12 +196,8 @@ pub struct GpConfig {
     /// input with the mean of its targets and the white noise divided by `k`, the same
     /// posterior in fewer rows (see [`super::GaussianProcess`]). Hyper-parameters are still
     /// fitted, and the likelihood computed, on every observation.
-    #[serde(skip_serializing_if = "is_false")]
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub merge_repeats: bool,
-}
-
-fn is_false(value: &bool) -> bool {
-    !*value
 }
 
 impl Default for GpConfig {

@@ -735,10 +735,8 @@ impl GaussianProcess {
         }
         chol.solve_lower(&mut weights);
         chol.solve_upper(&mut weights);
-        weights
-            .iter()
-            .all(|w| w.is_finite())
-            .then_some(Merged { x, chol, weights })
+        check_finite(&weights, "merged weights", 0).ok()?;
+        Some(Merged { x, chol, weights })
     }
 
     /// What predictions condition on: the merged training set when there is one.
@@ -1412,36 +1410,45 @@ mod tests {
             PriorMean::Constant(-1.5),
             PriorMean::Gp(Box::new(inner)),
         ] {
-            // Start from zero observations and push everything.
-            let empty = DMatrix::zeros(0, 3);
-            let mut gp = GaussianProcess::with_hyperparameters(
-                &config,
-                &empty,
-                &[],
+            pushed_one_by_one(&config, &x, &y, prior, &pts);
+        }
+    }
+
+    /// The model of `x` and `y` built by pushing every observation into an empty one, checked
+    /// after each push against the model rebuilt from scratch: same predictions (latent and
+    /// with noise) and likelihood, bit for bit, and an equal model.
+    fn pushed_one_by_one(
+        config: &GpConfig,
+        x: &DMatrix<f64>,
+        y: &[f64],
+        prior: PriorMean,
+        pts: &DMatrix<f64>,
+    ) -> GaussianProcess {
+        let (n, dim) = x.shape();
+        let empty = DMatrix::zeros(0, dim);
+        let mut gp =
+            GaussianProcess::with_hyperparameters(config, &empty, &[], prior.clone(), hyper(dim))
+                .unwrap();
+        for i in 0..n {
+            let p: Vec<f64> = x.row(i).iter().copied().collect();
+            gp.push(&p, y[i]).unwrap();
+            let rebuilt = GaussianProcess::with_hyperparameters(
+                config,
+                &x.rows(0, i + 1).into_owned(),
+                &y[..=i],
                 prior.clone(),
-                hyper(3),
+                hyper(dim),
             )
             .unwrap();
-            for i in 0..25 {
-                let p: Vec<f64> = x.row(i).iter().copied().collect();
-                gp.push(&p, y[i]).unwrap();
-                let rebuilt = GaussianProcess::with_hyperparameters(
-                    &config,
-                    &x.rows(0, i + 1).into_owned(),
-                    &y[..=i],
-                    prior.clone(),
-                    hyper(3),
-                )
-                .unwrap();
-                assert_eq!(gp.predict(&pts, true), rebuilt.predict(&pts, true));
-                assert_eq!(gp.predict(&pts, false), rebuilt.predict(&pts, false));
-                assert_eq!(
-                    gp.log_marginal_likelihood(),
-                    rebuilt.log_marginal_likelihood()
-                );
-                assert_eq!(gp, rebuilt);
-            }
+            assert_eq!(gp.predict(pts, true), rebuilt.predict(pts, true));
+            assert_eq!(gp.predict(pts, false), rebuilt.predict(pts, false));
+            assert_eq!(
+                gp.log_marginal_likelihood(),
+                rebuilt.log_marginal_likelihood()
+            );
+            assert_eq!(gp, rebuilt);
         }
+        gp
     }
 
     #[test]
@@ -1905,7 +1912,7 @@ mod tests {
             let (px, py) = synthetic(15, dim, 12);
             let inner = GaussianProcess::with_hyperparameters(
                 &merging(true),
-                &stack_rows(&px, &px),
+                &DMatrix::from_fn(30, dim, |i, k| px[(i % 15, k)]),
                 &[py.clone(), py.iter().map(|v| v + 0.1).collect()].concat(),
                 PriorMean::Zero,
                 hyper(dim),
@@ -1950,16 +1957,6 @@ mod tests {
         }
     }
 
-    fn stack_rows(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
-        DMatrix::from_fn(a.nrows() + b.nrows(), a.ncols(), |i, k| {
-            if i < a.nrows() {
-                a[(i, k)]
-            } else {
-                b[(i - a.nrows(), k)]
-            }
-        })
-    }
-
     /// Merging waits until a quarter of the observations repeat an earlier input: before that
     /// the model is exactly the unmerged one.
     #[test]
@@ -1996,26 +1993,8 @@ mod tests {
     #[test]
     fn pushed_repeats_equal_a_rebuild_and_a_restore_bitwise() {
         let (x, y, _) = repeated(15, 60, 2, 16);
-        let config = merging(true);
         let pts = grid(40, 2, 17);
-        let empty = DMatrix::zeros(0, 2);
-        let mut gp =
-            GaussianProcess::with_hyperparameters(&config, &empty, &[], PriorMean::Zero, hyper(2))
-                .unwrap();
-        for i in 0..60 {
-            let p: Vec<f64> = x.row(i).iter().copied().collect();
-            gp.push(&p, y[i]).unwrap();
-            let rebuilt = GaussianProcess::with_hyperparameters(
-                &config,
-                &x.rows(0, i + 1).into_owned(),
-                &y[..=i],
-                PriorMean::Zero,
-                hyper(2),
-            )
-            .unwrap();
-            assert_eq!(gp, rebuilt);
-            assert_eq!(gp.predict(&pts, true), rebuilt.predict(&pts, true));
-        }
+        let gp = pushed_one_by_one(&merging(true), &x, &y, PriorMean::Zero, &pts);
         assert_eq!(gp.conditioning_size(), 15);
         let json = serde_json::to_string(&gp).unwrap();
         assert!(json.contains("\"merge_repeats\":true"), "{json}");
