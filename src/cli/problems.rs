@@ -1,7 +1,8 @@
 //! `cocoa problems generate`: writes a problem file of seeded random problems (see
 //! [`crate::sim::generate`]) with their exact optima; `cocoa problems emergency`: writes the
 //! emergency-response problems (see [`crate::sim::emergency`]) with their tabulated episode
-//! means and the optima over them.
+//! means and the optima over them; `cocoa problems sharpness`: how sharp each task's optimum is
+//! (see [`crate::sim::sharpness`]).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -28,6 +29,24 @@ enum Command {
     /// the box spanning the paper's teams [4,4,4,3], [3,3,3,3] and [5,4,6,3]) and write the
     /// three problems with their optima.
     Emergency(EmergencyArgs),
+    /// For each task of each problem's exact optimum: its coalition's reward beside the best
+    /// reward one robot away (one added or removed), and whether it is a needle that
+    /// nothing near it hints at.
+    Sharpness(SharpnessArgs),
+}
+
+/// The flags of `cocoa problems sharpness`.
+#[derive(clap::Args)]
+pub struct SharpnessArgs {
+    /// Problem file [default: the paper's problems, built into the binary].
+    #[arg(long)]
+    pub problems: Option<PathBuf>,
+    /// Problems, by name (default: the file's reported teams, else all).
+    #[arg(long, value_delimiter = ',')]
+    pub teams: Option<Vec<String>>,
+    /// Write JSON (one object per problem) instead of the table.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// The flags of `cocoa problems emergency`.
@@ -91,6 +110,7 @@ pub fn run(args: Args) -> ExitCode {
     match args.command {
         Command::Generate(args) => finish(generate_file(&args), ExitCode::FAILURE),
         Command::Emergency(args) => finish(emergency_file(&args), ExitCode::FAILURE),
+        Command::Sharpness(args) => finish(sharpness_report(&args), ExitCode::FAILURE),
     }
 }
 
@@ -204,6 +224,20 @@ pub fn emergency_file(options: &EmergencyArgs) -> anyhow::Result<()> {
                 optimum.allocation
             );
         }
+    }
+    Ok(())
+}
+
+/// Prints the sharpness of the problems `options` select ([`crate::sim::sharpness`]).
+pub fn sharpness_report(options: &SharpnessArgs) -> anyhow::Result<()> {
+    use crate::sim::sharpness::{sharpness, table};
+    let problems =
+        crate::sim::load_problems_or_paper(options.problems.as_deref(), options.teams.as_deref())?;
+    let report: Vec<_> = problems.iter().map(sharpness).collect();
+    if options.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", table(&report));
     }
     Ok(())
 }

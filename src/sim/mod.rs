@@ -16,6 +16,7 @@ pub mod generate;
 pub mod problem;
 pub mod report;
 pub mod runner;
+pub mod sharpness;
 
 pub use problem::{
     GroundTruth, Problem, ProblemFile, ProblemSpec, exact_optimum, load_problems,

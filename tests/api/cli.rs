@@ -143,6 +143,54 @@ fn problems_generate_is_reproducible_and_names_bad_arguments() {
 }
 
 #[test]
+fn problems_sharpness_reports_each_task_of_a_file_and_names_unknown_problems() {
+    let heldout = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/heldout-problems.json");
+    let name = "gen-20261213-11-multimodal-M3S3U4";
+    let args = [
+        "problems",
+        "sharpness",
+        "--problems",
+        heldout.to_str().unwrap(),
+        "--teams",
+        name,
+    ];
+    let (code, table, stderr) = cocoa(&args);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(
+        table.starts_with(&format!("{name} (multimodal, 18 robots)")),
+        "{table}"
+    );
+    assert!(
+        table.contains("3 of 3 tasks, in 1 of 1 problems"),
+        "{table}"
+    );
+    let (code, json, stderr) = cocoa(&[&args[..], &["--json"]].concat());
+    assert_eq!(code, 0, "{stderr}");
+    let report: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let tasks = report[0]["tasks"].as_array().unwrap();
+    assert_eq!(tasks.len(), 3);
+    // Task 2's optimum is six robots of species 2 and 3; one robot more or less earns a
+    // fifth of it.
+    assert_eq!(tasks[1]["coalition"], serde_json::json!([0, 2, 4]));
+    let ratio = tasks[1]["ratio"].as_f64().unwrap();
+    assert!(ratio > 0.2 && ratio < 0.25, "{ratio}");
+    let lost: f64 = tasks
+        .iter()
+        .map(|t| t["lost"].as_f64().unwrap())
+        .fold(0.0, f64::max);
+    assert!((lost - 0.34).abs() < 0.01, "{lost}");
+
+    // The paper's teams are the default.
+    let (code, table, _) = cocoa(&["problems", "sharpness"]);
+    assert_eq!(code, 0);
+    assert_eq!(table.matches("optimum").count(), 6, "{table}");
+
+    let (code, _, stderr) = cocoa(&["problems", "sharpness", "--teams", "nobody"]);
+    assert_ne!(code, 0);
+    assert!(stderr.contains("no problem named \"nobody\""), "{stderr}");
+}
+
+#[test]
 fn simulate_runs_on_generated_problems_and_keeps_them() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out");
