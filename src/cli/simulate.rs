@@ -189,6 +189,20 @@ pub fn simulate(options: &SimulateOptions) -> anyhow::Result<()> {
             *trials,
         )),
     };
+    // Every variant on every team it will meet, before the first run: a refused option is named
+    // now, not when its first mission starts behind hours of the others' runs.
+    let pretrain_problem = pretrain.as_ref().map(|(p, _)| p);
+    for (label, spec) in &strategies {
+        for problem in problems.iter().chain(pretrain_problem) {
+            spec.check_team(problem.n_tasks(), &problem.team)
+                .map_err(|(field, reason)| {
+                    anyhow::anyhow!(
+                        "strategy {label:?} on problem {:?}: {field}: {reason}",
+                        problem.name
+                    )
+                })?;
+        }
+    }
     let config = RunConfig {
         strategies,
         rounds: options.rounds,

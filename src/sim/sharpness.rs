@@ -31,7 +31,8 @@ pub struct TaskSharpness {
     /// `neighbour_reward / reward`, when the reward is positive.
     pub ratio: Option<f64>,
     /// `(reward - neighbour_reward) / optimum`: the share of the optimum lost when only this
-    /// task's coalition moves to the neighbour (when the optimum is positive).
+    /// task's coalition moves to the neighbour (when the optimum is positive); negative where
+    /// the neighbour earns more (it then takes a robot another task uses, or breaks a rule).
     pub lost: Option<f64>,
 }
 

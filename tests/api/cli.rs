@@ -230,6 +230,42 @@ fn simulate_runs_on_generated_problems_and_keeps_them() {
 }
 
 #[test]
+fn simulate_refuses_a_variant_before_any_run_and_names_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let variants = dir.path().join("variants.json");
+    std::fs::write(
+        &variants,
+        r#"[{"label": "fine", "name": "allocation-ucb", "options": {}},
+            {"label": "huge", "name": "allocation-ucb",
+             "options": {"maps": {"refit": {"max_fit_points": 1000}}}}]"#,
+    )
+    .unwrap();
+    let out = dir.path().join("out");
+    let (code, stdout, stderr) = cocoa(&[
+        "simulate",
+        "--strategy-file",
+        variants.to_str().unwrap(),
+        "--strategies",
+        "",
+        "--rounds",
+        "1",
+        "--iterations",
+        "5",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_ne!(code, 0, "{stdout}");
+    assert!(
+        stderr.contains(
+            "strategy \"huge\" on problem \"paper-team-1\": strategy_options.maps.refit.max_fit_points: must be an integer in 2..=500, got 1000"
+        ),
+        "{stderr}"
+    );
+    assert!(!out.exists(), "nothing ran, so nothing was written");
+}
+
+#[test]
 fn simulate_transfers_from_another_team_and_refuses_teams_of_other_tasks() {
     let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("data");
     let paper = data.join("paper-problems.json");
