@@ -42,6 +42,11 @@ pub struct RefitSchedule {
     pub max_fit_points: usize,
     /// Start the optimiser from the previous fit (else from the configured initial values).
     pub warm_start: bool,
+    /// Which observations a refit of more than `max_fit_points` uses (see [`FitSample`]).
+    /// Absent from options written before it existed, so a missing field is the stride they
+    /// were fitted with.
+    #[serde(skip_serializing_if = "FitSample::is_strided")]
+    pub sample: FitSample,
 }
 
 impl Default for RefitSchedule {
@@ -51,6 +56,38 @@ impl Default for RefitSchedule {
             every: 10,
             max_fit_points: 150,
             warm_start: true,
+            sample: FitSample::Strided,
+        }
+    }
+}
+
+/// How a refit picks `max_fit_points` of a task's observations when it has more.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FitSample {
+    /// An even stride through the data, the first and the newest included ([`strided`]). Each
+    /// new observation shifts the stride, so two refits ten observations apart share fewer and
+    /// fewer of their points (of 150: 133 at 160 observations, 75 at 300, 53 at 390), and the
+    /// hyper-parameters move with the sample as much as with the data.
+    #[default]
+    Strided,
+    /// The first observation and the `max_fit_points - 1` others whose fixed pseudo-random
+    /// keys are smallest ([`nested`]): a refit's sample is the previous one's with about
+    /// `max_fit_points / n` of each new observation's place swapped in, so the fit follows
+    /// the data rather than the sample.
+    Nested,
+}
+
+impl FitSample {
+    fn is_strided(&self) -> bool {
+        *self == FitSample::Strided
+    }
+
+    /// The indices of the `n` observations a fit on at most `cap` uses, in data order.
+    pub fn picks(self, n: usize, cap: usize) -> Vec<usize> {
+        match self {
+            FitSample::Strided => strided(n, cap),
+            FitSample::Nested => nested(n, cap),
         }
     }
 }
@@ -322,8 +359,17 @@ impl TraitRewardMaps {
         warm: Option<&Hyperparameters>,
         rng: &mut R,
     ) -> Result<GaussianProcess, GpError> {
-        let max_points = self.config.refit.max_fit_points;
-        let gp = fit_subsampled(&self.config.gp, max_points, x, y, self.prior(m), warm, rng)?;
+        let (max_points, sample) = (self.config.refit.max_fit_points, self.config.refit.sample);
+        let gp = fit_subsampled(
+            &self.config.gp,
+            max_points,
+            sample,
+            x,
+            y,
+            self.prior(m),
+            warm,
+            rng,
+        )?;
         let Some(misfit) = self.config.misfit_refit else {
             return Ok(gp);
         };
@@ -340,6 +386,7 @@ impl TraitRewardMaps {
         let refit = match fit_subsampled(
             &relaxed,
             max_points,
+            sample,
             x,
             y,
             self.prior(m),
@@ -394,6 +441,7 @@ impl TraitRewardMaps {
         match fit_subsampled(
             &config.gp,
             config.refit.max_fit_points,
+            config.refit.sample,
             &x,
             &y,
             PriorMean::Zero,
@@ -658,9 +706,41 @@ pub fn strided(n: usize, cap: usize) -> Vec<usize> {
         .collect()
 }
 
+/// Index 0 and the `cap - 1` other indices below `n` with the smallest keys, in order; the
+/// key of index `i` is the `i`-th draw of a fixed ChaCha8 stream, so the picks for `n + 1`
+/// are those for `n` with at most one index swapped (the new one, if its key is small enough).
+pub fn nested(n: usize, cap: usize) -> Vec<usize> {
+    use rand::RngExt;
+    let cap = cap.max(2);
+    if n <= cap {
+        return (0..n).collect();
+    }
+    let mut keys = rand_chacha::ChaCha8Rng::seed_from_u64(NESTED_SAMPLE_SEED);
+    let mut keyed: Vec<(u64, usize)> = (0..n).map(|i| (keys.random::<u64>(), i)).skip(1).collect();
+    keyed.select_nth_unstable(cap - 2);
+    let mut picks: Vec<usize> = std::iter::once(0)
+        .chain(keyed[..cap - 1].iter().map(|&(_, i)| i))
+        .collect();
+    picks.sort_unstable();
+    picks
+}
+
+/// The seed of [`nested`]'s keys (any fixed value; changing it changes every nested fit).
+const NESTED_SAMPLE_SEED: u64 = 0x6e65_7374_6564;
+
 /// The rows of `(x, y)` picked by [`strided`] (all of them when there are at most `cap`).
 fn subsample(x: &DMatrix<f64>, y: &[f64], cap: usize) -> (DMatrix<f64>, Vec<f64>) {
-    let picks = strided(y.len(), cap);
+    subsample_with(FitSample::Strided, x, y, cap)
+}
+
+/// The rows of `(x, y)` that `sample` picks (all of them when there are at most `cap`).
+fn subsample_with(
+    sample: FitSample,
+    x: &DMatrix<f64>,
+    y: &[f64],
+    cap: usize,
+) -> (DMatrix<f64>, Vec<f64>) {
+    let picks = sample.picks(y.len(), cap);
     if picks.len() == y.len() {
         return (x.clone(), y.to_vec());
     }
@@ -669,11 +749,13 @@ fn subsample(x: &DMatrix<f64>, y: &[f64], cap: usize) -> (DMatrix<f64>, Vec<f64>
     (xs, ys)
 }
 
-/// Fits hyper-parameters on at most `max_fit_points` of the data (see [`strided`]), then
+/// Fits hyper-parameters on at most `max_fit_points` of the data (picked by `sample`), then
 /// conditions on all of it with them.
+#[allow(clippy::too_many_arguments)]
 fn fit_subsampled<R: Rng>(
     config: &GpConfig,
     max_fit_points: usize,
+    sample: FitSample,
     x: &DMatrix<f64>,
     y: &[f64],
     prior: PriorMean,
@@ -683,7 +765,7 @@ fn fit_subsampled<R: Rng>(
     if y.len() <= max_fit_points.max(2) {
         return GaussianProcess::fit(config, x, y, prior, warm, rng);
     }
-    let (xs, ys) = subsample(x, y, max_fit_points);
+    let (xs, ys) = subsample_with(sample, x, y, max_fit_points);
     let sub = GaussianProcess::fit(config, &xs, &ys, prior.clone(), warm, rng)?;
     GaussianProcess::with_hyperparameters(config, x, y, prior, sub.hyperparameters().clone())
 }
@@ -732,6 +814,96 @@ mod tests {
                 .unwrap();
         }
         maps
+    }
+
+    /// The nested sample: `cap` distinct indices in order, the first included; each new
+    /// observation swaps at most one; and ten observations on it keeps nearly all the points the
+    /// stride changes (the reason it exists).
+    #[test]
+    fn a_nested_sample_changes_by_at_most_one_point_per_observation() {
+        use std::collections::BTreeSet;
+        assert_eq!(nested(5, 8), vec![0, 1, 2, 3, 4]);
+        let two = nested(3, 1);
+        assert!(
+            two.len() == 2 && two[0] == 0,
+            "a cap below two is two: {two:?}"
+        );
+        let mut previous: Option<BTreeSet<usize>> = None;
+        for n in 150..=420 {
+            let picks = FitSample::Nested.picks(n, 150);
+            assert_eq!(picks.len(), 150.min(n));
+            assert_eq!(picks[0], 0);
+            assert!(picks.windows(2).all(|w| w[0] < w[1]) && picks[149] < n);
+            assert_eq!(picks, nested(n, 150), "deterministic");
+            let set: BTreeSet<usize> = picks.into_iter().collect();
+            if let Some(previous) = &previous {
+                assert!(previous.difference(&set).count() <= 1, "{n}");
+            }
+            previous = Some(set);
+        }
+        let shared = |sample: FitSample| -> usize {
+            let a: BTreeSet<usize> = sample.picks(390, 150).into_iter().collect();
+            let b: BTreeSet<usize> = sample.picks(400, 150).into_iter().collect();
+            a.intersection(&b).count()
+        };
+        assert!(shared(FitSample::Nested) >= 140);
+        assert!(shared(FitSample::Strided) < 60);
+        // The keys are spread: the picks of 400 are not bunched at either end.
+        let picks = nested(400, 150);
+        let early = picks.iter().filter(|&&i| i < 200).count();
+        assert!((55..=95).contains(&early), "{early}");
+    }
+
+    /// A refit of more than `max_fit_points` fits on exactly the picks of its sample, then
+    /// conditions on every observation.
+    #[test]
+    fn a_refit_fits_on_its_samples_picks() {
+        let n = 60;
+        let x = DMatrix::from_fn(n, 2, |i, j| ((i * 7 + j * 3) % 13) as f64 / 13.0);
+        let y: Vec<f64> = (0..n)
+            .map(|i| (3.0 * x[(i, 0)]).sin() + x[(i, 1)] * x[(i, 1)])
+            .collect();
+        let config = GpConfig::default();
+        let fitted = |sample: FitSample| {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+            fit_subsampled(&config, 20, sample, &x, &y, PriorMean::Zero, None, &mut rng).unwrap()
+        };
+        for sample in [FitSample::Strided, FitSample::Nested] {
+            let gp = fitted(sample);
+            assert_eq!(gp.n_observations(), n);
+            let (xs, ys) = subsample_with(sample, &x, &y, 20);
+            assert_eq!(ys.len(), 20);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+            let alone = GaussianProcess::fit(&config, &xs, &ys, PriorMean::Zero, None, &mut rng);
+            assert_eq!(gp.hyperparameters(), alone.unwrap().hyperparameters());
+        }
+        assert_ne!(
+            fitted(FitSample::Strided).hyperparameters(),
+            fitted(FitSample::Nested).hyperparameters()
+        );
+    }
+
+    /// Options written before `refit.sample` existed read as the stride, and the stride is
+    /// not written, so their stored form is unchanged.
+    #[test]
+    fn a_missing_fit_sample_is_the_stride() {
+        let old: RefitSchedule = serde_json::from_str(
+            r#"{"dense_until": 30, "every": 10, "max_fit_points": 150, "warm_start": true}"#,
+        )
+        .unwrap();
+        assert_eq!(old, RefitSchedule::default());
+        assert_eq!(old.sample, FitSample::Strided);
+        assert!(!serde_json::to_string(&old).unwrap().contains("sample"));
+        let nested = RefitSchedule {
+            sample: FitSample::Nested,
+            ..RefitSchedule::default()
+        };
+        let text = serde_json::to_string(&nested).unwrap();
+        assert!(text.contains(r#""sample":"nested""#), "{text}");
+        assert_eq!(
+            serde_json::from_str::<RefitSchedule>(&text).unwrap(),
+            nested
+        );
     }
 
     #[test]
