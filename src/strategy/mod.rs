@@ -185,11 +185,14 @@ impl StrategySpec {
     }
 
     /// `{"name": name, "options": ..}` ready to deserialise, the options a caller left out
-    /// taken from the strategy's defaults field by field (a `maps` object given replaces the
-    /// default's whole). What is stored then spells out every option, so a field added later
-    /// with a default of its own (read as absent from options stored before it) never changes
-    /// an existing mission. Unknown names and non-object options are left for the
-    /// deserialiser to refuse.
+    /// taken from the strategy's defaults field by field; inside a `maps` object given, at
+    /// every depth (`{"maps": {"refit": {"sample": "nested"}}}` changes that field alone and
+    /// keeps the strategy's kernel, bounds and phantom point). The other option objects
+    /// (`early_beta`, ...) are taken whole, their own left-out fields at their documented
+    /// values. What is stored then spells out every option, so a field added later with a
+    /// default of its own (read as absent from options stored before it) never changes an
+    /// existing mission. Unknown names and non-object options are left for the deserialiser
+    /// to refuse.
     pub fn tagged_with_defaults(
         name: &str,
         options: Option<serde_json::Value>,
@@ -203,7 +206,14 @@ impl StrategySpec {
                 Some(serde_json::Value::Object(mut merged)),
                 Some(serde_json::Value::Object(given)),
             ) => {
-                merged.extend(given);
+                for (key, value) in given {
+                    match merged.get_mut(&key) {
+                        Some(default) if key == "maps" => merge_fields(default, value),
+                        _ => {
+                            merged.insert(key, value);
+                        }
+                    }
+                }
                 tagged["options"] = serde_json::Value::Object(merged);
             }
             (Some(defaults), None) => tagged["options"] = defaults,
@@ -764,6 +774,24 @@ impl Strategy for StrategyState {
     }
 }
 
+/// `given` laid over `base`: objects field by field at every depth, anything else (a number,
+/// a list, `null`) replacing what was there.
+fn merge_fields(base: &mut serde_json::Value, given: serde_json::Value) {
+    match (base, given) {
+        (serde_json::Value::Object(base), serde_json::Value::Object(given)) => {
+            for (key, value) in given {
+                match base.get_mut(&key) {
+                    Some(slot) => merge_fields(slot, value),
+                    None => {
+                        base.insert(key, value);
+                    }
+                }
+            }
+        }
+        (base, given) => *base = given,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -813,6 +841,26 @@ mod tests {
         assert_eq!(off.early_beta, None);
         assert_eq!(off.misfit_beta, None);
         assert_eq!(off.initial_spread, None);
+        // Inside `maps`, left-out fields keep the strategy's defaults at every depth; a value
+        // given (a number, `null`) replaces the default's.
+        let maps = allocation_ucb(StrategySpec::tagged_with_defaults(
+            "allocation-ucb",
+            Some(serde_json::json!({"maps": {
+                "refit": {"sample": "nested"},
+                "gp": {"length_scale_bounds": {"lower": 0.05}, "restarts": 3}
+            }})),
+        ));
+        let mut want = defaults.clone();
+        want.maps.refit.sample = crate::model::FitSample::Nested;
+        want.maps.gp.length_scale_bounds.lower = 0.05;
+        want.maps.gp.restarts = 3;
+        assert_eq!(maps, want);
+        // Other option objects are taken whole: `early_beta` without `taper` has none.
+        let early = allocation_ucb(StrategySpec::tagged_with_defaults(
+            "allocation-ucb",
+            Some(serde_json::json!({"early_beta": {"beta_scale": 0.4, "until": 60}})),
+        ));
+        assert_eq!(early.early_beta.unwrap().taper, 0);
         // Options stored before a field was on by default: every other field spelled out.
         type TurnOff = fn(&mut AllocationUcbOptions);
         let fields: [(&str, TurnOff); 4] = [
