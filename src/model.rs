@@ -72,9 +72,10 @@ pub enum FitSample {
     #[default]
     Strided,
     /// The first observation and the `max_fit_points - 1` others whose fixed pseudo-random
-    /// keys are smallest ([`nested`]): a refit's sample is the previous one's with about
-    /// `max_fit_points / n` of each new observation's place swapped in, so the fit follows
-    /// the data rather than the sample.
+    /// keys are smallest ([`nested`]): each new observation enters the sample with a
+    /// probability of about `max_fit_points / n` and then pushes one point out, so a refit's
+    /// sample is the previous one's with a few points swapped and the fit follows the data
+    /// rather than the sample.
     Nested,
 }
 
@@ -359,17 +360,8 @@ impl TraitRewardMaps {
         warm: Option<&Hyperparameters>,
         rng: &mut R,
     ) -> Result<GaussianProcess, GpError> {
-        let (max_points, sample) = (self.config.refit.max_fit_points, self.config.refit.sample);
-        let gp = fit_subsampled(
-            &self.config.gp,
-            max_points,
-            sample,
-            x,
-            y,
-            self.prior(m),
-            warm,
-            rng,
-        )?;
+        let schedule = &self.config.refit;
+        let gp = fit_subsampled(&self.config.gp, schedule, x, y, self.prior(m), warm, rng)?;
         let Some(misfit) = self.config.misfit_refit else {
             return Ok(gp);
         };
@@ -385,8 +377,7 @@ impl TraitRewardMaps {
         };
         let refit = match fit_subsampled(
             &relaxed,
-            max_points,
-            sample,
+            schedule,
             x,
             y,
             self.prior(m),
@@ -440,8 +431,7 @@ impl TraitRewardMaps {
         let (x, y) = subsample(x, y, max_points);
         match fit_subsampled(
             &config.gp,
-            config.refit.max_fit_points,
-            config.refit.sample,
+            &config.refit,
             &x,
             &y,
             PriorMean::Zero,
@@ -749,23 +739,22 @@ fn subsample_with(
     (xs, ys)
 }
 
-/// Fits hyper-parameters on at most `max_fit_points` of the data (picked by `sample`), then
-/// conditions on all of it with them.
-#[allow(clippy::too_many_arguments)]
+/// Fits hyper-parameters on at most `schedule.max_fit_points` of the data (picked by
+/// `schedule.sample`), then conditions on all of it with them.
 fn fit_subsampled<R: Rng>(
     config: &GpConfig,
-    max_fit_points: usize,
-    sample: FitSample,
+    schedule: &RefitSchedule,
     x: &DMatrix<f64>,
     y: &[f64],
     prior: PriorMean,
     warm: Option<&Hyperparameters>,
     rng: &mut R,
 ) -> Result<GaussianProcess, GpError> {
+    let max_fit_points = schedule.max_fit_points;
     if y.len() <= max_fit_points.max(2) {
         return GaussianProcess::fit(config, x, y, prior, warm, rng);
     }
-    let (xs, ys) = subsample_with(sample, x, y, max_fit_points);
+    let (xs, ys) = subsample_with(schedule.sample, x, y, max_fit_points);
     let sub = GaussianProcess::fit(config, &xs, &ys, prior.clone(), warm, rng)?;
     GaussianProcess::with_hyperparameters(config, x, y, prior, sub.hyperparameters().clone())
 }
@@ -866,7 +855,12 @@ mod tests {
         let config = GpConfig::default();
         let fitted = |sample: FitSample| {
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-            fit_subsampled(&config, 20, sample, &x, &y, PriorMean::Zero, None, &mut rng).unwrap()
+            let schedule = RefitSchedule {
+                max_fit_points: 20,
+                sample,
+                ..RefitSchedule::default()
+            };
+            fit_subsampled(&config, &schedule, &x, &y, PriorMean::Zero, None, &mut rng).unwrap()
         };
         for sample in [FitSample::Strided, FitSample::Nested] {
             let gp = fitted(sample);
