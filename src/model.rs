@@ -428,7 +428,7 @@ impl TraitRewardMaps {
         max_points: usize,
         rng: &mut R,
     ) -> Result<GaussianProcess, GpError> {
-        let (x, y) = subsample(x, y, max_points);
+        let (x, y) = subsample(FitSample::Strided, x, y, max_points);
         match fit_subsampled(
             &config.gp,
             &config.refit,
@@ -644,7 +644,7 @@ impl TraitRewardMaps {
         let mut priors = Vec::with_capacity(head.priors.len());
         for (p, (x, y)) in head.priors.iter().zip(demos) {
             crate::cancel::check()?;
-            let (x, y) = subsample(x, y, prior_points);
+            let (x, y) = subsample(FitSample::Strided, x, y, prior_points);
             let (gp, took) = p.restore(
                 &config.gp,
                 &x,
@@ -718,13 +718,8 @@ pub fn nested(n: usize, cap: usize) -> Vec<usize> {
 /// The seed of [`nested`]'s keys (any fixed value; changing it changes every nested fit).
 const NESTED_SAMPLE_SEED: u64 = 0x6e65_7374_6564;
 
-/// The rows of `(x, y)` picked by [`strided`] (all of them when there are at most `cap`).
-fn subsample(x: &DMatrix<f64>, y: &[f64], cap: usize) -> (DMatrix<f64>, Vec<f64>) {
-    subsample_with(FitSample::Strided, x, y, cap)
-}
-
 /// The rows of `(x, y)` that `sample` picks (all of them when there are at most `cap`).
-fn subsample_with(
+fn subsample(
     sample: FitSample,
     x: &DMatrix<f64>,
     y: &[f64],
@@ -754,7 +749,7 @@ fn fit_subsampled<R: Rng>(
     if y.len() <= max_fit_points.max(2) {
         return GaussianProcess::fit(config, x, y, prior, warm, rng);
     }
-    let (xs, ys) = subsample_with(schedule.sample, x, y, max_fit_points);
+    let (xs, ys) = subsample(schedule.sample, x, y, max_fit_points);
     let sub = GaussianProcess::fit(config, &xs, &ys, prior.clone(), warm, rng)?;
     GaussianProcess::with_hyperparameters(config, x, y, prior, sub.hyperparameters().clone())
 }
@@ -865,7 +860,7 @@ mod tests {
         for sample in [FitSample::Strided, FitSample::Nested] {
             let gp = fitted(sample);
             assert_eq!(gp.n_observations(), n);
-            let (xs, ys) = subsample_with(sample, &x, &y, 20);
+            let (xs, ys) = subsample(sample, &x, &y, 20);
             assert_eq!(ys.len(), 20);
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
             let alone = GaussianProcess::fit(&config, &xs, &ys, PriorMean::Zero, None, &mut rng);

@@ -86,16 +86,14 @@ pub fn sharpness(problem: &Problem) -> ProblemSharpness {
         .enumerate()
         .map(|(m, row)| {
             let peak = reward(m, row);
+            // The first of the best, in `neighbours`' order.
             let best = neighbours(row, &counts)
                 .into_iter()
                 .map(|r| {
                     let v = reward(m, &r);
                     (r, v)
                 })
-                .fold(None, |best: Option<(Vec<u32>, f64)>, (r, v)| match best {
-                    Some((_, b)) if b >= v => best,
-                    _ => Some((r, v)),
-                });
+                .reduce(|best, next| if next.1 > best.1 { next } else { best });
             let neighbour_reward = best.as_ref().map(|(_, v)| *v);
             TaskSharpness {
                 task: problem.tasks[m].to_string(),
@@ -125,22 +123,19 @@ pub fn sharpness(problem: &Problem) -> ProblemSharpness {
 pub fn table(problems: &[ProblemSharpness]) -> String {
     use std::fmt::Write;
     let fmt = |v: Option<f64>, digits: usize| v.map_or("-".to_owned(), |v| format!("{v:.digits$}"));
-    let row = |r: &[u32]| {
-        let items: Vec<String> = r.iter().map(u32::to_string).collect();
-        format!("[{}]", items.join(","))
-    };
+    // Coalitions and allocations as the trial records write them (`[[1,0],[0,2]]`).
+    let row = |r: &[u32]| serde_json::to_string(r).unwrap_or_default();
     let mut out = String::new();
     let (mut needles, mut tasks, mut with_needle) = (0, 0, 0);
     for p in problems {
-        let rows: Vec<String> = p.allocation.iter().map(|r| row(r)).collect();
         let _ = writeln!(
             out,
-            "{} ({}, {} robots): optimum {:.4} at [{}]",
+            "{} ({}, {} robots): optimum {:.4} at {}",
             p.problem,
             p.kind,
             p.robots,
             p.optimum,
-            rows.join(",")
+            serde_json::to_string(&p.allocation).unwrap_or_default()
         );
         let _ = writeln!(
             out,

@@ -204,15 +204,15 @@ impl StrategySpec {
         match (defaults, options) {
             (
                 Some(serde_json::Value::Object(mut merged)),
-                Some(serde_json::Value::Object(given)),
+                Some(serde_json::Value::Object(mut given)),
             ) => {
-                for (key, value) in given {
-                    match merged.get_mut(&key) {
-                        Some(default) if key == "maps" => merge_fields(default, value),
-                        _ => {
-                            merged.insert(key, value);
-                        }
-                    }
+                let maps = given.remove("maps");
+                merged.extend(given);
+                if let Some(maps) = maps {
+                    merge_fields(
+                        merged.entry("maps").or_insert(serde_json::Value::Null),
+                        maps,
+                    );
                 }
                 tagged["options"] = serde_json::Value::Object(merged);
             }
