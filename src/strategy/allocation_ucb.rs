@@ -96,6 +96,10 @@ pub struct AllocationUcbOptions {
     /// absent: `beta_t` as the rule gives it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub random_beta: Option<RandomBeta>,
+    /// Now and then a proposal that gives one task a coalition it has not tried (see
+    /// [`Sweep`]); absent: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sweep: Option<Sweep>,
     pub maps: MapConfig,
 }
 
@@ -130,6 +134,51 @@ impl RandomBeta {
         rand_distr::Gamma::new(self.shape, 1.0 / self.shape).map_or(1.0, |gamma| gamma.sample(rng))
     }
 }
+
+/// Trials that try what the maps cannot hint at: from the `after`-th observation until the
+/// `until`-th, one UCB proposal in `every` is a *sweep* of one task (the tasks in turn). The
+/// sweeping task takes the coalition with the best bound among those it has not tried (its
+/// aggregate neither observed, nor pending, nor the phantom origin's), its bound with
+/// `beta_scale` if that is larger than its own; the other tasks take their usual bounds, and
+/// the whole allocation is maximised as any other (exactly where the box allows). A narrow
+/// peak on a team where one robot is a large step (a *needle*: `cocoa problems sharpness`) is
+/// hinted at by nothing observed around it, and a UCB settled on a wider decoy tries a few
+/// dozen of a task's coalitions in a mission; a sweep adds one untried coalition of each task
+/// every `every * n_tasks` observations, in the order the bound gives. If every coalition the
+/// sweeping task may take has been tried, the proposal is the usual one.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sweep {
+    pub every: usize,
+    pub after: usize,
+    /// Absent: sweeps to the end of the mission.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub until: Option<usize>,
+    #[serde(default)]
+    pub beta_scale: f64,
+    /// Sweep a task only while its map's fitted white-noise variance (standardised-reward
+    /// units, as [`MisfitBeta`]'s test) exceeds this: its turn passes otherwise. Absent: every
+    /// task in its turn.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_variance: Option<f64>,
+}
+
+impl Sweep {
+    /// The task swept at observation `t`, if the proposal at `t` is a sweep.
+    pub fn task_at(&self, t: usize, n_tasks: usize) -> Option<usize> {
+        let ended = self.until.is_some_and(|until| t >= until);
+        if self.every == 0 || n_tasks == 0 || t < self.after || ended {
+            return None;
+        }
+        let k = t - self.after;
+        k.is_multiple_of(self.every)
+            .then(|| (k / self.every) % n_tasks)
+    }
+}
+
+/// A squared distance in normalised trait space under which two aggregates are the same
+/// coalition's (rounding apart; distinct coalitions differ by at least one robot's traits).
+const SAME_AGGREGATE: f64 = 1e-12;
 
 /// The default space-filling start: the best of 64 random allocations (chosen on both training
 /// sets and the paper's teams: `docs/results/tuning/`).
@@ -276,6 +325,7 @@ impl Default for AllocationUcbOptions {
             initial_spread: Some(DEFAULT_INITIAL_SPREAD),
             initial_random_with_prior: Some(0),
             random_beta: None,
+            sweep: None,
             maps: MapConfig {
                 gp: GpConfig {
                     kernel: KernelKind::Ard,
@@ -388,6 +438,15 @@ impl Strategy for AllocationUcb {
             .options
             .early_beta
             .map(|early| early.scale_at(t, self.options.beta_scale));
+        let swept = self
+            .options
+            .sweep
+            .and_then(|sweep| Some((sweep, sweep.task_at(t, ctx.n_tasks)?)))
+            .filter(|(sweep, task)| {
+                sweep
+                    .noise_variance
+                    .is_none_or(|noise| ctx.maps.gp(*task).hyperparameters().noise_variance > noise)
+            });
         let weights: Vec<f64> = (0..ctx.n_tasks)
             .map(|m| {
                 let misfit = self.options.misfit_beta.filter(|misfit| {
@@ -400,16 +459,40 @@ impl Strategy for AllocationUcb {
                     (None, Some(early)) => early,
                     (None, None) => self.options.beta_scale,
                 };
+                let scale = match swept {
+                    Some((sweep, task)) if task == m => scale.max(sweep.beta_scale),
+                    _ => scale,
+                };
                 (unscaled * scale).max(0.0).sqrt()
             })
             .collect();
+        // The sweeping task's tried aggregates, and the price that puts every tried coalition
+        // below every untried one.
+        let tried = swept.map(|(_, task)| {
+            let largest = ctx
+                .history
+                .iter()
+                .filter_map(|o| o.rewards.get(task))
+                .fold(0.0_f64, |acc, r| acc.max(r.abs()));
+            let penalty = 1e3 * (1.0 + weights[task]) * (1.0 + largest);
+            (task, tried_aggregates(ctx, task), penalty)
+        });
         let ucb = |task: usize, x: &DMatrix<f64>, rows: Rows| -> Result<Vec<f64>, StrategyError> {
             let (mu, sd) = match rows {
                 Rows::Box => ctx.maps.predict_kept(task, x)?,
                 Rows::Neighbours => ctx.maps.predict(task, x)?,
             };
             let w = weights[task];
-            let values: Vec<f64> = mu.iter().zip(&sd).map(|(m, s)| m + w * s).collect();
+            let mut values: Vec<f64> = mu.iter().zip(&sd).map(|(m, s)| m + w * s).collect();
+            if let Some((swept, seen, penalty)) = &tried
+                && *swept == task
+            {
+                for (i, value) in values.iter_mut().enumerate() {
+                    if is_tried(x.row(i).iter().copied(), seen) {
+                        *value -= penalty;
+                    }
+                }
+            }
             if let Some(index) = values.iter().position(|v| !v.is_finite()) {
                 return Err(GpError::NonFinite {
                     what: "acquisition values",
@@ -427,8 +510,18 @@ impl Strategy for AllocationUcb {
             || transfer_starts(ctx, last.as_deref(), self.options.random_starts, rng),
             &ucb,
         )?;
-        let reason = if found.exact { "ucb" } else { "ucb-transfer" };
         let allocation = found.rows;
+        let sweeping = tried.as_ref().is_some_and(|(task, seen, _)| {
+            let y =
+                Allocation::from_rows_unchecked(allocation.clone()).normalised_aggregate(ctx.team);
+            !is_tried(y.row(*task).iter().copied(), seen)
+        });
+        let reason = match (found.exact, sweeping) {
+            (true, false) => "ucb",
+            (false, false) => "ucb-transfer",
+            (true, true) => "ucb-sweep",
+            (false, true) => "ucb-transfer-sweep",
+        };
         self.last = Some(allocation.clone());
         Ok(Proposal {
             allocation: Allocation::from_rows_unchecked(allocation),
@@ -440,6 +533,35 @@ impl Strategy for AllocationUcb {
     fn team_changed(&mut self) {
         self.last = None;
     }
+}
+
+/// The normalised aggregates task `task` has been given: observed, pending, and the origin
+/// where the maps hold a phantom observation there.
+fn tried_aggregates(ctx: &Context, task: usize) -> Vec<Vec<f64>> {
+    let mut seen: Vec<Vec<f64>> = ctx
+        .history
+        .iter()
+        .map(|o| &o.aggregate)
+        .chain(ctx.pending)
+        .map(|aggregate| ctx.team.normalise_rows(aggregate))
+        .filter(|y| task < y.nrows())
+        .map(|y| y.row(task).iter().copied().collect())
+        .collect();
+    if ctx.maps.config().phantom_origin {
+        seen.push(vec![0.0; ctx.team.active_traits().len()]);
+    }
+    seen
+}
+
+/// Whether the aggregate `y` is one of `seen` (within rounding).
+fn is_tried(y: impl Iterator<Item = f64> + Clone, seen: &[Vec<f64>]) -> bool {
+    seen.iter().any(|s| {
+        y.clone()
+            .zip(s)
+            .map(|(a, b)| (a - b) * (a - b))
+            .sum::<f64>()
+            < SAME_AGGREGATE
+    })
 }
 
 /// `ln` of [`allocation_count_for`], summed per species so that it never overflows.
@@ -764,6 +886,252 @@ mod tests {
             ..options.clone()
         };
         assert_eq!(first(&warm, &two).reason, "initial-random");
+    }
+
+    #[test]
+    fn sweeps_take_the_tasks_in_turn_between_after_and_until() {
+        let sweep = Sweep {
+            every: 3,
+            after: 20,
+            until: Some(33),
+            beta_scale: 0.0,
+            noise_variance: None,
+        };
+        let swept: Vec<(usize, usize)> = (0..40)
+            .filter_map(|t| Some((t, sweep.task_at(t, 2)?)))
+            .collect();
+        assert_eq!(swept, [(20, 0), (23, 1), (26, 0), (29, 1), (32, 0)]);
+        let endless = Sweep {
+            until: None,
+            ..sweep
+        };
+        assert_eq!(endless.task_at(20 + 3 * 1001, 2), Some(1));
+        assert_eq!(Sweep { every: 0, ..sweep }.task_at(20, 2), None);
+    }
+
+    /// A mission of 40 trials on a smooth map with a sweep every other observation from the
+    /// 4th: every sweep gives its task a coalition it has not been given, with the best summed
+    /// bound among the allocations that do so (brute force over all 7,000 allocations); every
+    /// other proposal is the plain UCB's.
+    #[test]
+    fn a_sweep_gives_its_task_the_best_untried_coalition() {
+        let (team, mut maps, _) = spread_fixture();
+        let constraints = Constraints::default();
+        let counts = team.counts();
+        let sweep = Sweep {
+            every: 2,
+            after: 4,
+            until: Some(36),
+            beta_scale: 0.0,
+            noise_variance: None,
+        };
+        let options = AllocationUcbOptions {
+            initial_random: 4,
+            early_beta: None,
+            misfit_beta: None,
+            sweep: Some(sweep),
+            ..AllocationUcbOptions::default()
+        };
+        let mut strategy = AllocationUcb::new(options.clone());
+        let peak =
+            Allocation::from_rows_unchecked(vec![vec![2, 0, 0], vec![0, 3, 0], vec![0, 0, 1]])
+                .normalised_aggregate(&team);
+        let reward = |y: &DMatrix<f64>, m: usize| {
+            10.0 * (-(y.row(m) - peak.row(m)).norm_squared() / 0.3).exp()
+        };
+        // Every allocation of the box: each species' robots over three tasks or idle.
+        let split = |n: u32| -> Vec<[u32; 3]> {
+            let mut out = vec![];
+            for a in 0..=n {
+                for b in 0..=n - a {
+                    for c in 0..=n - a - b {
+                        out.push([a, b, c]);
+                    }
+                }
+            }
+            out
+        };
+        let mut everything: Vec<Vec<Vec<u32>>> = vec![];
+        for d in split(counts[0]) {
+            for r in split(counts[1]) {
+                for k in split(counts[2]) {
+                    everything.push((0..3).map(|m| vec![d[m], r[m], k[m]]).collect());
+                }
+            }
+        }
+        assert_eq!(everything.len(), 35 * 20 * 10);
+        let mut history: Vec<Observation> = vec![];
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut sweeps = 0;
+        for t in 0..40 {
+            let ctx = Context {
+                team: &team,
+                constraints: &constraints,
+                available: &counts,
+                n_tasks: 3,
+                horizon: 40,
+                maps: &maps,
+                history: &history,
+                pending: &[],
+                cache: SearchCache::default(),
+            };
+            let proposal = strategy.propose(&ctx, &mut rng).unwrap();
+            let y = proposal.allocation.normalised_aggregate(&team);
+            match sweep.task_at(t, 3) {
+                Some(task) => {
+                    sweeps += 1;
+                    assert_eq!(proposal.reason, "ucb-sweep", "trial {t}");
+                    let seen = tried_aggregates(&ctx, task);
+                    assert!(!is_tried(y.row(task).iter().copied(), &seen), "trial {t}");
+                    let w = strategy.beta(t, allocation_count_for(&counts, 3)).sqrt();
+                    let bound = |rows: &[Vec<u32>]| -> f64 {
+                        let x = Allocation::from_rows_unchecked(rows.to_vec())
+                            .normalised_aggregate(&team);
+                        (0..3)
+                            .map(|m| {
+                                let row = DMatrix::from_fn(1, 2, |_, j| x[(m, j)]);
+                                let (mu, sd) = maps.predict(m, &row).unwrap();
+                                mu[0] + w * sd[0]
+                            })
+                            .sum()
+                    };
+                    let best = everything
+                        .iter()
+                        .filter(|rows| {
+                            let x = Allocation::from_rows_unchecked(rows.to_vec())
+                                .normalised_aggregate(&team);
+                            !is_tried(x.row(task).iter().copied(), &seen)
+                        })
+                        .map(|rows| bound(rows))
+                        .fold(f64::NEG_INFINITY, f64::max);
+                    let got = bound(proposal.allocation.rows());
+                    assert!(
+                        (got - best).abs() < 1e-9 * best.abs().max(1.0),
+                        "trial {t}: {got} against {best}"
+                    );
+                }
+                None if t >= 4 => assert_eq!(proposal.reason, "ucb", "trial {t}"),
+                None => assert_eq!(proposal.reason, "initial-random"),
+            }
+            let rewards: Vec<f64> = (0..3).map(|m| reward(&y, m)).collect();
+            maps.add(&y, &rewards, &mut rng).unwrap();
+            history.push(Observation {
+                aggregate: proposal.allocation.aggregate_rows(&team),
+                allocation: proposal.allocation,
+                rewards,
+                team_version: 0,
+            });
+        }
+        assert_eq!(sweeps, 16);
+    }
+
+    /// A task that has been given every coalition it may take (the phantom origin counted):
+    /// the sweep changes nothing, and the proposal is the plain UCB's.
+    #[test]
+    fn a_sweep_with_nothing_untried_is_the_plain_proposal() {
+        let team = Team::new(
+            &["speed", "payload"],
+            &[SpeciesSpec {
+                name: "drone".into(),
+                count: 1,
+                traits: vec![3.0, 1.0],
+            }],
+        )
+        .unwrap();
+        let constraints = Constraints::default();
+        let counts = team.counts();
+        let defaults = AllocationUcbOptions::default();
+        let mut maps = TraitRewardMaps::new(defaults.maps.clone(), 2, 2).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut history = vec![];
+        for rows in [vec![vec![1], vec![0]], vec![vec![0], vec![1]]] {
+            let allocation = Allocation::from_rows_unchecked(rows);
+            let y = allocation.normalised_aggregate(&team);
+            maps.add(&y, &[1.0, 2.0], &mut rng).unwrap();
+            history.push(Observation {
+                aggregate: allocation.aggregate_rows(&team),
+                allocation,
+                rewards: vec![1.0, 2.0],
+                team_version: 0,
+            });
+        }
+        let ctx = Context {
+            team: &team,
+            constraints: &constraints,
+            available: &counts,
+            n_tasks: 2,
+            horizon: 10,
+            maps: &maps,
+            history: &history,
+            pending: &[],
+            cache: SearchCache::default(),
+        };
+        let propose = |sweep| {
+            let options = AllocationUcbOptions {
+                initial_random: 0,
+                sweep,
+                ..defaults.clone()
+            };
+            AllocationUcb::new(options)
+                .propose(&ctx, &mut ChaCha8Rng::seed_from_u64(1))
+                .unwrap()
+        };
+        let sweep = Sweep {
+            every: 1,
+            after: 0,
+            until: None,
+            beta_scale: 0.0,
+            noise_variance: None,
+        };
+        let plain = propose(None);
+        let swept = propose(Some(sweep));
+        assert_eq!(swept.allocation, plain.allocation);
+        assert_eq!(swept.reason, "ucb");
+    }
+
+    /// The noise test: a task whose map is fitted with no more noise than `noise_variance`
+    /// passes its turn, and the proposal is the plain one.
+    #[test]
+    fn a_sweep_passes_a_task_fitted_with_little_noise() {
+        let fixture = spread_fixture();
+        let constraints = Constraints::default();
+        let counts = fixture.0.counts();
+        let ctx = spread_context(&fixture, &constraints, &counts, &[]);
+        // One observation so far: a sweep every observation from the first sweeps task 1.
+        let noise = ctx.maps.gp(1).hyperparameters().noise_variance;
+        let propose = |sweep: Option<Sweep>| {
+            let options = AllocationUcbOptions {
+                initial_random: 0,
+                sweep,
+                ..AllocationUcbOptions::default()
+            };
+            AllocationUcb::new(options)
+                .propose(&ctx, &mut ChaCha8Rng::seed_from_u64(1))
+                .unwrap()
+        };
+        let gated = |noise_variance| {
+            Some(Sweep {
+                every: 1,
+                after: 0,
+                until: None,
+                beta_scale: 0.0,
+                noise_variance,
+            })
+        };
+        let plain = propose(None);
+        assert_eq!(plain.reason, "ucb");
+        let passed = propose(gated(Some(noise)));
+        assert_eq!(
+            (passed.allocation, passed.reason),
+            (plain.allocation.clone(), plain.reason)
+        );
+        let swept = propose(gated(Some(noise * 0.5)));
+        assert_eq!(swept.reason, "ucb-sweep");
+        assert_ne!(
+            swept.allocation.rows()[1],
+            fixture.2[0].allocation.rows()[1]
+        );
+        assert_eq!(propose(gated(None)).allocation, swept.allocation);
     }
 
     #[test]

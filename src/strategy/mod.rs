@@ -25,7 +25,7 @@ use thiserror::Error;
 
 pub use allocation_ucb::{
     AllocationUcb, AllocationUcbOptions, DEFAULT_EARLY_BETA, DEFAULT_INITIAL_RANDOM,
-    DEFAULT_INITIAL_SPREAD, EarlyBeta, InitialSpread, MisfitBeta, RandomBeta,
+    DEFAULT_INITIAL_SPREAD, EarlyBeta, InitialSpread, MisfitBeta, RandomBeta, Sweep,
 };
 pub use baselines::{Fd, FdOptions, Ia, IaOptions, RandomAllocation, Us, UsOptions};
 pub use cmtab::{Cmtab, CmtabOptions, Projection, RescaleOver};
@@ -445,6 +445,17 @@ impl StrategySpec {
                     )?;
                     int("early_beta.until", early.until as u64, ranges::EARLY_TRIALS)?;
                     int("early_beta.taper", early.taper as u64, ranges::EARLY_TRIALS)?;
+                }
+                if let Some(sweep) = &o.sweep {
+                    int("sweep.every", sweep.every as u64, ranges::SWEEP_EVERY)?;
+                    int("sweep.after", sweep.after as u64, ranges::EARLY_TRIALS)?;
+                    if let Some(until) = sweep.until {
+                        int("sweep.until", until as u64, ranges::EARLY_TRIALS)?;
+                    }
+                    real("sweep.beta_scale", sweep.beta_scale, ranges::BETA_SCALE)?;
+                    if let Some(noise) = sweep.noise_variance {
+                        real("sweep.noise_variance", noise, ranges::GP_NOISE_VARIANCE)?;
+                    }
                 }
                 int("max_rows", o.max_rows as u64, ranges::MAX_ROWS)?;
                 int(
@@ -932,6 +943,13 @@ mod tests {
     #[test]
     fn absurd_values_are_refused_naming_the_field() {
         let ucb = AllocationUcbOptions::default();
+        let sweep = Sweep {
+            every: 3,
+            after: 20,
+            until: None,
+            beta_scale: 0.3,
+            noise_variance: None,
+        };
         let with_gp = |f: &dyn Fn(&mut GpConfig)| {
             let mut o = ucb.clone();
             f(&mut o.maps.gp);
@@ -1022,6 +1040,43 @@ mod tests {
                     ..ucb.clone()
                 }),
                 "strategy_options.initial_spread.candidates",
+            ),
+            (
+                StrategySpec::AllocationUcb(AllocationUcbOptions {
+                    sweep: Some(Sweep { every: 0, ..sweep }),
+                    ..ucb.clone()
+                }),
+                "strategy_options.sweep.every",
+            ),
+            (
+                StrategySpec::AllocationUcb(AllocationUcbOptions {
+                    sweep: Some(Sweep {
+                        until: Some(1_000_000_000),
+                        ..sweep
+                    }),
+                    ..ucb.clone()
+                }),
+                "strategy_options.sweep.until",
+            ),
+            (
+                StrategySpec::AllocationUcb(AllocationUcbOptions {
+                    sweep: Some(Sweep {
+                        beta_scale: f64::INFINITY,
+                        ..sweep
+                    }),
+                    ..ucb.clone()
+                }),
+                "strategy_options.sweep.beta_scale",
+            ),
+            (
+                StrategySpec::AllocationUcb(AllocationUcbOptions {
+                    sweep: Some(Sweep {
+                        noise_variance: Some(f64::NAN),
+                        ..sweep
+                    }),
+                    ..ucb.clone()
+                }),
+                "strategy_options.sweep.noise_variance",
             ),
             (
                 StrategySpec::AllocationUcb(AllocationUcbOptions {

@@ -185,6 +185,8 @@ pub const TRANSFER_STEP: IntRange = IntRange::new(1, 1_000_000);
 pub const TRANSFER_STEPS_LEN: IntRange = IntRange::new(1, 16);
 /// Random starts of the transfer search.
 pub const RANDOM_STARTS: IntRange = IntRange::new(0, 1_000);
+/// One UCB proposal in `sweep.every` is a sweep.
+pub const SWEEP_EVERY: IntRange = IntRange::new(1, 100_000);
 /// Random allocations scored per trial of the space-filling start.
 pub const SPREAD_CANDIDATES: IntRange = IntRange::new(1, 256);
 
@@ -405,6 +407,16 @@ pub fn table() -> Vec<(&'static str, String)> {
         (
             "early_beta.until, early_beta.taper (allocation-ucb)",
             EARLY_TRIALS.describe(),
+        ),
+        ("sweep.every (allocation-ucb)", SWEEP_EVERY.describe()),
+        (
+            "sweep.after, sweep.until (allocation-ucb)",
+            EARLY_TRIALS.describe(),
+        ),
+        ("sweep.beta_scale (allocation-ucb)", BETA_SCALE.describe()),
+        (
+            "sweep.noise_variance (allocation-ucb)",
+            GP_NOISE_VARIANCE.describe(),
         ),
         ("max_rows (allocation-ucb)", MAX_ROWS.describe()),
         (
