@@ -190,13 +190,7 @@ impl InitialSpread {
     /// observation there.
     fn propose(&self, ctx: &Context, rng: &mut ChaCha8Rng) -> Result<Proposal, StrategyError> {
         let origin = ctx.maps.config().phantom_origin;
-        let seen: Vec<DMatrix<f64>> = ctx
-            .history
-            .iter()
-            .map(|o| &o.aggregate)
-            .chain(ctx.pending)
-            .map(|aggregate| ctx.team.normalise_rows(aggregate))
-            .collect();
+        let seen = given_aggregates(ctx);
         let score =
             |p: &Proposal| spread(&p.allocation.normalised_aggregate(ctx.team), &seen, origin);
         let mut best = RandomAllocation.propose(ctx, rng)?;
@@ -217,23 +211,41 @@ impl InitialSpread {
 /// `seen`, the origin counted when `origin` (infinite for a task with neither).
 fn spread(y: &DMatrix<f64>, seen: &[DMatrix<f64>], origin: bool) -> f64 {
     (0..y.nrows())
-        .map(|m| {
-            let row = y.row(m);
-            let from_origin = if origin {
-                row.norm_squared()
-            } else {
-                f64::INFINITY
-            };
-            seen.iter()
-                .map(|s| {
-                    row.iter()
-                        .zip(s.row(m).iter())
-                        .map(|(a, b)| (a - b) * (a - b))
-                        .sum::<f64>()
-                })
-                .fold(from_origin, f64::min)
-        })
+        .map(|m| nearest(y.row(m), seen, m, origin))
         .sum()
+}
+
+/// A row of normalised aggregates (one task's, one coalition's).
+type AggregateRow<'a> =
+    nalgebra::MatrixView<'a, f64, nalgebra::U1, nalgebra::Dyn, nalgebra::U1, nalgebra::Dyn>;
+
+/// The squared distance from `row` to the nearest of task `task`'s rows among `seen`, the
+/// origin counted when `origin` (infinite with neither).
+fn nearest(row: AggregateRow<'_>, seen: &[DMatrix<f64>], task: usize, origin: bool) -> f64 {
+    let from_origin = if origin {
+        row.norm_squared()
+    } else {
+        f64::INFINITY
+    };
+    seen.iter()
+        .map(|s| {
+            row.iter()
+                .zip(s.row(task).iter())
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum::<f64>()
+        })
+        .fold(from_origin, f64::min)
+}
+
+/// The normalised aggregates (tasks x active traits) of the trials the mission has run and of
+/// those still pending: what its tasks have been given.
+fn given_aggregates(ctx: &Context) -> Vec<DMatrix<f64>> {
+    ctx.history
+        .iter()
+        .map(|o| &o.aggregate)
+        .chain(ctx.pending)
+        .map(|aggregate| ctx.team.normalise_rows(aggregate))
+        .collect()
 }
 
 /// A task whose fitted white-noise variance (standardised-reward units) exceeds
@@ -475,8 +487,12 @@ impl Strategy for AllocationUcb {
                 .filter_map(|o| o.rewards.get(task))
                 .fold(0.0_f64, |acc, r| acc.max(r.abs()));
             let penalty = 1e3 * (1.0 + weights[task]) * (1.0 + largest);
-            (task, tried_aggregates(ctx, task), penalty)
+            (task, given_aggregates(ctx), penalty)
         });
+        let origin = ctx.maps.config().phantom_origin;
+        let is_tried = |row: AggregateRow<'_>, task: usize, seen: &[DMatrix<f64>]| {
+            nearest(row, seen, task, origin) < SAME_AGGREGATE
+        };
         let ucb = |task: usize, x: &DMatrix<f64>, rows: Rows| -> Result<Vec<f64>, StrategyError> {
             let (mu, sd) = match rows {
                 Rows::Box => ctx.maps.predict_kept(task, x)?,
@@ -488,7 +504,7 @@ impl Strategy for AllocationUcb {
                 && *swept == task
             {
                 for (i, value) in values.iter_mut().enumerate() {
-                    if is_tried(x.row(i).iter().copied(), seen) {
+                    if is_tried(x.row(i), task, seen) {
                         *value -= penalty;
                     }
                 }
@@ -514,7 +530,7 @@ impl Strategy for AllocationUcb {
         let sweeping = tried.as_ref().is_some_and(|(task, seen, _)| {
             let y =
                 Allocation::from_rows_unchecked(allocation.clone()).normalised_aggregate(ctx.team);
-            !is_tried(y.row(*task).iter().copied(), seen)
+            !is_tried(y.row(*task), *task, seen)
         });
         let reason = match (found.exact, sweeping) {
             (true, false) => "ucb",
@@ -533,35 +549,6 @@ impl Strategy for AllocationUcb {
     fn team_changed(&mut self) {
         self.last = None;
     }
-}
-
-/// The normalised aggregates task `task` has been given: observed, pending, and the origin
-/// where the maps hold a phantom observation there.
-fn tried_aggregates(ctx: &Context, task: usize) -> Vec<Vec<f64>> {
-    let mut seen: Vec<Vec<f64>> = ctx
-        .history
-        .iter()
-        .map(|o| &o.aggregate)
-        .chain(ctx.pending)
-        .map(|aggregate| ctx.team.normalise_rows(aggregate))
-        .filter(|y| task < y.nrows())
-        .map(|y| y.row(task).iter().copied().collect())
-        .collect();
-    if ctx.maps.config().phantom_origin {
-        seen.push(vec![0.0; ctx.team.active_traits().len()]);
-    }
-    seen
-}
-
-/// Whether the aggregate `y` is one of `seen` (within rounding).
-fn is_tried(y: impl Iterator<Item = f64> + Clone, seen: &[Vec<f64>]) -> bool {
-    seen.iter().any(|s| {
-        y.clone()
-            .zip(s)
-            .map(|(a, b)| (a - b) * (a - b))
-            .sum::<f64>()
-            < SAME_AGGREGATE
-    })
 }
 
 /// `ln` of [`allocation_count_for`], summed per species so that it never overflows.
@@ -713,7 +700,7 @@ mod tests {
             team,
             constraints,
             available,
-            n_tasks: 3,
+            n_tasks: maps.n_tasks(),
             horizon: 50,
             maps,
             history,
@@ -915,7 +902,7 @@ mod tests {
     /// other proposal is the plain UCB's.
     #[test]
     fn a_sweep_gives_its_task_the_best_untried_coalition() {
-        let (team, mut maps, _) = spread_fixture();
+        let (team, maps, _) = spread_fixture();
         let constraints = Constraints::default();
         let counts = team.counts();
         let sweep = Sweep {
@@ -939,54 +926,28 @@ mod tests {
         let reward = |y: &DMatrix<f64>, m: usize| {
             10.0 * (-(y.row(m) - peak.row(m)).norm_squared() / 0.3).exp()
         };
-        // Every allocation of the box: each species' robots over three tasks or idle.
-        let split = |n: u32| -> Vec<[u32; 3]> {
-            let mut out = vec![];
-            for a in 0..=n {
-                for b in 0..=n - a {
-                    for c in 0..=n - a - b {
-                        out.push([a, b, c]);
-                    }
-                }
-            }
-            out
-        };
-        let mut everything: Vec<Vec<Vec<u32>>> = vec![];
-        for d in split(counts[0]) {
-            for r in split(counts[1]) {
-                for k in split(counts[2]) {
-                    everything.push((0..3).map(|m| vec![d[m], r[m], k[m]]).collect());
-                }
-            }
-        }
+        let everything = crate::solver::constrained::tests::all_allocations(&counts, 3);
         assert_eq!(everything.len(), 35 * 20 * 10);
-        let mut history: Vec<Observation> = vec![];
+        let mut mission = (team, maps, vec![]);
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         let mut sweeps = 0;
         for t in 0..40 {
-            let ctx = Context {
-                team: &team,
-                constraints: &constraints,
-                available: &counts,
-                n_tasks: 3,
-                horizon: 40,
-                maps: &maps,
-                history: &history,
-                pending: &[],
-                cache: SearchCache::default(),
-            };
+            let ctx = spread_context(&mission, &constraints, &counts, &[]);
+            let (team, maps, _) = &mission;
             let proposal = strategy.propose(&ctx, &mut rng).unwrap();
-            let y = proposal.allocation.normalised_aggregate(&team);
+            let y = proposal.allocation.normalised_aggregate(team);
             match sweep.task_at(t, 3) {
                 Some(task) => {
                     sweeps += 1;
                     assert_eq!(proposal.reason, "ucb-sweep", "trial {t}");
-                    let seen = tried_aggregates(&ctx, task);
-                    assert!(!is_tried(y.row(task).iter().copied(), &seen), "trial {t}");
+                    let seen = given_aggregates(&ctx);
+                    let is_tried =
+                        |x: &DMatrix<f64>| nearest(x.row(task), &seen, task, true) < SAME_AGGREGATE;
+                    assert!(!is_tried(&y), "trial {t}");
                     let w = strategy.beta(t, allocation_count_for(&counts, 3)).sqrt();
                     let bound = |rows: &[Vec<u32>]| -> f64 {
                         let x = Allocation::from_rows_unchecked(rows.to_vec())
-                            .normalised_aggregate(&team);
+                            .normalised_aggregate(team);
                         (0..3)
                             .map(|m| {
                                 let row = DMatrix::from_fn(1, 2, |_, j| x[(m, j)]);
@@ -999,8 +960,8 @@ mod tests {
                         .iter()
                         .filter(|rows| {
                             let x = Allocation::from_rows_unchecked(rows.to_vec())
-                                .normalised_aggregate(&team);
-                            !is_tried(x.row(task).iter().copied(), &seen)
+                                .normalised_aggregate(team);
+                            !is_tried(&x)
                         })
                         .map(|rows| bound(rows))
                         .fold(f64::NEG_INFINITY, f64::max);
@@ -1014,9 +975,10 @@ mod tests {
                 None => assert_eq!(proposal.reason, "initial-random"),
             }
             let rewards: Vec<f64> = (0..3).map(|m| reward(&y, m)).collect();
-            maps.add(&y, &rewards, &mut rng).unwrap();
-            history.push(Observation {
-                aggregate: proposal.allocation.aggregate_rows(&team),
+            let aggregate = proposal.allocation.aggregate_rows(&mission.0);
+            mission.1.add(&y, &rewards, &mut rng).unwrap();
+            mission.2.push(Observation {
+                aggregate,
                 allocation: proposal.allocation,
                 rewards,
                 team_version: 0,
@@ -1055,17 +1017,8 @@ mod tests {
                 team_version: 0,
             });
         }
-        let ctx = Context {
-            team: &team,
-            constraints: &constraints,
-            available: &counts,
-            n_tasks: 2,
-            horizon: 10,
-            maps: &maps,
-            history: &history,
-            pending: &[],
-            cache: SearchCache::default(),
-        };
+        let mission = (team, maps, history);
+        let ctx = spread_context(&mission, &constraints, &counts, &[]);
         let propose = |sweep| {
             let options = AllocationUcbOptions {
                 initial_random: 0,

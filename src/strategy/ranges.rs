@@ -171,7 +171,7 @@ pub const FINAL_MAX_CANDIDATES: IntRange = IntRange::new(1, 1_000_000);
 
 /// Uniform random trials before the model is trusted.
 pub const INITIAL_RANDOM: IntRange = IntRange::new(0, 100_000);
-/// Observations counted by `early_beta.until` and `early_beta.taper`.
+/// Observations counted by `early_beta.until`, `early_beta.taper`, `sweep.after` and `sweep.until`.
 pub const EARLY_TRIALS: IntRange = IntRange::new(0, 100_000);
 /// Multiplier of Srinivas et al.'s `beta_t`.
 pub const BETA_SCALE: RealRange = RealRange::closed(0.0, 1e3);
