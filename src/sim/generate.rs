@@ -767,6 +767,13 @@ mod tests {
                 "multimodal",
                 false,
             ),
+            (
+                "training-threshold-problems.json",
+                20261224,
+                12,
+                "threshold",
+                false,
+            ),
             ("constrained-problems.json", 20261216, 12, all, true),
         ] {
             let (text, file) = committed(name);
@@ -797,7 +804,7 @@ mod tests {
             problems.clone()
         };
         let held = unnamed(&files[0]);
-        for training in [&files[1], &files[2]] {
+        for training in [&files[1], &files[2], &files[3]] {
             assert!(unnamed(training).iter().all(|p| !held.contains(p)));
         }
     }

@@ -146,6 +146,12 @@ impl RandomBeta {
 /// dozen of a task's coalitions in a mission; a sweep adds one untried coalition of each task
 /// every `every * n_tasks` observations, in the order the bound gives. If every coalition the
 /// sweeping task may take has been tried, the proposal is the usual one.
+///
+/// With `max_coverage` set, a task sweeps only while it has been given fewer coalitions than
+/// that share of its species box. On a small team the UCB's own trials already cover a good
+/// part of the box, and sweeps run on through the rest, every one of them paid for, where a
+/// threshold or a bump hides nothing; where the box is large, the share is never reached in a
+/// mission, and the sweeps go on finding what the bound alone would not try.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Sweep {
@@ -161,6 +167,11 @@ pub struct Sweep {
     /// task in its turn.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub noise_variance: Option<f64>,
+    /// Sweep a task only while the coalitions it has been given (distinct aggregates: observed,
+    /// pending, and the phantom origin) number fewer than this share of its species box (the
+    /// product of the available counts plus one). Absent: whatever the share.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_coverage: Option<f64>,
 }
 
 impl Sweep {
@@ -235,6 +246,25 @@ fn nearest(row: AggregateRow<'_>, seen: &[DMatrix<f64>], task: usize, origin: bo
                 .sum::<f64>()
         })
         .fold(from_origin, f64::min)
+}
+
+/// How many distinct coalitions task `task` has been given, told apart by their raw
+/// aggregates (observed and pending trials'), the origin counted where the maps hold a
+/// phantom observation there.
+fn coalitions_given(ctx: &Context, task: usize) -> usize {
+    let bits = |row: &[f64]| row.iter().map(|v| v.to_bits()).collect::<Vec<u64>>();
+    let mut given: std::collections::HashSet<Vec<u64>> = ctx
+        .history
+        .iter()
+        .map(|o| &o.aggregate)
+        .chain(ctx.pending)
+        .filter_map(|aggregate| aggregate.get(task))
+        .map(|row| bits(row))
+        .collect();
+    if ctx.maps.config().phantom_origin {
+        given.insert(bits(&vec![0.0; ctx.team.n_traits()]));
+    }
+    given.len()
 }
 
 /// The normalised aggregates (tasks x active traits) of the trials the mission has run and of
@@ -458,6 +488,12 @@ impl Strategy for AllocationUcb {
                 sweep
                     .noise_variance
                     .is_none_or(|noise| ctx.maps.gp(*task).hyperparameters().noise_variance > noise)
+            })
+            .filter(|(sweep, task)| {
+                sweep.max_coverage.is_none_or(|share| {
+                    let rows: f64 = ctx.available.iter().map(|&n| f64::from(n) + 1.0).product();
+                    (coalitions_given(ctx, *task) as f64) < share * rows
+                })
             });
         let weights: Vec<f64> = (0..ctx.n_tasks)
             .map(|m| {
@@ -883,6 +919,7 @@ mod tests {
             until: Some(33),
             beta_scale: 0.0,
             noise_variance: None,
+            max_coverage: None,
         };
         let swept: Vec<(usize, usize)> = (0..40)
             .filter_map(|t| Some((t, sweep.task_at(t, 2)?)))
@@ -911,6 +948,7 @@ mod tests {
             until: Some(36),
             beta_scale: 0.0,
             noise_variance: None,
+            max_coverage: None,
         };
         let options = AllocationUcbOptions {
             initial_random: 4,
@@ -1035,6 +1073,7 @@ mod tests {
             until: None,
             beta_scale: 0.0,
             noise_variance: None,
+            max_coverage: None,
         };
         let plain = propose(None);
         let swept = propose(Some(sweep));
@@ -1042,10 +1081,11 @@ mod tests {
         assert_eq!(swept.reason, "ucb");
     }
 
-    /// The noise test: a task whose map is fitted with no more noise than `noise_variance`
-    /// passes its turn, and the proposal is the plain one.
+    /// The gates: a task whose map is fitted with no more noise than `noise_variance`, or that
+    /// has been given `max_coverage` of its species box, passes its turn, and the proposal is
+    /// the plain one.
     #[test]
-    fn a_sweep_passes_a_task_fitted_with_little_noise() {
+    fn a_sweep_passes_a_task_fitted_with_little_noise_or_given_its_share_of_the_box() {
         let fixture = spread_fixture();
         let constraints = Constraints::default();
         let counts = fixture.0.counts();
@@ -1062,29 +1102,35 @@ mod tests {
                 .propose(&ctx, &mut ChaCha8Rng::seed_from_u64(1))
                 .unwrap()
         };
-        let gated = |noise_variance| {
+        let gated = |noise_variance, max_coverage| {
             Some(Sweep {
                 every: 1,
                 after: 0,
                 until: None,
                 beta_scale: 0.0,
                 noise_variance,
+                max_coverage,
             })
         };
         let plain = propose(None);
         assert_eq!(plain.reason, "ucb");
-        let passed = propose(gated(Some(noise)));
-        assert_eq!(
-            (passed.allocation, passed.reason),
-            (plain.allocation.clone(), plain.reason)
-        );
-        let swept = propose(gated(Some(noise * 0.5)));
+        // Task 1 has been given two coalitions (the earlier trial's and the phantom origin)
+        // of a box of 5 x 4 x 3 = 60.
+        assert_eq!(coalitions_given(&ctx, 1), 2);
+        for passing in [gated(Some(noise), None), gated(None, Some(2.0 / 60.0))] {
+            let passed = propose(passing);
+            assert_eq!(
+                (passed.allocation, passed.reason),
+                (plain.allocation.clone(), plain.reason.clone())
+            );
+        }
+        let swept = propose(gated(Some(noise * 0.5), Some(2.5 / 60.0)));
         assert_eq!(swept.reason, "ucb-sweep");
         assert_ne!(
             swept.allocation.rows()[1],
             fixture.2[0].allocation.rows()[1]
         );
-        assert_eq!(propose(gated(None)).allocation, swept.allocation);
+        assert_eq!(propose(gated(None, None)).allocation, swept.allocation);
     }
 
     #[test]

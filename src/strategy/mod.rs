@@ -456,6 +456,9 @@ impl StrategySpec {
                     if let Some(noise) = sweep.noise_variance {
                         real("sweep.noise_variance", noise, ranges::GP_NOISE_VARIANCE)?;
                     }
+                    if let Some(share) = sweep.max_coverage {
+                        real("sweep.max_coverage", share, ranges::SWEEP_MAX_COVERAGE)?;
+                    }
                 }
                 int("max_rows", o.max_rows as u64, ranges::MAX_ROWS)?;
                 int(
@@ -949,6 +952,7 @@ mod tests {
             until: None,
             beta_scale: 0.3,
             noise_variance: None,
+            max_coverage: None,
         };
         let with_gp = |f: &dyn Fn(&mut GpConfig)| {
             let mut o = ucb.clone();
@@ -1077,6 +1081,16 @@ mod tests {
                     ..ucb.clone()
                 }),
                 "strategy_options.sweep.noise_variance",
+            ),
+            (
+                StrategySpec::AllocationUcb(AllocationUcbOptions {
+                    sweep: Some(Sweep {
+                        max_coverage: Some(1.5),
+                        ..sweep
+                    }),
+                    ..ucb.clone()
+                }),
+                "strategy_options.sweep.max_coverage",
             ),
             (
                 StrategySpec::AllocationUcb(AllocationUcbOptions {

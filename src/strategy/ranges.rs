@@ -187,6 +187,8 @@ pub const TRANSFER_STEPS_LEN: IntRange = IntRange::new(1, 16);
 pub const RANDOM_STARTS: IntRange = IntRange::new(0, 1_000);
 /// One UCB proposal in `sweep.every` is a sweep.
 pub const SWEEP_EVERY: IntRange = IntRange::new(1, 100_000);
+/// `sweep.max_coverage`: a share of a task's species box.
+pub const SWEEP_MAX_COVERAGE: RealRange = RealRange::closed(0.0, 1.0);
 /// Random allocations scored per trial of the space-filling start.
 pub const SPREAD_CANDIDATES: IntRange = IntRange::new(1, 256);
 
@@ -417,6 +419,10 @@ pub fn table() -> Vec<(&'static str, String)> {
         (
             "sweep.noise_variance (allocation-ucb)",
             GP_NOISE_VARIANCE.describe(),
+        ),
+        (
+            "sweep.max_coverage (allocation-ucb)",
+            SWEEP_MAX_COVERAGE.describe(),
         ),
         ("max_rows (allocation-ucb)", MAX_ROWS.describe()),
         (

@@ -14,9 +14,18 @@ use cocoa::strategy::{
     AllocationUcbOptions, Cmtab, CmtabOptions, Context, StrategyError, StrategySpec,
 };
 
-/// How late a cancelled call may return (the target is 100 ms; the rest is slack for a loaded
-/// test machine).
-const SLACK: Duration = Duration::from_millis(150);
+/// How late a cancelled call may return. The target is 100 ms, and alone on the machine a
+/// cancelled call returns within 2 ms; the rest is slack for a shared two-core test machine,
+/// where 150 ms was overrun twice (by 4 and 24 ms) while other tests held the cores.
+const SLACK: Duration = Duration::from_millis(300);
+
+/// The timed tests run one at a time: each starts work that fills every core, and two at once
+/// make each other's return after the cancel wait for a core.
+static TIMED: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    TIMED.lock().unwrap_or_else(|e| e.into_inner())
+}
 
 fn tasks(n: usize) -> Vec<String> {
     (0..n).map(|m| format!("t{m}")).collect()
@@ -94,6 +103,7 @@ fn run_cancelled<R>(
 
 #[test]
 fn a_cancelled_ask_stops_within_the_slack_and_changes_nothing() {
+    let _timed = one_at_a_time();
     let mut mission = heavy_ucb_mission(40);
     let before = serde_json::to_string(&mission).unwrap();
     let token = Cancel::new();
@@ -112,6 +122,7 @@ fn a_cancelled_ask_stops_within_the_slack_and_changes_nothing() {
 
 #[test]
 fn a_deadline_stops_an_ask() {
+    let _timed = one_at_a_time();
     let mut mission = heavy_ucb_mission(40);
     let deadline = Instant::now() + Duration::from_millis(200);
     let token = Cancel::new().child(Some(deadline));
@@ -125,6 +136,7 @@ fn a_deadline_stops_an_ask() {
 
 #[test]
 fn cmtab_setup_on_a_huge_coarse_set_stops_when_cancelled() {
+    let _timed = one_at_a_time();
     // 8 tasks need at least 9 coarse intervals; over 4 traits the set up projects thousands of
     // targets onto a team whose species box has 16^8 rows (hours of work).
     let team = big_team();
@@ -189,6 +201,7 @@ fn demonstrations(n: usize) -> Vec<Demonstration> {
 
 #[test]
 fn a_cancelled_model_update_stops_and_leaves_the_mission_unchanged() {
+    let _timed = one_at_a_time();
     let mut mission = Mission::new(
         &tasks(8),
         big_team(),
