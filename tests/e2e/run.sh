@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Browser test of the dashboard: installs what is missing (Chromium, playwright-core), builds
-# the daemon, creates two API tokens on a fresh database with the CLI (`write` for the script's
-# own API calls, `read` for the page), starts the daemon on it and a free port, runs
-# dashboard.mjs with the tokens in its environment, stops the daemon. The screenshots land in
+# the daemon (the debug profile: the page needs no speed, and CI's tests have built it already),
+# creates two API tokens on a fresh database with the CLI (`write` for the script's own API
+# calls, `read` for the page), starts the daemon on it and a free port, runs dashboard.mjs
+# with the tokens in its environment, stops the daemon. The screenshots land in
 # target/dashboard.png (mission page) and target/dashboard-token.png (token form).
 #
 # Usage: tests/e2e/run.sh          (from anywhere; needs Node 20, cargo, and apt-get or Chromium)
@@ -26,7 +27,7 @@ if [ ! -d "$here/node_modules/playwright-core" ]; then
 fi
 
 cd "$root"
-cargo build --release --locked
+cargo build --locked
 
 tmp="$(mktemp -d)"
 port="${COCOA_E2E_PORT:-$(node -e 'const s=require("net").createServer().listen(0,"127.0.0.1",()=>{console.log(s.address().port);s.close()})')}"
@@ -44,7 +45,7 @@ trap cleanup EXIT
 # `cocoa token create` prints the secret alone on one line of stdout.
 new_token() {
   local name="$1" scope="$2" out
-  if ! out="$(cargo run --quiet --release --locked -- token create --name "$name" --scope "$scope" --db "$tmp/cocoa.db")"; then
+  if ! out="$(cargo run --quiet --locked -- token create --name "$name" --scope "$scope" --db "$tmp/cocoa.db")"; then
     echo "cocoa token create --name $name --scope $scope failed" >&2
     return 1
   fi
@@ -58,7 +59,7 @@ write_token="$(new_token e2e-script write)" || { echo "e2e: 0 passed, 1 failed";
 read_token="$(new_token e2e-dashboard read)" || { echo "e2e: 0 passed, 1 failed"; exit 1; }
 
 # `cargo run` replaces itself with the daemon on Unix, so $pid is the daemon's.
-cargo run --release --locked -- serve --db "$tmp/cocoa.db" --addr "127.0.0.1:$port" >"$tmp/daemon.log" 2>&1 &
+cargo run --locked -- serve --db "$tmp/cocoa.db" --addr "127.0.0.1:$port" >"$tmp/daemon.log" 2>&1 &
 pid=$!
 
 for _ in $(seq 1 100); do
