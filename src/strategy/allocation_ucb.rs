@@ -169,7 +169,8 @@ pub struct Sweep {
     pub noise_variance: Option<f64>,
     /// Sweep a task only while the coalitions it has been given (distinct aggregates: observed,
     /// pending, and the phantom origin) number fewer than this share of its species box (the
-    /// product of the available counts plus one). Absent: whatever the share.
+    /// product of the team's counts plus one, robots out on pending trials included, so that
+    /// trials asked for together do not shrink it). Absent: whatever the share.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_coverage: Option<f64>,
 }
@@ -491,7 +492,8 @@ impl Strategy for AllocationUcb {
             })
             .filter(|(sweep, task)| {
                 sweep.max_coverage.is_none_or(|share| {
-                    let rows: f64 = ctx.available.iter().map(|&n| f64::from(n) + 1.0).product();
+                    let counts = ctx.team.counts();
+                    let rows: f64 = counts.iter().map(|&n| f64::from(n) + 1.0).product();
                     (coalitions_given(ctx, *task) as f64) < share * rows
                 })
             });
