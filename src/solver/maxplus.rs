@@ -18,6 +18,12 @@ pub fn maxplus_cost(counts: &[u32]) -> f64 {
         .product()
 }
 
+/// How many rows the species box `0 <= x <= counts` has ([`box_rows`]' length), as an `f64`
+/// so that a team of any size gives a number.
+pub fn box_row_count(counts: &[u32]) -> f64 {
+    counts.iter().map(|&n| f64::from(n) + 1.0).product()
+}
+
 /// Every row `0 <= x <= counts`, species 0 varying fastest (index = mixed-radix code).
 pub fn box_rows(counts: &[u32]) -> Vec<Vec<u32>> {
     let size: usize = counts.iter().map(|&n| n as usize + 1).product();

@@ -39,8 +39,8 @@ use nalgebra::DMatrix;
 
 pub use brute::{BRUTE_MAX, allocation_count, brute_force};
 pub use maxplus::{
-    best_allocation, best_allocation_cancellable, best_allowed_allocation_cancellable, box_rows,
-    maxplus_cost,
+    best_allocation, best_allocation_cancellable, best_allowed_allocation_cancellable,
+    box_row_count, box_rows, maxplus_cost,
 };
 pub use transfer::{Pricer, SeparableMax, climb_allocation, maximise_separable, searched_exactly};
 

@@ -15,7 +15,7 @@
 //! of the exact convolution, per climb and per move; a cancelled search returns `Err`.
 
 use super::maxplus::best_allocation_cancellable;
-use super::{box_rows, maxplus_cost};
+use super::{box_row_count, box_rows, maxplus_cost};
 use crate::cancel::{self, Cancelled};
 
 /// Prices rows of one task: `eval(m, rows)` is `f_m` at each row (species counts). Shared by
@@ -73,7 +73,7 @@ const MAX_PAIRS: f64 = 5e8;
 /// Whether [`maximise_separable`] searches `counts` over `n_tasks` tasks exactly (pricing the
 /// whole species box, [`box_rows`], once per task) rather than by transfers.
 pub fn searched_exactly(counts: &[u32], n_tasks: usize, max_rows: usize) -> bool {
-    let rows: f64 = counts.iter().map(|&n| f64::from(n) + 1.0).product();
+    let rows = box_row_count(counts);
     rows <= max_rows as f64 && maxplus_cost(counts) * n_tasks as f64 <= MAX_PAIRS
 }
 

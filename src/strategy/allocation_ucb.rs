@@ -254,11 +254,7 @@ fn nearest(row: AggregateRow<'_>, seen: &[DMatrix<f64>], task: usize, origin: bo
 /// phantom observation there.
 fn coalitions_given(ctx: &Context, task: usize) -> usize {
     let bits = |row: &[f64]| row.iter().map(|v| v.to_bits()).collect::<Vec<u64>>();
-    let mut given: std::collections::HashSet<Vec<u64>> = ctx
-        .history
-        .iter()
-        .map(|o| &o.aggregate)
-        .chain(ctx.pending)
+    let mut given: std::collections::HashSet<Vec<u64>> = raw_given_aggregates(ctx)
         .filter_map(|aggregate| aggregate.get(task))
         .map(|row| bits(row))
         .collect();
@@ -268,13 +264,15 @@ fn coalitions_given(ctx: &Context, task: usize) -> usize {
     given.len()
 }
 
-/// The normalised aggregates (tasks x active traits) of the trials the mission has run and of
-/// those still pending: what its tasks have been given.
+/// The raw aggregates (tasks x all traits) of the trials the mission has run and of those still
+/// pending: what its tasks have been given.
+fn raw_given_aggregates<'a>(ctx: &Context<'a>) -> impl Iterator<Item = &'a Vec<Vec<f64>>> {
+    ctx.history.iter().map(|o| &o.aggregate).chain(ctx.pending)
+}
+
+/// [`raw_given_aggregates`], normalised (tasks x active traits).
 fn given_aggregates(ctx: &Context) -> Vec<DMatrix<f64>> {
-    ctx.history
-        .iter()
-        .map(|o| &o.aggregate)
-        .chain(ctx.pending)
+    raw_given_aggregates(ctx)
         .map(|aggregate| ctx.team.normalise_rows(aggregate))
         .collect()
 }
@@ -492,8 +490,7 @@ impl Strategy for AllocationUcb {
             })
             .filter(|(sweep, task)| {
                 sweep.max_coverage.is_none_or(|share| {
-                    let counts = ctx.team.counts();
-                    let rows: f64 = counts.iter().map(|&n| f64::from(n) + 1.0).product();
+                    let rows = crate::solver::box_row_count(&ctx.team.counts());
                     (coalitions_given(ctx, *task) as f64) < share * rows
                 })
             });

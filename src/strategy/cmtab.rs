@@ -56,7 +56,7 @@ use crate::cancel::{self, Cancelled};
 use crate::domain::Allocation;
 use crate::model::MapConfig;
 use crate::solver::constrained::AllowedSearch;
-use crate::solver::{CoverPolicy, box_rows};
+use crate::solver::{CoverPolicy, box_row_count, box_rows};
 
 /// Every constant of CMTAB; the defaults are the reference code's (`paper` preset).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -672,7 +672,7 @@ impl Cmtab {
                 }
             }
         };
-        let box_size: f64 = ctx.available.iter().map(|&n| f64::from(n) + 1.0).product();
+        let box_size = box_row_count(ctx.available);
         if box_size > FINAL_MAX_BOX_ROWS {
             return Err(StrategyError::Infeasible(format!(
                 "CMTAB's final phase enumerates a task's species box, which has {box_size:.3e} rows for these robots (at most {FINAL_MAX_BOX_ROWS:.0e})"

@@ -542,7 +542,7 @@ pub const PROJECTION_RELAX_COST: f64 = 2e6;
 /// these species counts: a base cost plus the per-task enumeration of the species box when the
 /// exact `table` engine takes it, else [`PROJECTION_RELAX_COST`].
 pub fn projection_cost(n_tasks: usize, counts: &[u32]) -> f64 {
-    let rows: f64 = counts.iter().map(|&n| f64::from(n) + 1.0).product();
+    let rows = crate::solver::box_row_count(counts);
     if rows <= (1u64 << 20) as f64 && rows * n_tasks as f64 <= (1u64 << 22) as f64 {
         PROJECTION_BASE_COST + rows * n_tasks as f64 / 5.0
     } else {
