@@ -16,7 +16,11 @@
 //! a larger scale over the first observations ([`EarlyBeta`]); the first `initial_random`
 //! trials are random allocations spread over the tasks' trait spaces ([`InitialSpread`]) (by
 //! default none once demonstrations have given the maps a prior), and a
-//! task whose map calls much of its data noise gets a wider bound ([`MisfitBeta`]). Maps: ARD
+//! task whose map calls much of its data noise gets a wider bound ([`MisfitBeta`]). From the
+//! 20th observation one proposal in a few gives a task, the tasks in turn, the best coalition it
+//! has not tried ([`Sweep`]: [`DEFAULT_SWEEP`]), where its map is fitted as noisy and its
+//! species box is not yet well covered: a narrow peak hinted at by nothing observed around it
+//! is found by nothing else. Maps: ARD
 //! Matérn 5/2 + white noise, latent std, hyper-parameters refit on schedule, length scales
 //! bounded below by 0.1 of the team's totals (a map that changes faster than that cannot be
 //! learnt from a few hundred trials, and letting the fit collapse onto the noise costs far more
@@ -47,7 +51,7 @@ use super::common::{
 use super::{Context, Proposal, RandomAllocation, Strategy, StrategyError};
 use crate::domain::Allocation;
 use crate::gp::{Bounds, Centre, GpConfig, GpError, KernelKind, Smoothness};
-use crate::model::MapConfig;
+use crate::model::{FitSample, MapConfig, RefitSchedule};
 
 /// Options of `allocation-ucb`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -173,6 +177,12 @@ pub struct Sweep {
     /// trials asked for together do not shrink it). Absent: whatever the share.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_coverage: Option<f64>,
+    /// The number of tasks `every` is meant for: a mission with more tasks sweeps once in
+    /// `every * n_tasks / reference_tasks` observations (rounded up), so that each task's share
+    /// of the sweeps, and of the mission's reward a needle can add, shrink together. Absent:
+    /// once in `every` whatever the number of tasks.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference_tasks: Option<usize>,
 }
 
 impl Sweep {
@@ -182,9 +192,14 @@ impl Sweep {
         if self.every == 0 || n_tasks == 0 || t < self.after || ended {
             return None;
         }
+        let every = match self.reference_tasks {
+            Some(reference) if reference > 0 && n_tasks > reference => {
+                (self.every * n_tasks).div_ceil(reference)
+            }
+            _ => self.every,
+        };
         let k = t - self.after;
-        k.is_multiple_of(self.every)
-            .then(|| (k / self.every) % n_tasks)
+        k.is_multiple_of(every).then(|| (k / every) % n_tasks)
     }
 }
 
@@ -345,6 +360,21 @@ pub const DEFAULT_MISFIT_BETA: MisfitBeta = MisfitBeta {
     after: 40,
 };
 
+/// The default sweeps: one UCB proposal in 3 from the 20th observation (one in
+/// `ceil(3 n_tasks / 2)` beyond two tasks), the swept task's bound with `beta_scale` 0.3, and
+/// only for tasks fitted with a noise variance above 0.01 that have been given fewer than 0.4
+/// of their species box (chosen on the three training sets and the paper's teams:
+/// `docs/results/tuning/`, the fifteenth round).
+pub const DEFAULT_SWEEP: Sweep = Sweep {
+    every: 3,
+    after: 20,
+    until: None,
+    beta_scale: 0.3,
+    noise_variance: Some(0.01),
+    max_coverage: Some(0.4),
+    reference_tasks: Some(2),
+};
+
 /// The default number of random allocations first.
 pub const DEFAULT_INITIAL_RANDOM: usize = 10;
 
@@ -366,7 +396,7 @@ impl Default for AllocationUcbOptions {
             initial_spread: Some(DEFAULT_INITIAL_SPREAD),
             initial_random_with_prior: Some(0),
             random_beta: None,
-            sweep: None,
+            sweep: Some(DEFAULT_SWEEP),
             maps: MapConfig {
                 gp: GpConfig {
                     kernel: KernelKind::Ard,
@@ -377,6 +407,10 @@ impl Default for AllocationUcbOptions {
                     ..GpConfig::default()
                 },
                 phantom_origin: true,
+                refit: RefitSchedule {
+                    sample: FitSample::Nested,
+                    ..RefitSchedule::default()
+                },
                 ..MapConfig::default()
             },
         }
@@ -919,6 +953,7 @@ mod tests {
             beta_scale: 0.0,
             noise_variance: None,
             max_coverage: None,
+            reference_tasks: None,
         };
         let swept: Vec<(usize, usize)> = (0..40)
             .filter_map(|t| Some((t, sweep.task_at(t, 2)?)))
@@ -930,6 +965,22 @@ mod tests {
         };
         assert_eq!(endless.task_at(20 + 3 * 1001, 2), Some(1));
         assert_eq!(Sweep { every: 0, ..sweep }.task_at(20, 2), None);
+        // Meant for two tasks, `every` 3 holds for two; five sweep once in 8 (15 / 2 rounded
+        // up), still in turn.
+        let scaled = Sweep {
+            reference_tasks: Some(2),
+            ..endless
+        };
+        let at = |n_tasks| -> Vec<(usize, usize)> {
+            (0..60)
+                .filter_map(|t| Some((t, scaled.task_at(t, n_tasks)?)))
+                .collect()
+        };
+        assert_eq!(
+            at(2),
+            (0..14).map(|k| (20 + 3 * k, k % 2)).collect::<Vec<_>>()
+        );
+        assert_eq!(at(5), [(20, 0), (28, 1), (36, 2), (44, 3), (52, 4)]);
     }
 
     /// A mission of 40 trials on a smooth map with a sweep every other observation from the
@@ -948,6 +999,7 @@ mod tests {
             beta_scale: 0.0,
             noise_variance: None,
             max_coverage: None,
+            reference_tasks: None,
         };
         let options = AllocationUcbOptions {
             initial_random: 4,
@@ -1073,6 +1125,7 @@ mod tests {
             beta_scale: 0.0,
             noise_variance: None,
             max_coverage: None,
+            reference_tasks: None,
         };
         let plain = propose(None);
         let swept = propose(Some(sweep));
@@ -1109,6 +1162,7 @@ mod tests {
                 beta_scale: 0.0,
                 noise_variance,
                 max_coverage,
+                reference_tasks: None,
             })
         };
         let plain = propose(None);

@@ -459,6 +459,13 @@ impl StrategySpec {
                     if let Some(share) = sweep.max_coverage {
                         real("sweep.max_coverage", share, ranges::SWEEP_MAX_COVERAGE)?;
                     }
+                    if let Some(tasks) = sweep.reference_tasks {
+                        int(
+                            "sweep.reference_tasks",
+                            tasks as u64,
+                            ranges::SWEEP_REFERENCE_TASKS,
+                        )?;
+                    }
                 }
                 int("max_rows", o.max_rows as u64, ranges::MAX_ROWS)?;
                 int(
@@ -830,6 +837,7 @@ mod tests {
                 && defaults.misfit_beta.is_some()
                 && defaults.initial_spread.is_some()
                 && defaults.initial_random_with_prior.is_some()
+                && defaults.sweep.is_some()
         );
         let none = allocation_ucb(StrategySpec::tagged_with_defaults("allocation-ucb", None));
         assert_eq!(none, defaults);
@@ -860,12 +868,12 @@ mod tests {
         let maps = allocation_ucb(StrategySpec::tagged_with_defaults(
             "allocation-ucb",
             Some(serde_json::json!({"maps": {
-                "refit": {"sample": "nested"},
+                "refit": {"every": 5},
                 "gp": {"length_scale_bounds": {"lower": 0.05}, "restarts": 3}
             }})),
         ));
         let mut want = defaults.clone();
-        want.maps.refit.sample = crate::model::FitSample::Nested;
+        want.maps.refit.every = 5;
         want.maps.gp.length_scale_bounds.lower = 0.05;
         want.maps.gp.restarts = 3;
         assert_eq!(maps, want);
@@ -877,8 +885,9 @@ mod tests {
         assert_eq!(early.early_beta.unwrap().taper, 0);
         // Options stored before a field was on by default: every other field spelled out.
         type TurnOff = fn(&mut AllocationUcbOptions);
-        let fields: [(&str, TurnOff); 4] = [
+        let fields: [(&str, TurnOff); 5] = [
             ("early_beta", |o| o.early_beta = None),
+            ("sweep", |o| o.sweep = None),
             ("misfit_beta", |o| o.misfit_beta = None),
             ("initial_spread", |o| o.initial_spread = None),
             ("initial_random_with_prior", |o| {
@@ -901,6 +910,15 @@ mod tests {
         assert!(gp.remove("merge_repeats").is_some());
         let mut want = defaults.clone();
         want.maps.gp.merge_repeats = false;
+        assert_eq!(allocation_ucb(stored), want);
+        // The nested fit sample, stored before it was the default: the stride.
+        assert_eq!(defaults.maps.refit.sample, crate::model::FitSample::Nested);
+        let mut stored =
+            serde_json::to_value(StrategySpec::AllocationUcb(defaults.clone())).unwrap();
+        let refit = stored["options"]["maps"]["refit"].as_object_mut().unwrap();
+        assert!(refit.remove("sample").is_some());
+        let mut want = defaults.clone();
+        want.maps.refit.sample = crate::model::FitSample::Strided;
         assert_eq!(allocation_ucb(stored), want);
         // What is stored now round-trips.
         let stored = serde_json::to_value(StrategySpec::AllocationUcb(defaults.clone())).unwrap();
@@ -953,6 +971,7 @@ mod tests {
             beta_scale: 0.3,
             noise_variance: None,
             max_coverage: None,
+            reference_tasks: None,
         };
         let with_gp = |f: &dyn Fn(&mut GpConfig)| {
             let mut o = ucb.clone();
@@ -1091,6 +1110,16 @@ mod tests {
                     ..ucb.clone()
                 }),
                 "strategy_options.sweep.max_coverage",
+            ),
+            (
+                StrategySpec::AllocationUcb(AllocationUcbOptions {
+                    sweep: Some(Sweep {
+                        reference_tasks: Some(0),
+                        ..sweep
+                    }),
+                    ..ucb.clone()
+                }),
+                "strategy_options.sweep.reference_tasks",
             ),
             (
                 StrategySpec::AllocationUcb(AllocationUcbOptions {

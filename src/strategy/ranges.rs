@@ -189,6 +189,8 @@ pub const RANDOM_STARTS: IntRange = IntRange::new(0, 1_000);
 pub const SWEEP_EVERY: IntRange = IntRange::new(1, 100_000);
 /// `sweep.max_coverage`: a share of a task's species box.
 pub const SWEEP_MAX_COVERAGE: RealRange = RealRange::closed(0.0, 1.0);
+/// `sweep.reference_tasks`: the number of tasks `sweep.every` is meant for.
+pub const SWEEP_REFERENCE_TASKS: IntRange = IntRange::new(1, 1_000);
 /// Random allocations scored per trial of the space-filling start.
 pub const SPREAD_CANDIDATES: IntRange = IntRange::new(1, 256);
 
@@ -423,6 +425,10 @@ pub fn table() -> Vec<(&'static str, String)> {
         (
             "sweep.max_coverage (allocation-ucb)",
             SWEEP_MAX_COVERAGE.describe(),
+        ),
+        (
+            "sweep.reference_tasks (allocation-ucb)",
+            SWEEP_REFERENCE_TASKS.describe(),
         ),
         ("max_rows (allocation-ucb)", MAX_ROWS.describe()),
         (
