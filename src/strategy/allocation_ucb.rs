@@ -183,6 +183,21 @@ pub struct Sweep {
     /// once in `every` whatever the number of tasks.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reference_tasks: Option<usize>,
+    /// Sweep also while the maps carry a prior from demonstrations. The demonstrations are
+    /// trials too: on the paper's teams 100 of them take the maps to the optimum by the first
+    /// trial, and sweeps then cost four to six times the regret of the mission without them
+    /// (`docs/results/paper-demos*`). Absent from sweeps stored before it existed, so a
+    /// missing field is `true` (those missions keep their trials).
+    #[serde(default = "yes", skip_serializing_if = "is_yes")]
+    pub with_prior: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+fn is_yes(b: &bool) -> bool {
+    *b
 }
 
 impl Sweep {
@@ -373,6 +388,7 @@ pub const DEFAULT_SWEEP: Sweep = Sweep {
     noise_variance: Some(0.01),
     max_coverage: Some(0.4),
     reference_tasks: Some(2),
+    with_prior: false,
 };
 
 /// The default number of random allocations first.
@@ -516,6 +532,7 @@ impl Strategy for AllocationUcb {
         let swept = self
             .options
             .sweep
+            .filter(|sweep| sweep.with_prior || !ctx.maps.has_demonstration_prior())
             .and_then(|sweep| Some((sweep, sweep.task_at(t, ctx.n_tasks)?)))
             .filter(|(sweep, task)| {
                 sweep
@@ -867,9 +884,10 @@ mod tests {
 
     /// Maps warmed by demonstrations skip the start (by default): the first proposal is the
     /// UCB's, and it prefers what the demonstrations rewarded. Without a prior, or with the
-    /// option absent (options stored before it existed), the start runs as before.
+    /// option absent (options stored before it existed), the start runs as before. So do the
+    /// sweeps: none under the prior unless `with_prior` says so.
     #[test]
-    fn a_demonstration_prior_skips_the_start() {
+    fn a_demonstration_prior_skips_the_start_and_the_sweeps() {
         let (team, cold, _) = spread_fixture();
         let options = AllocationUcbOptions::default();
         let target =
@@ -942,6 +960,30 @@ mod tests {
             ..options.clone()
         };
         assert_eq!(first(&warm, &two).reason, "initial-random");
+        // Sweeps: none by default while the maps carry the prior; with `with_prior`, and on
+        // cold maps past their start, the same sweep runs.
+        let eager = Sweep {
+            every: 1,
+            after: 0,
+            noise_variance: None,
+            max_coverage: None,
+            ..DEFAULT_SWEEP
+        };
+        let sweeping = |maps: &TraitRewardMaps, sweep: Sweep| {
+            let options = AllocationUcbOptions {
+                initial_random: 0,
+                sweep: Some(sweep),
+                ..options.clone()
+            };
+            first(maps, &options).reason
+        };
+        assert_eq!(sweeping(&warm, eager), "ucb");
+        let with_prior = Sweep {
+            with_prior: true,
+            ..eager
+        };
+        assert_eq!(sweeping(&warm, with_prior), "ucb-sweep");
+        assert_eq!(sweeping(&cold, eager), "ucb-sweep");
     }
 
     #[test]
@@ -954,6 +996,7 @@ mod tests {
             noise_variance: None,
             max_coverage: None,
             reference_tasks: None,
+            with_prior: true,
         };
         let swept: Vec<(usize, usize)> = (0..40)
             .filter_map(|t| Some((t, sweep.task_at(t, 2)?)))
@@ -1000,6 +1043,7 @@ mod tests {
             noise_variance: None,
             max_coverage: None,
             reference_tasks: None,
+            with_prior: true,
         };
         let options = AllocationUcbOptions {
             initial_random: 4,
@@ -1126,6 +1170,7 @@ mod tests {
             noise_variance: None,
             max_coverage: None,
             reference_tasks: None,
+            with_prior: true,
         };
         let plain = propose(None);
         let swept = propose(Some(sweep));
@@ -1163,6 +1208,7 @@ mod tests {
                 noise_variance,
                 max_coverage,
                 reference_tasks: None,
+                with_prior: true,
             })
         };
         let plain = propose(None);

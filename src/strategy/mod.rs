@@ -920,6 +920,17 @@ mod tests {
         let mut want = defaults.clone();
         want.maps.refit.sample = crate::model::FitSample::Strided;
         assert_eq!(allocation_ucb(stored), want);
+        // Sweeps stored before `with_prior` existed ran under a demonstration prior too.
+        let mut stored =
+            serde_json::to_value(StrategySpec::AllocationUcb(defaults.clone())).unwrap();
+        let sweep = stored["options"]["sweep"].as_object_mut().unwrap();
+        assert_eq!(sweep.remove("with_prior"), Some(serde_json::json!(false)));
+        let mut want = defaults.clone();
+        want.sweep = want.sweep.map(|sweep| Sweep {
+            with_prior: true,
+            ..sweep
+        });
+        assert_eq!(allocation_ucb(stored), want);
         // What is stored now round-trips.
         let stored = serde_json::to_value(StrategySpec::AllocationUcb(defaults.clone())).unwrap();
         assert_eq!(allocation_ucb(stored), defaults);
@@ -972,6 +983,7 @@ mod tests {
             noise_variance: None,
             max_coverage: None,
             reference_tasks: None,
+            with_prior: true,
         };
         let with_gp = |f: &dyn Fn(&mut GpConfig)| {
             let mut o = ucb.clone();
