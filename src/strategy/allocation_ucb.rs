@@ -148,8 +148,9 @@ impl RandomBeta {
 /// peak on a team where one robot is a large step (a *needle*: `cocoa problems sharpness`) is
 /// hinted at by nothing observed around it, and a UCB settled on a wider decoy tries a few
 /// dozen of a task's coalitions in a mission; a sweep adds one untried coalition of each task
-/// every `every * n_tasks` observations, in the order the bound gives. If every coalition the
-/// sweeping task may take has been tried, the proposal is the usual one.
+/// every `every * n_tasks` observations (more on a mission of more than `reference_tasks`
+/// tasks), in the order the bound gives. If every coalition the sweeping task may take has
+/// been tried, the proposal is the usual one.
 ///
 /// With `max_coverage` set, a task sweeps only while it has been given fewer coalitions than
 /// that share of its species box. On a small team the UCB's own trials already cover a good
@@ -216,6 +217,33 @@ impl Sweep {
         let k = t - self.after;
         k.is_multiple_of(every).then(|| (k / every) % n_tasks)
     }
+
+    /// The task swept by the next proposal, if it is a sweep: none while the maps carry a
+    /// demonstration prior (unless `with_prior`), else the task in its turn ([`Self::task_at`])
+    /// unless its map is fitted with no more noise than `noise_variance` or it has been given
+    /// `max_coverage` of its species box.
+    fn task_due(&self, ctx: &Context) -> Option<usize> {
+        if !self.with_prior && ctx.maps.has_demonstration_prior() {
+            return None;
+        }
+        let task = self.task_at(ctx.history.len(), ctx.n_tasks)?;
+        let noisy = self
+            .noise_variance
+            .is_none_or(|noise| fitted_noisier_than(ctx, task, noise));
+        let uncovered = || {
+            self.max_coverage.is_none_or(|share| {
+                let rows = crate::solver::box_row_count(&ctx.team.counts());
+                (coalitions_given(ctx, task) as f64) < share * rows
+            })
+        };
+        (noisy && uncovered()).then_some(task)
+    }
+}
+
+/// Whether task `task`'s map is fitted with a white-noise variance above `noise_variance`
+/// (standardised-reward units): the test of [`MisfitBeta`] and of [`Sweep::noise_variance`].
+fn fitted_noisier_than(ctx: &Context, task: usize, noise_variance: f64) -> bool {
+    ctx.maps.gp(task).hyperparameters().noise_variance > noise_variance
 }
 
 /// A squared distance in normalised trait space under which two aggregates are the same
@@ -391,6 +419,21 @@ pub const DEFAULT_SWEEP: Sweep = Sweep {
     with_prior: false,
 };
 
+/// A sweep of every task in turn from the first observation, with no gate: no noise test, no
+/// coverage, no scaling with the tasks, and under a demonstration prior too (tests set the
+/// schedule on it).
+#[cfg(test)]
+pub(crate) const UNGATED_SWEEP: Sweep = Sweep {
+    every: 1,
+    after: 0,
+    until: None,
+    beta_scale: 0.0,
+    noise_variance: None,
+    max_coverage: None,
+    reference_tasks: None,
+    with_prior: true,
+};
+
 /// The default number of random allocations first.
 pub const DEFAULT_INITIAL_RANDOM: usize = 10;
 
@@ -532,24 +575,11 @@ impl Strategy for AllocationUcb {
         let swept = self
             .options
             .sweep
-            .filter(|sweep| sweep.with_prior || !ctx.maps.has_demonstration_prior())
-            .and_then(|sweep| Some((sweep, sweep.task_at(t, ctx.n_tasks)?)))
-            .filter(|(sweep, task)| {
-                sweep
-                    .noise_variance
-                    .is_none_or(|noise| ctx.maps.gp(*task).hyperparameters().noise_variance > noise)
-            })
-            .filter(|(sweep, task)| {
-                sweep.max_coverage.is_none_or(|share| {
-                    let rows = crate::solver::box_row_count(&ctx.team.counts());
-                    (coalitions_given(ctx, *task) as f64) < share * rows
-                })
-            });
+            .and_then(|sweep| Some((sweep, sweep.task_due(ctx)?)));
         let weights: Vec<f64> = (0..ctx.n_tasks)
             .map(|m| {
                 let misfit = self.options.misfit_beta.filter(|misfit| {
-                    t >= misfit.after
-                        && ctx.maps.gp(m).hyperparameters().noise_variance > misfit.noise_variance
+                    t >= misfit.after && fitted_noisier_than(ctx, m, misfit.noise_variance)
                 });
                 let scale = match (misfit, early) {
                     (Some(misfit), Some(early)) => misfit.beta_scale.max(early),
@@ -992,11 +1022,7 @@ mod tests {
             every: 3,
             after: 20,
             until: Some(33),
-            beta_scale: 0.0,
-            noise_variance: None,
-            max_coverage: None,
-            reference_tasks: None,
-            with_prior: true,
+            ..UNGATED_SWEEP
         };
         let swept: Vec<(usize, usize)> = (0..40)
             .filter_map(|t| Some((t, sweep.task_at(t, 2)?)))
@@ -1039,11 +1065,7 @@ mod tests {
             every: 2,
             after: 4,
             until: Some(36),
-            beta_scale: 0.0,
-            noise_variance: None,
-            max_coverage: None,
-            reference_tasks: None,
-            with_prior: true,
+            ..UNGATED_SWEEP
         };
         let options = AllocationUcbOptions {
             initial_random: 4,
@@ -1162,18 +1184,8 @@ mod tests {
                 .propose(&ctx, &mut ChaCha8Rng::seed_from_u64(1))
                 .unwrap()
         };
-        let sweep = Sweep {
-            every: 1,
-            after: 0,
-            until: None,
-            beta_scale: 0.0,
-            noise_variance: None,
-            max_coverage: None,
-            reference_tasks: None,
-            with_prior: true,
-        };
         let plain = propose(None);
-        let swept = propose(Some(sweep));
+        let swept = propose(Some(UNGATED_SWEEP));
         assert_eq!(swept.allocation, plain.allocation);
         assert_eq!(swept.reason, "ucb");
     }
@@ -1201,14 +1213,9 @@ mod tests {
         };
         let gated = |noise_variance, max_coverage| {
             Some(Sweep {
-                every: 1,
-                after: 0,
-                until: None,
-                beta_scale: 0.0,
                 noise_variance,
                 max_coverage,
-                reference_tasks: None,
-                with_prior: true,
+                ..UNGATED_SWEEP
             })
         };
         let plain = propose(None);

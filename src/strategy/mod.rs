@@ -978,12 +978,8 @@ mod tests {
         let sweep = Sweep {
             every: 3,
             after: 20,
-            until: None,
             beta_scale: 0.3,
-            noise_variance: None,
-            max_coverage: None,
-            reference_tasks: None,
-            with_prior: true,
+            ..super::allocation_ucb::UNGATED_SWEEP
         };
         let with_gp = |f: &dyn Fn(&mut GpConfig)| {
             let mut o = ucb.clone();
